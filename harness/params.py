@@ -1,0 +1,136 @@
+"""Leaf slab parameters: validated arrays of physical numbers, nothing else.
+
+Everything that reaches a POV-Ray scene passes through :class:`LeafParams`, which
+accepts only finite real numbers inside documented bounds, so that no text from a
+user can end up in scene description language.
+"""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Largest optical thickness (sigma_t * d, unitless) accepted.  The render
+#: defaults are validated against the closed form up to this value
+#: (tests/test_single_scattering_render.py).
+MAX_OPTICAL_THICKNESS = 50.0
+#: Largest |g|.  Henyey-Greenstein tends to a delta function as |g| -> 1, where
+#: POV-Ray's phase function divides 0 by 0.
+MAX_ABS_ASYMMETRY = 0.99
+
+
+class ParameterError(ValueError):
+    """A leaf parameter is not a finite number inside its documented bounds."""
+
+
+@dataclass(frozen=True)
+class LeafParams:
+    """N homogeneous leaf slabs.
+
+    Attributes
+    ----------
+    sigma_a, sigma_s : absorption and scattering coefficients, 1/length.
+    g : Henyey-Greenstein asymmetry parameter (mean scattering cosine), unitless.
+    thickness : slab thickness, same length unit as the coefficients.
+
+    Scalars broadcast against arrays; every attribute ends up a float64 array of
+    shape (N,).
+    """
+
+    sigma_a: np.ndarray
+    sigma_s: np.ndarray
+    g: np.ndarray
+    thickness: np.ndarray
+
+    def __init__(self, sigma_a, sigma_s, g=0.0, thickness=1.0):
+        fields = {
+            "sigma_a": _as_real_array("sigma_a", sigma_a),
+            "sigma_s": _as_real_array("sigma_s", sigma_s),
+            "g": _as_real_array("g", g),
+            "thickness": _as_real_array("thickness", thickness),
+        }
+        try:
+            arrays = np.broadcast_arrays(*fields.values())
+        except ValueError as err:
+            shapes = {k: v.shape for k, v in fields.items()}
+            raise ParameterError(f"parameter shapes do not broadcast: {shapes}") from err
+        for name, value in zip(fields, arrays):
+            value = np.array(value, dtype=np.float64).reshape(-1)
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        self._check_bounds()
+
+    def _check_bounds(self):
+        for name in ("sigma_a", "sigma_s"):
+            _require(name, getattr(self, name), getattr(self, name) >= 0.0, "must be >= 0")
+        _require("thickness", self.thickness, self.thickness > 0.0, "must be > 0")
+        _require(
+            "g",
+            self.g,
+            np.abs(self.g) <= MAX_ABS_ASYMMETRY,
+            f"must lie in [-{MAX_ABS_ASYMMETRY}, {MAX_ABS_ASYMMETRY}]",
+        )
+        tau = self.optical_thickness
+        _require(
+            "optical thickness (sigma_a + sigma_s) * thickness",
+            tau,
+            tau <= MAX_OPTICAL_THICKNESS,
+            f"must be <= {MAX_OPTICAL_THICKNESS}",
+        )
+
+    @property
+    def optical_thickness(self) -> np.ndarray:
+        """Total optical thickness tau = (sigma_a + sigma_s) * thickness, unitless."""
+        return (self.sigma_a + self.sigma_s) * self.thickness
+
+    @property
+    def absorption_depth(self) -> np.ndarray:
+        """Absorption optical thickness sigma_a * thickness, unitless."""
+        return self.sigma_a * self.thickness
+
+    @property
+    def scattering_depth(self) -> np.ndarray:
+        """Scattering optical thickness sigma_s * thickness, unitless."""
+        return self.sigma_s * self.thickness
+
+    def __len__(self):
+        return self.sigma_a.size
+
+    def __getitem__(self, index) -> "LeafParams":
+        return LeafParams(
+            self.sigma_a[index], self.sigma_s[index], self.g[index], self.thickness[index]
+        )
+
+
+def _as_real_array(name, value) -> np.ndarray:
+    """Float array from real numbers only; strings, bools, complex and objects are refused."""
+    if isinstance(value, (str, bytes)):
+        raise ParameterError(f"{name} must be a number, got text {value!r}")
+    array = np.asarray(value, dtype=object) if not isinstance(value, np.ndarray) else value
+    if array.dtype == object:
+        flat = array.reshape(-1)
+        for item in flat:
+            if isinstance(item, (bool, np.bool_)) or not isinstance(item, numbers.Real):
+                raise ParameterError(f"{name} must contain real numbers only, got {item!r}")
+        array = flat.astype(np.float64).reshape(array.shape)
+    elif not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        raise ParameterError(f"{name} must be real numbers, got dtype {array.dtype}")
+    array = array.astype(np.float64)
+    if array.size == 0:
+        raise ParameterError(f"{name} is empty")
+    bad = np.flatnonzero(~np.isfinite(array.reshape(-1)))
+    if bad.size:
+        raise ParameterError(
+            f"{name} must be finite, got {array.reshape(-1)[bad[0]]!r} at index {int(bad[0])}"
+        )
+    return array
+
+
+def _require(name, values, ok, rule):
+    if not ok.all():
+        index = int(np.flatnonzero(~ok)[0])
+        raise ParameterError(
+            f"{name} {rule}; got {float(values[index])!r} at index {index}"
+        )

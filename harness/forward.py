@@ -12,9 +12,10 @@ from __future__ import annotations
 import os
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -61,6 +62,7 @@ def forward(
     cache: RenderCache | None = None,
     workers: int | None = None,
     timeout_s: float = 600.0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ForwardResult:
     """Nadir reflectance and transmittance factors of N leaf slabs, rendered by POV-Ray.
 
@@ -70,13 +72,19 @@ def forward(
     quality : media sampling settings.
     cache : render cache; default :func:`harness.cache.default_cache_dir`.
     workers : POV-Ray processes at once; default the number of CPUs.
+    timeout_s : wall-clock limit of one POV-Ray process, s.
+    progress : called as ``progress(renders_done, renders_total)``.
     """
     cache = cache if cache is not None else RenderCache(default_cache_dir())
     workers = workers or os.cpu_count() or 1
     tiles = pack_tiles(params)
     chunks = _chunks(tiles.tile_count, workers)
     with ThreadPoolExecutor(max_workers=min(workers, len(chunks))) as pool:
-        parts = list(pool.map(lambda sl: _render_tiles(tiles[sl], quality, cache, timeout_s), chunks))
+        futures = [pool.submit(_render_tiles, tiles[sl], quality, cache, timeout_s) for sl in chunks]
+        for done, _ in enumerate(as_completed(futures), start=1):
+            if progress is not None:
+                progress(done, len(futures))
+        parts = [future.result() for future in futures]
     reflectance = np.empty(len(params))
     transmittance = np.empty(len(params))
     for chunk, (values, _) in zip(chunks, parts):

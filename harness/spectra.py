@@ -260,7 +260,8 @@ def _read_angers_csvy(path, metadata: Mapping[str, object] | None = None) -> Spe
     header_line, names, rows = _header_row(path, _csv_rows(path, lines, start), "spectra")
     r_columns = [name for name in names if name.endswith(".001")]
     if len(r_columns) != 1:
-        raise _error(path, f"expected one reflectance column '<id>.001', found {r_columns}", header_line)
+        problem = f"expected one reflectance column '<id>.001', found {r_columns}"
+        raise _error(path, problem, header_line)
     leaf = r_columns[0].removesuffix(".001")
     columns = [_column_index(path, header_line, names, name)
                for name in (_ANGERS_WAVELENGTH, f"{leaf}.001", f"{leaf}.002")]
@@ -289,18 +290,19 @@ def _read_toml(path) -> Spectra:
     table = document["wlrt"]
     key_line, lines = _toml_row_lines(text, len(table) if isinstance(table, list) else 0)
     if not isinstance(table, list) or not table:
-        raise _error(path, "'wlrt' must be a non-empty array of [wavelength_nm, R, T] rows", key_line)
+        problem = "'wlrt' must be a non-empty array of [wavelength_nm, R, T] rows"
+        raise _error(path, problem, key_line)
     values = np.empty((len(table), 3))
     for i, (line, row) in enumerate(zip(lines, table)):
         if not isinstance(row, list) or len(row) != 3:
             raise _error(path, f"wlrt row {i + 1} must be [wavelength_nm, R, T], got {row!r}", line)
-        for j, value in enumerate(row):
+        for name, value in zip(_CSV_COLUMNS, row):
             if isinstance(value, bool) or not isinstance(value, int | float):
-                raise _error(path, f"wlrt row {i + 1}: non-numeric {_CSV_COLUMNS[j]} {value!r}", line)
-            values[i, j] = _toml_number(value)
-            if not math.isfinite(values[i, j]):
-                raise _error(path, f"wlrt row {i + 1}: non-finite {_CSV_COLUMNS[j]} {value!r}", line)
-    return _spectra(path, np.asarray(lines), values, Path(path).stem, {})
+                raise _error(path, f"wlrt row {i + 1}: non-numeric {name} {value!r}", line)
+            if not math.isfinite(_toml_number(value)):
+                raise _error(path, f"wlrt row {i + 1}: non-finite {name} {value!r}", line)
+        values[i] = [_toml_number(value) for value in row]
+    return _spectra(path, lines, values, Path(path).stem, {})
 
 
 def _read_lines(path) -> list[str]:
@@ -450,8 +452,11 @@ def _finite_float(text: str) -> float:
     return value
 
 
-def _spectra(path, lines: np.ndarray, values: np.ndarray, sample_id: str, metadata) -> Spectra:
-    """Validate (n, 3) ``values`` = (wl [nm], R, T) read from ``lines`` and freeze them."""
+def _spectra(path, lines, values: np.ndarray, sample_id: str, metadata) -> Spectra:
+    """Validate (n, 3) ``values`` = (wl [nm], R, T) read from ``lines`` and freeze them.
+
+    ``lines[i]`` is the 1-based line of row ``i`` (None where unknown).
+    """
     wavelength, reflectance, transmittance = (np.ascontiguousarray(c) for c in values.T)
     step = np.diff(wavelength, prepend=-np.inf)
     checks = [
@@ -470,7 +475,7 @@ def _spectra(path, lines: np.ndarray, values: np.ndarray, sample_id: str, metada
             i = int(np.argmax(bad))
             w, r, t = values[i]
             prev = wavelength[i - 1] if i else math.nan
-            raise _error(path, problem.format(w=w, r=r, t=t, s=r + t, prev=prev), int(lines[i]))
+            raise _error(path, problem.format(w=w, r=r, t=t, s=r + t, prev=prev), lines[i])
     for array in (wavelength, reflectance, transmittance):
         array.flags.writeable = False
     return Spectra(wavelength, reflectance, transmittance, str(sample_id), str(path),

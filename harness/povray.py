@@ -121,7 +121,7 @@ def render(job: RenderJob, attempts: int = 2) -> np.ndarray:
             problem = f"image {output} holds non-finite pixels"
             continue
         return image
-    raise PovrayError(f"{problem} (scene {job.scene}, log {log_path})")
+    raise PovrayError(f"{problem} (scene {job.scene}, {attempts} attempt(s))")
 
 
 def _tail(text: str, lines: int = 12) -> str:

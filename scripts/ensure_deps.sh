@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Installs what the harness needs on a fresh Debian machine (POV-Ray 3.7 from
+# Debian's package `povray`; the Python package and its dependencies into .venv),
+# or stops with a message that says what to install.  Sourced by run.sh and test.sh.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+if ! command -v povray >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "installing POV-Ray (Debian package povray)..." >&2
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq povray >/dev/null
+  else
+    echo "error: POV-Ray 3.7 is missing; install it with: sudo apt-get install povray" >&2
+    exit 1
+  fi
+fi
+
+if ! command -v python3 >/dev/null 2>&1; then
+  echo "error: python3 (3.10 or newer) is missing; install it with: sudo apt-get install python3 python3-venv" >&2
+  exit 1
+fi
+if [ ! -x .venv/bin/python ]; then
+  python3 -m venv .venv || {
+    echo "error: could not create a virtual environment; install it with: sudo apt-get install python3-venv" >&2
+    exit 1
+  }
+fi
+.venv/bin/python -m pip install -q --disable-pip-version-check -e '.[test]' 'tox>=4'

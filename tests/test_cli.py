@@ -1,0 +1,63 @@
+"""The command line: outputs, manifest, and bad input that leaves nothing behind."""
+
+import json
+
+import numpy as np
+import pytest
+
+from harness.cli import main
+
+
+def test_forward_writes_table_and_manifest(tmp_path):
+    params = tmp_path / "leaves.csv"
+    params.write_text("sigma_a,sigma_s,g\n1,2,0\n0.5,1,0.5\n")
+    results = tmp_path / "results"
+    argv = ["forward", str(params), "--results", str(results), "--cache", str(tmp_path / "c")]
+    assert main(argv) == 0
+    table = (results / "leaves" / "rt.csv").read_text().splitlines()
+    assert table[0] == "sigma_a,sigma_s,g,thickness,reflectance,transmittance"
+    first = [float(v) for v in table[1].split(",")]
+    # closed form for sigma_a=1, sigma_s=2, g=0, d=1 (README physics section)
+    assert first[4] == pytest.approx((2 / 3) * (1 - np.exp(-6)) / 8, rel=5e-3)
+    manifest = json.loads((results / "leaves" / "manifest.json").read_text())
+    assert manifest["parameter_sets"] == 2
+    assert manifest["povray_version"].startswith("3.7")
+    assert set(manifest["scene_files_sha256"]) >= {"leaf_batch.pov", "leaf_slab.inc"}
+    # Byte-identical table on a rerun (served from the cache this time).
+    before = (results / "leaves" / "rt.csv").read_bytes()
+    assert main(argv) == 0
+    assert (results / "leaves" / "rt.csv").read_bytes() == before
+    assert json.loads((results / "leaves" / "manifest.json").read_text())["renders"][0]["cached"]
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("", "empty file"),
+        ("sigma_a,g\n1,0\n", "missing column"),
+        ("sigma_a,sigma_s,g\n", "no data rows"),
+        ("sigma_a,sigma_s,g\n1,2\n", ":2: 2 fields"),
+        ("sigma_a,sigma_s,g\n1 } #system(\"rm\"),2,0\n", "not a number"),
+        ("sigma_a,sigma_s,g\nnan,2,0\n", "must be finite"),
+        ("sigma_a,sigma_s,g\n-1,2,0\n", "must be >= 0"),
+        ("sigma_a,sigma_s,g\n1,2,1.5\n", "g must lie"),
+    ],
+)
+def test_bad_parameter_file_fails_cleanly(tmp_path, capsys, text, message):
+    params = tmp_path / "bad.csv"
+    params.write_text(text)
+    results = tmp_path / "results"
+    assert main(["forward", str(params), "--results", str(results), "--cache", str(tmp_path / "c")]) == 2
+    assert message in capsys.readouterr().err
+    assert not results.exists() or not any(results.iterdir())
+    assert not (tmp_path / "c").exists()  # nothing rendered, nothing cached
+
+
+def test_validate_passes_and_writes_report(tmp_path):
+    results = tmp_path / "results"
+    assert main(["validate", "--results", str(results), "--cache", str(tmp_path / "c")]) == 0
+    folder = results / "validation"
+    assert {p.name for p in folder.iterdir()} == {"validation.csv", "validation.png", "summary.md", "manifest.json"}
+    assert "Result: PASS" in (folder / "summary.md").read_text()
+    assert len((folder / "validation.csv").read_text().splitlines()) == 201
+    assert [p.name for p in results.iterdir()] == ["validation"]  # no staging left behind

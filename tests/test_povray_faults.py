@@ -1,0 +1,89 @@
+"""Fault paths of the POV-Ray runner and the cache (real binary, bad scenes)."""
+
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from harness import povray
+from harness.cache import RenderCache, cache_key
+from harness.povray import PovrayError, RenderJob
+
+
+def _job(tmp_path, text, **kw):
+    scene = tmp_path / "scene.pov"
+    scene.write_text(text)
+    return RenderJob(scene=scene, workdir=tmp_path, width=2, height=1, library_paths=(), **kw)
+
+
+GOOD = "#version 3.7;\nbackground { rgb <0.25, 0.5, 1> }\ncamera { location -z look_at 0 }\n"
+
+
+def test_render_returns_background_colour(tmp_path):
+    image = povray.render(_job(tmp_path, GOOD))
+    assert image.shape == (1, 2, 3)
+    np.testing.assert_array_equal(image[0, 0], [0.25, 0.5, 1.0])  # exact in half floats
+
+
+def test_parse_error_is_reported_with_povray_message(tmp_path):
+    with pytest.raises(PovrayError, match="exited with status") as info:
+        povray.render(_job(tmp_path, "#version 3.7;\nbox { <0,0,0> }\n"))
+    assert "Parse Error" in str(info.value)
+
+
+def test_missing_binary_names_the_install_command(monkeypatch):
+    monkeypatch.setenv("POVRAY", "povray-that-does-not-exist")
+    with pytest.raises(PovrayError, match="apt-get install povray"):
+        povray.povray_binary()
+
+
+def test_timeout_is_retried_then_reported(tmp_path, monkeypatch):
+    # A stand-in binary that hangs: the only way to make POV-Ray time out on demand.
+    fake = tmp_path / "hang.sh"
+    fake.write_text("#!/bin/sh\nsleep 30\n")
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.setenv("POVRAY", str(fake))
+    with pytest.raises(PovrayError, match="timed out"):
+        povray.render(_job(tmp_path, GOOD, timeout_s=0.5), attempts=2)
+
+
+def test_exit_zero_without_image_is_an_error(tmp_path, monkeypatch):
+    fake = tmp_path / "noimage.sh"
+    fake.write_text("#!/bin/sh\nexit 0\n")
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.setenv("POVRAY", str(fake))
+    with pytest.raises(PovrayError, match="no readable image"):
+        povray.render(_job(tmp_path, GOOD))
+
+
+def test_truncated_image_is_an_error(tmp_path, monkeypatch):
+    # Renders for real, then truncates the EXR before the harness reads it.
+    real = povray.povray_binary()
+    fake = tmp_path / "truncate.sh"
+    fake.write_text(
+        f'#!/bin/sh\n"{real}" "$@" || exit $?\nfor a in "$@"; do case "$a" in +O*) f="${{a#+O}}";; esac; done\n'
+        'head -c 40 "$f" > "$f.part" && mv "$f.part" "$f"\n'
+    )
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.setenv("POVRAY", str(fake))
+    with pytest.raises(PovrayError, match="no readable image"):
+        povray.render(_job(tmp_path, GOOD))
+
+
+def test_cache_round_trip_and_corrupt_entry_is_a_miss(tmp_path):
+    cache = RenderCache(tmp_path)
+    key = cache_key({"a": 1})
+    assert cache.get(key) is None
+    cache.put(key, {"x": np.arange(3.0)})
+    np.testing.assert_array_equal(cache.get(key)["x"], [0.0, 1.0, 2.0])
+    path = tmp_path / key[:2] / f"{key}.npz"
+    path.write_bytes(b"not a zip")
+    assert cache.get(key) is None
+    assert not [p for p in path.parent.iterdir() if p.suffix == ".tmp"]
+
+
+def test_cache_key_depends_on_every_field():
+    base = {"scene": "a", "n": 1}
+    assert cache_key(base) == cache_key({"n": 1, "scene": "a"})
+    assert cache_key(base) != cache_key({"scene": "a", "n": 2})

@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.run(args, list(sys.argv[1:] if argv is None else argv))
-    except (ParameterError, PovrayError, InputError) as err:
+    except (ParameterError, PovrayError, InputError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
 

@@ -8,6 +8,7 @@ passed :class:`harness.params.LeafParams` validation, formatted by Python.
 from __future__ import annotations
 
 import hashlib
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,8 +16,9 @@ import numpy as np
 
 from .params import LeafParams, ParameterError
 
-#: The scene files shipped with the project.
-SCENE_DIR = Path(__file__).resolve().parent.parent / "povscenes"
+#: The scene files: ``$POVLEAF_SCENES``, else ``povscenes/`` of the checkout this
+#: package runs from (install it editable, ``pip install -e .``).
+SCENE_DIR = Path(os.environ.get("POVLEAF_SCENES", Path(__file__).resolve().parent.parent / "povscenes"))
 BATCH_SCENE = "leaf_batch.pov"
 CHANNELS = 3  # POV-Ray colours are rgb: three leaves per tile
 
@@ -120,6 +122,11 @@ def image_size(tiles: Tiles) -> tuple[int, int]:
 
 def scene_files_digest(scene_dir: Path = SCENE_DIR) -> dict[str, str]:
     """SHA-256 of every scene file, by name: part of each render's cache key."""
+    if not (scene_dir / BATCH_SCENE).is_file():
+        raise FileNotFoundError(
+            f"scene {BATCH_SCENE} not found in {scene_dir}: run from a checkout with the package "
+            "installed editable (pip install -e .), or set POVLEAF_SCENES to the povscenes folder"
+        )
     return {
         path.name: hashlib.sha256(path.read_bytes()).hexdigest()
         for path in sorted(scene_dir.glob("*"))

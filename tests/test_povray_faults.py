@@ -1,6 +1,5 @@
 """Fault paths of the POV-Ray runner and the cache (real binary, bad scenes)."""
 
-import os
 import stat
 
 import numpy as np
@@ -38,35 +37,35 @@ def test_missing_binary_names_the_install_command(monkeypatch):
         povray.povray_binary()
 
 
-def test_timeout_is_retried_then_reported(tmp_path, monkeypatch):
-    # A stand-in binary that hangs: the only way to make POV-Ray time out on demand.
-    fake = tmp_path / "hang.sh"
-    fake.write_text("#!/bin/sh\nsleep 30\n")
+def _stand_in_povray(tmp_path, monkeypatch, script):
+    """Put a shell script in POV-Ray's place: the only way to inject these faults on demand."""
+    fake = tmp_path / "fake-povray.sh"
+    fake.write_text("#!/bin/sh\n" + script)
     fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
     monkeypatch.setenv("POVRAY", str(fake))
+
+
+def test_timeout_is_retried_then_reported(tmp_path, monkeypatch):
+    _stand_in_povray(tmp_path, monkeypatch, "sleep 30\n")
     with pytest.raises(PovrayError, match="timed out"):
         povray.render(_job(tmp_path, GOOD, timeout_s=0.5), attempts=2)
 
 
 def test_exit_zero_without_image_is_an_error(tmp_path, monkeypatch):
-    fake = tmp_path / "noimage.sh"
-    fake.write_text("#!/bin/sh\nexit 0\n")
-    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
-    monkeypatch.setenv("POVRAY", str(fake))
+    _stand_in_povray(tmp_path, monkeypatch, "exit 0\n")
     with pytest.raises(PovrayError, match="no readable image"):
         povray.render(_job(tmp_path, GOOD))
 
 
 def test_truncated_image_is_an_error(tmp_path, monkeypatch):
-    # Renders for real, then truncates the EXR before the harness reads it.
+    # Renders with the real binary, then truncates the EXR before the harness reads it.
     real = povray.povray_binary()
-    fake = tmp_path / "truncate.sh"
-    fake.write_text(
-        f'#!/bin/sh\n"{real}" "$@" || exit $?\nfor a in "$@"; do case "$a" in +O*) f="${{a#+O}}";; esac; done\n'
-        'head -c 40 "$f" > "$f.part" && mv "$f.part" "$f"\n'
+    _stand_in_povray(
+        tmp_path,
+        monkeypatch,
+        f'"{real}" "$@" || exit $?\nfor a in "$@"; do case "$a" in +O*) f="${{a#+O}}";; esac; done\n'
+        'head -c 40 "$f" > "$f.part" && mv "$f.part" "$f"\n',
     )
-    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
-    monkeypatch.setenv("POVRAY", str(fake))
     with pytest.raises(PovrayError, match="no readable image"):
         povray.render(_job(tmp_path, GOOD))
 

@@ -1,7 +1,8 @@
 """Media discretisation error against cost: how the default MediaQuality was chosen.
 
 Run: python benchmarks/media_convergence.py
-Renders the 200-slab validation grid (tau 0.05-10) plus thick slabs (tau 20 and 50)
+Renders the 200-slab validation grid (tau 0.05-10) plus thick slabs (tau 15 and 20,
+the largest accepted)
 with several POV-Ray sampling settings and prints, for each, the worst relative
 error of R and T against the closed form (T only where T > 1e-4, below which
 half-float output and tolerance are absolute) and the median wall time.
@@ -40,7 +41,7 @@ def worst_relative(rendered, exact, floor):
 def main() -> None:
     grids = {
         "tau<=10": validation_grid(),
-        "tau 20-50": validation_grid(optical_thickness=(20.0, 50.0)),
+        "tau 15-20": validation_grid(optical_thickness=(15.0, 20.0)),
     }
     print("nan: no value above 1e-4 in that grid")
     print(f"{'setting':48s} {'grid':10s} {'max|dR/R|':>10s} {'max|dT/T|':>10s} {'wall s':>7s}")

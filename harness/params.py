@@ -12,10 +12,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Largest optical thickness (sigma_t * d, unitless) accepted.  The render
-#: defaults are validated against the closed form up to this value
-#: (tests/test_single_scattering_render.py).
-MAX_OPTICAL_THICKNESS = 50.0
+#: Largest optical thickness (sigma_t * d, unitless) accepted.  With the default
+#: media sampling, R is 1.0e-3 low at tau 20 (benchmarks/media_convergence.py)
+#: and 4.6e-3 at tau 50, which with half-float rounding breaks the 0.5% budget;
+#: tests/test_single_scattering_render.py validates tau <= 10.
+MAX_OPTICAL_THICKNESS = 20.0
 #: Largest |g|.  Henyey-Greenstein tends to a delta function as |g| -> 1, where
 #: POV-Ray's phase function divides 0 by 0.
 MAX_ABS_ASYMMETRY = 0.99
@@ -114,7 +115,10 @@ def _as_real_array(name, value) -> np.ndarray:
         for item in flat:
             if isinstance(item, (bool, np.bool_)) or not isinstance(item, numbers.Real):
                 raise ParameterError(f"{name} must contain real numbers only, got {item!r}")
-        array = flat.astype(np.float64).reshape(array.shape)
+        try:
+            array = flat.astype(np.float64).reshape(array.shape)
+        except OverflowError:
+            raise ParameterError(f"{name} holds a number too large for a float") from None
     elif not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
         raise ParameterError(f"{name} must be real numbers, got dtype {array.dtype}")
     array = array.astype(np.float64)

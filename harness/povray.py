@@ -8,6 +8,7 @@ an error, retried a bounded number of times.
 from __future__ import annotations
 
 import functools
+import os
 import re
 import shutil
 import subprocess
@@ -40,8 +41,6 @@ class RenderJob:
 
 def povray_binary() -> str:
     """Path of the POV-Ray executable (``$POVRAY`` or ``povray`` on PATH)."""
-    import os
-
     name = os.environ.get("POVRAY", "povray")
     found = shutil.which(name)
     if found is None:

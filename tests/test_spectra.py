@@ -165,10 +165,31 @@ def test_r_plus_t_within_tolerance_is_accepted(tmp_path):
 # --- one test per bad input ---------------------------------------------------------
 
 
-def test_unknown_suffix(tmp_path):
-    path = tmp_path / "x.txt"
-    path.write_text(GOOD_CSV)
-    with raises_at(path, None, "unknown spectra format '.txt'"):
+# Small bad files, each refused with the file and line named: (file name, text,
+# 1-based line or None where no one line is at fault, message fragment).
+BAD_FILES = [
+    pytest.param('x.txt', GOOD_CSV, None, "unknown spectra format '.txt'", id='unknown_suffix'),
+    pytest.param('x.csv', "wavelength_nm,reflectance,transmittance\n\n", 1, "no data rows", id='csv_header_without_rows'),
+    pytest.param('x.csvy', ANGERS_HEADER, None, "no column header", id='csvy_yaml_header_only'),
+    pytest.param('x.toml', "\nwlrt = []\n", 2, "non-empty array", id='toml_empty_array'),
+    pytest.param('x.csv', "wavelength_nm,reflectance,reflectance,transmittance\n400,0.1,0.1,0.1\n", 1, "2 columns named 'reflectance'", id='csv_duplicate_column'),
+    pytest.param('x.csvy', ANGERS_HEADER + "wavelengths,an03r9999.001\n400,0.1\n", 11, "missing column 'an03r9999.002'", id='csvy_missing_transmittance_column'),
+    pytest.param('x.csvy', ANGERS_HEADER + "wavelengths,an03r9999.002\n400,0.1\n", 11, "expected one reflectance column", id='csvy_missing_reflectance_column'),
+    pytest.param('x.toml', "rt = [[400, 0.1, 0.1]]\n", None, "missing key 'wlrt'", id='toml_missing_key'),
+    pytest.param('x.csv', GOOD_CSV + ",0.1,0.1\n", 4, "column 'wavelength_nm': non-numeric value ''", id='csv_empty_wavelength'),
+    pytest.param('x.toml', 'wlrt = [\n  [400, 0.1, 0.1],\n  [401, "0.1", 0.1],\n]\n', 3, "wlrt row 2: non-numeric reflectance '0.1'", id='toml_non_numeric'),
+    pytest.param('x.toml', "wlrt = [[400, true, 0.1]]\n", 1, "non-numeric reflectance True", id='toml_boolean_is_not_numeric'),
+    pytest.param('x.toml', '"\\u0077lrt" = [[400, 2.0, 0.0]]\n', None, "reflectance 2 above 1 at 400 nm", id='toml_key_spelled_with_escape_has_no_line'),
+    pytest.param('x.toml', "wlrt = [\n  [400, 0.1, 0.1],,\n]\n", 2, "invalid TOML", id='malformed_toml'),
+    pytest.param('x.toml', "wlrt = [\n  [400, 0.1, 0.1],\n", 3, "invalid TOML", id='unclosed_toml'),
+]
+
+
+@pytest.mark.parametrize("name, text, line, message", BAD_FILES)
+def test_bad_file_is_refused_at_its_line(tmp_path, name, text, line, message):
+    path = tmp_path / name
+    path.write_text(text)
+    with raises_at(path, line, message):
         read_spectra(path)
 
 
@@ -187,30 +208,9 @@ def test_empty_file(tmp_path, suffix, text):
         read_spectra(path)
 
 
-def test_csv_header_without_rows(tmp_path):
-    path = tmp_path / "x.csv"
-    path.write_text("wavelength_nm,reflectance,transmittance\n\n")
-    with raises_at(path, 1, "no data rows"):
-        read_spectra(path)
-
-
 def test_csvy_header_without_rows(tmp_path):
     path = write_angers(tmp_path / "x.csvy", "")
     with raises_at(path, 11, "no data rows"):
-        read_spectra(path)
-
-
-def test_csvy_yaml_header_only(tmp_path):
-    path = tmp_path / "x.csvy"
-    path.write_text(ANGERS_HEADER)
-    with raises_at(path, None, "no column header"):
-        read_spectra(path)
-
-
-def test_toml_empty_array(tmp_path):
-    path = tmp_path / "x.toml"
-    path.write_text("\nwlrt = []\n")
-    with raises_at(path, 2, "non-empty array"):
         read_spectra(path)
 
 
@@ -220,34 +220,6 @@ def test_csv_missing_column(tmp_path, column):
     path = tmp_path / "x.csv"
     path.write_text(",".join(names) + "\n1,0.1\n")
     with raises_at(path, 1, f"missing column '{column}'"):
-        read_spectra(path)
-
-
-def test_csv_duplicate_column(tmp_path):
-    path = tmp_path / "x.csv"
-    path.write_text("wavelength_nm,reflectance,reflectance,transmittance\n400,0.1,0.1,0.1\n")
-    with raises_at(path, 1, "2 columns named 'reflectance'"):
-        read_spectra(path)
-
-
-def test_csvy_missing_transmittance_column(tmp_path):
-    path = tmp_path / "x.csvy"
-    path.write_text(ANGERS_HEADER + "wavelengths,an03r9999.001\n400,0.1\n")
-    with raises_at(path, 11, "missing column 'an03r9999.002'"):
-        read_spectra(path)
-
-
-def test_csvy_missing_reflectance_column(tmp_path):
-    path = tmp_path / "x.csvy"
-    path.write_text(ANGERS_HEADER + "wavelengths,an03r9999.002\n400,0.1\n")
-    with raises_at(path, 11, "expected one reflectance column"):
-        read_spectra(path)
-
-
-def test_toml_missing_key(tmp_path):
-    path = tmp_path / "x.toml"
-    path.write_text("rt = [[400, 0.1, 0.1]]\n")
-    with raises_at(path, None, "missing key 'wlrt'"):
         read_spectra(path)
 
 
@@ -277,27 +249,6 @@ def test_csv_non_numeric(tmp_path, cell):
     path = tmp_path / "x.csv"
     path.write_text(GOOD_CSV + f"402,{cell},0.1\n")
     with raises_at(path, 4, f"column 'reflectance': non-numeric value '{cell}'"):
-        read_spectra(path)
-
-
-def test_csv_empty_wavelength(tmp_path):
-    path = tmp_path / "x.csv"
-    path.write_text(GOOD_CSV + ",0.1,0.1\n")
-    with raises_at(path, 4, "column 'wavelength_nm': non-numeric value ''"):
-        read_spectra(path)
-
-
-def test_toml_non_numeric(tmp_path):
-    path = tmp_path / "x.toml"
-    path.write_text('wlrt = [\n  [400, 0.1, 0.1],\n  [401, "0.1", 0.1],\n]\n')
-    with raises_at(path, 3, "wlrt row 2: non-numeric reflectance '0.1'"):
-        read_spectra(path)
-
-
-def test_toml_boolean_is_not_numeric(tmp_path):
-    path = tmp_path / "x.toml"
-    path.write_text("wlrt = [[400, true, 0.1]]\n")
-    with raises_at(path, 1, "non-numeric reflectance True"):
         read_spectra(path)
 
 
@@ -420,27 +371,6 @@ def test_csvy_spectra_types_must_be_r_then_t(tmp_path):
     header = ANGERS_HEADER.replace("#- R\n#- T", "#- T\n#- R")
     path = write_angers(tmp_path / "x.csvy", "400,0.1,0.1\n", header=header)
     with raises_at(path, None, "spectra_types is ['T', 'R']"):
-        read_spectra(path)
-
-
-def test_toml_key_spelled_with_escape_has_no_line(tmp_path):
-    path = tmp_path / "x.toml"
-    path.write_text('"\\u0077lrt" = [[400, 2.0, 0.0]]\n')
-    with raises_at(path, None, "reflectance 2 above 1 at 400 nm"):
-        read_spectra(path)
-
-
-def test_malformed_toml(tmp_path):
-    path = tmp_path / "x.toml"
-    path.write_text("wlrt = [\n  [400, 0.1, 0.1],,\n]\n")
-    with raises_at(path, 2, "invalid TOML"):
-        read_spectra(path)
-
-
-def test_unclosed_toml(tmp_path):
-    path = tmp_path / "x.toml"
-    path.write_text("wlrt = [\n  [400, 0.1, 0.1],\n")
-    with raises_at(path, 3, "invalid TOML"):
         read_spectra(path)
 
 

@@ -121,21 +121,29 @@ def _render_tiles(
     cached = values is not None
     if not cached:
         with tempfile.TemporaryDirectory(prefix="povleaf-") as workdir:
-            workdir = Path(workdir)
-            (workdir / "batch.inc").write_text(include)
-            image = povray.render(
-                povray.RenderJob(
-                    scene=SCENE_DIR / BATCH_SCENE,
-                    workdir=workdir,
-                    width=width,
-                    height=height,
-                    library_paths=(SCENE_DIR,),
-                    timeout_s=timeout_s,
-                )
-            )
+            image = render_batch_image(tiles, include, Path(workdir), timeout_s)
         values = calibrate(image, tiles.tile_count)
         cache.put(key, values)
     return values, RenderRecord(key, int((tiles.index >= 0).sum()), cached, time.perf_counter() - start)
+
+
+def render_batch_image(tiles: Tiles, include: str, workdir: Path, timeout_s: float = 600.0) -> np.ndarray:
+    """Raw (1, width, 3) image of ``leaf_batch.pov`` for ``tiles``, rendered in ``workdir``.
+
+    ``include`` is ``batch_include(tiles, quality)``, the text that also keys the cache.
+    """
+    width, height = image_size(tiles)
+    (workdir / "batch.inc").write_text(include)
+    return povray.render(
+        povray.RenderJob(
+            scene=SCENE_DIR / BATCH_SCENE,
+            workdir=workdir,
+            width=width,
+            height=height,
+            library_paths=(SCENE_DIR,),
+            timeout_s=timeout_s,
+        )
+    )
 
 
 def calibrate(image: np.ndarray, tile_count: int) -> dict[str, np.ndarray]:

@@ -25,6 +25,3 @@ class ReflectanceTransmittance:
                 f"reflectance shape {self.reflectance.shape} differs from "
                 f"transmittance shape {self.transmittance.shape}"
             )
-
-    def __len__(self):
-        return self.reflectance.size

@@ -27,9 +27,9 @@ import pytest
 
 from harness import povray
 from harness.cache import RenderCache
-from harness.forward import calibrate, forward
+from harness.forward import calibrate, forward, render_batch_image
 from harness.params import LeafParams
-from harness.scene import BATCH_SCENE, SCENE_DIR, MediaQuality, batch_include, image_size, pack_tiles
+from harness.scene import SCENE_DIR, MediaQuality, batch_include, pack_tiles
 from harness.single_scattering import slab_single_scattering
 
 pytestmark = pytest.mark.skipif(
@@ -63,17 +63,7 @@ def test_white_references_render_irradiance_in_the_batch_scene(tmp_path):
     """
     params = LeafParams([0.2, 1.0, 0.0], [0.5, 0.0, 3.0], [0.0, 0.0, 0.9])
     tiles = pack_tiles(params)
-    (tmp_path / "batch.inc").write_text(batch_include(tiles, MediaQuality()))
-    width, height = image_size(tiles)
-    image = povray.render(
-        povray.RenderJob(
-            scene=SCENE_DIR / BATCH_SCENE,
-            workdir=tmp_path,
-            width=width,
-            height=height,
-            library_paths=(SCENE_DIR,),
-        )
-    )
+    image = render_batch_image(tiles, batch_include(tiles, MediaQuality()), tmp_path)
     row = image[0]
     n = tiles.tile_count
     ones, zeros = np.ones(3), np.zeros(3)

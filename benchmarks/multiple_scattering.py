@@ -1,0 +1,59 @@
+"""Multiple-scattering forward model: renders per (R, T) evaluation, wall time per 1,000.
+
+Run: python benchmarks/multiple_scattering.py [--sets 48] [--repeats 1]
+Leaf-like slabs (albedo 0.5-0.999, tau 0.5-10, three shared g values) through
+``forward(params, scattering="multiple")`` with a fresh cache each repeat.  The
+cost is linear in the number of tiles (up to three slabs each), so the time per
+1,000 evaluations is the measured time scaled by 1000 / sets (printed as such).
+Not a timed test: it prints medians on whatever machine it runs on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+import time
+
+import numpy as np
+
+from harness.cache import RenderCache
+from harness.forward import forward
+from harness.params import LeafParams
+
+
+def leaf_like_sets(n: int, seed: int = 2) -> LeafParams:
+    rng = np.random.default_rng(seed)
+    tau = rng.uniform(0.5, 10.0, n)
+    omega = rng.uniform(0.5, 0.999, n)
+    g = rng.permutation(np.resize([0.0, 0.3, 0.6], n))
+    return LeafParams(tau * (1 - omega), tau * omega, g)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sets", type=int, default=48)
+    parser.add_argument("--repeats", type=int, default=1)
+    args = parser.parse_args()
+    params = leaf_like_sets(args.sets)
+    times, renders, orders = [], [], None
+    for _ in range(args.repeats):
+        with tempfile.TemporaryDirectory() as cache_dir:
+            start = time.perf_counter()
+            result = forward(params, scattering="multiple", cache=RenderCache(cache_dir))
+            times.append(time.perf_counter() - start)
+            renders.append(len(result.renders) + result.multiple_scattering.renders)
+            orders = result.multiple_scattering.orders
+    wall = statistics.median(times)
+    print(f"{platform.node()} ({os.cpu_count()} CPUs), {time.strftime('%Y-%m-%d')}")
+    print(f"{args.sets} leaf-like slabs, median of {args.repeats}: {wall:.1f} s wall")
+    print(f"renders: {renders[0]} in all = {renders[0] / args.sets:.3f} per (R, T) evaluation "
+          f"(one render per order serves every slab of the batch)")
+    print(f"orders per slab: median {np.median(orders):.0f}, max {orders.max()}")
+    print(f"wall time per 1,000 evaluations: {wall * 1000 / args.sets:.0f} s (scaled from {args.sets})")
+
+
+if __name__ == "__main__":
+    main()

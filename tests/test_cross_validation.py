@@ -1,0 +1,56 @@
+"""Issue 3's acceptance on the fast grid: POV-Ray multiple scattering against
+adding-doubling (hemispherical detector) and Blender Cycles (nadir detector).
+
+The full grid (48 slabs: albedo 0.3-0.999, tau 0.1-20, g 0-0.9) runs in its own
+tox environment, ``tox -e crossval``, and writes results/crossval/.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harness.cache import RenderCache
+from harness.cross_validation import AD_TOLERANCE, cross_validate, crossval_grid
+from harness.cycles import bpy_available
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def fast_grid(tmp_path_factory):
+    available, reason = bpy_available()
+    if not available:
+        pytest.skip(reason)
+    cache = RenderCache(tmp_path_factory.mktemp("crossval-cache"))
+    return cross_validate(crossval_grid(fast=True), cache=cache, cycles_samples=65536)
+
+
+def test_multiple_scattering_agrees_with_adding_doubling_hemispherically(fast_grid):
+    assert np.abs(fast_grid.ad_error).max() <= AD_TOLERANCE
+
+
+def test_multiple_scattering_agrees_with_cycles_at_nadir(fast_grid):
+    assert (fast_grid.cycles_error_ratio <= 1).all(), fast_grid.cycles_error_ratio
+
+
+def test_multiple_scattering_agrees_with_nadir_adding_doubling_where_it_converges(fast_grid):
+    v = fast_grid.values
+    converged = np.isfinite(v["R_ad_nadir"])
+    assert converged.sum() >= 4
+    for q in "RT":
+        assert np.abs(v[f"{q}_pov_multiple"] - v[f"{q}_ad_nadir"])[converged].max() <= AD_TOLERANCE
+
+
+def test_single_scattering_alone_misses_what_cycles_sees(fast_grid):
+    """The deficit the issue is about: at albedo 0.99 and tau 2 single scattering is far off."""
+    v = fast_grid.values
+    bright = (v["albedo"] == 0.99) & (v["tau"] == 2.0) & (v["g"] == 0.0)
+    assert v["R_cycles"][bright] > 2 * v["R_pov_single"][bright]
+    assert (v["R_cycles"][bright] - v["R_pov_single"][bright]) > 10 * (3 * v["R_cycles_se"][bright] + 0.005)
+
+
+def test_orders_converged_with_small_truncation(fast_grid):
+    v = fast_grid.values
+    assert (v["truncation"] < 2e-4).all()
+    assert (v["orders"] < 80).all()

@@ -17,16 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
+from .backend import TaskError
 from .cache import RenderCache, default_cache_dir
-from .forward import forward
-from .manifest import build_manifest, write_manifest
-from .params import LeafParams, ParameterError
+from .forward import ForwardResult, forward
+from .manifest import build_manifest, package_versions, write_manifest
+from .params import PARAM_COLUMNS, LeafParams, ParameterError, read_params_csv
 from .povray import PovrayError
 from .scene import MediaQuality
 from .single_scattering import slab_single_scattering
 from .validation import ABS_TOL, REL_TOL, Comparison, validation_grid
 
-PARAM_COLUMNS = ("sigma_a", "sigma_s", "g", "thickness")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,9 +34,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.run(args, list(sys.argv[1:] if argv is None else argv))
-    except (ParameterError, PovrayError, InputError, FileNotFoundError) as err:
+    except (ParameterError, PovrayError, InputError, FileNotFoundError, TaskError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("interrupted; finished renders are cached, rerun the same command to resume", file=sys.stderr)
+        return 130
 
 
 class InputError(ValueError):
@@ -55,6 +58,9 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--run-id", help="sub-folder of --results for this run")
         p.add_argument("--workers", type=int, default=None, help="POV-Ray processes at once (default: CPUs)")
         p.add_argument("--cache", type=Path, default=None, help=f"render cache (default: {default_cache_dir()})")
+        p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                       help="Dask scheduler to render on, e.g. tcp://host:8786 (default: $POVLEAF_SCHEDULER, "
+                       "else this machine)")
         p.add_argument("--intervals", type=int, default=MediaQuality.intervals, help="media intervals per ray")
         p.add_argument("--samples", type=int, default=MediaQuality.samples, help="media samples per interval")
 
@@ -77,7 +83,110 @@ def _parser() -> argparse.ArgumentParser:
     fwd.add_argument("params", type=Path, help="CSV of parameter sets")
     common(fwd)
     fwd.set_defaults(run=_forward, default_run_id=None)
+
+    rep = sub.add_parser(
+        "reproduce",
+        help="fit every wavelength of a leaf set (HyperBlend section 2.2) and write Figures 3-6 and the RMSE table",
+        description="Per-wavelength fit of measured (ANGERS) or embedded PROSPECT-D leaves for each scattering "
+        "model and parameterisation; writes results/reproduce-<targets>/ (PNG, CSV, summary.md, manifest.json).",
+    )
+    rep.add_argument("--targets", choices=("auto", "angers", "prospect"), default="auto",
+                     help="auto: ANGERS when its folder is found, else the embedded PROSPECT-D set")
+    rep.add_argument("--angers", type=Path, default=None, help="ANGERS folder (default: $ANGERS_DIR or ../shared/data/angers)")
+    rep.add_argument("--leaves", type=int, default=28, help="number of leaves (ANGERS: the first by id)")
+    rep.add_argument("--step", type=float, default=5.0, help="wavelength step, nm")
+    rep.add_argument("--wl-min", type=float, default=400.0, help="first wavelength, nm")
+    rep.add_argument("--wl-max", type=float, default=2300.0, help="last wavelength, nm")
+    rep.add_argument("--scattering", nargs="+", default=["single", "multiple"], help="scattering models")
+    rep.add_argument("--parameterisation", nargs="+", default=["hyperblend", "physical"], help="parameterisations")
+    rep.add_argument("--start", choices=("grid", "polynomial"), default="grid", help="starting points")
+    rep.add_argument("--tol", type=float, default=2.5e-4, help="max(|dR|, |dT|) that counts as fitted")
+    rep.add_argument("--max-iterations", type=int, default=30, help="optimiser iterations at most")
+    rep.add_argument("--no-surfaces", action="store_true", help="skip parameter surfaces and the inversion comparison")
+    rep.add_argument("--lattice-step", type=float, nargs=2, default=(0.005, 0.02), metavar=("DR", "DT"),
+                     help="(r, t) spacing of the surface lattice")
+    rep.add_argument("--comparison-targets", type=int, default=200, help="targets of the inversion comparison")
+    rep.add_argument("--degeneracy-starts", type=int, default=6,
+                     help="random starts per target in the degeneracy experiment (0: skip it)")
+    common(rep)
+    rep.set_defaults(run=_reproduce, default_run_id=None)
+    crossval = sub.add_parser(
+        "crossval",
+        help="multiple scattering: POV-Ray against adding-doubling (iadpython) and Blender Cycles (bpy)",
+        description="Render the slab grid (albedo 0.3-0.999, tau 0.1-20, g 0-0.9) with POV-Ray single and "
+        "multiple scattering, compare with adding-doubling (hemispherical and nadir) and with Cycles (nadir).",
+    )
+    crossval.add_argument("--fast", action="store_true", help="the 8-slab subset of the test command")
+    crossval.add_argument("--cycles-samples", type=int, default=65536, help="Cycles paths per value")
+    common(crossval)
+    crossval.set_defaults(run=_crossval, default_run_id="crossval")
     return parser
+
+
+def _crossval(args, argv) -> int:
+    from .cross_validation import COLUMNS, cross_validate, crossval_grid, summary_markdown
+    from .multiple_scattering import OrdersQuality
+
+    params = crossval_grid(fast=args.fast)
+    quality = OrdersQuality(media=MediaQuality(intervals=args.intervals, samples=args.samples))
+    cache = RenderCache(args.cache) if args.cache else None
+    cv = cross_validate(params, quality=quality, cache=cache, cycles_samples=args.cycles_samples,
+                        progress=lambda order, left: print(f"order {order}: {left} slabs iterating", file=sys.stderr))
+    run_id = args.run_id or (args.default_run_id + ("-fast" if args.fast else ""))
+    with _run_folder(args.results, run_id) as folder:
+        _write_csv(folder / "crossval.csv", COLUMNS, [[row[c] for c in COLUMNS] for row in cv.rows()])
+        (folder / "summary.md").write_text(summary_markdown(cv, quality))
+        _plot_crossval(folder / "crossval.png", cv)
+        outputs = ["crossval.csv", "summary.md", "crossval.png"]
+        empty = ForwardResult(np.zeros(0), np.zeros(0))
+        manifest = build_manifest(argv, params, quality.media, empty, outputs)
+        manifest.update(orders_quality=_jsonable(quality), cycles_samples=cv.cycles_samples, cycles_seed=1,
+                        renders=cv.renders, packages_crossval=package_versions(("iadpython", "bpy")))
+        write_manifest(folder / "manifest.json", manifest)
+    print(f"{len(params)} slabs: {'PASS' if cv.passed else 'FAIL'}; wrote {args.results / run_id}")
+    return 0 if cv.passed else 1
+
+
+def _jsonable(quality) -> dict:
+    from dataclasses import asdict
+
+    return asdict(quality)
+
+
+def _plot_crossval(path: Path, cv) -> None:
+    """Rows: hemispherical R, T (POV-Ray multiple vs adding-doubling); nadir R, T
+    (POV-Ray single and multiple vs Cycles).  Columns: g."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    v = cv.values
+    gs = np.unique(v["g"])
+    albedos = np.unique(v["albedo"])
+    colours = plt.cm.viridis(np.linspace(0, 0.9, albedos.size))
+    fig, axes = plt.subplots(4, gs.size, figsize=(4.2 * gs.size, 12), constrained_layout=True, squeeze=False)
+    for column, g in enumerate(gs):
+        for albedo, colour in zip(albedos, colours):
+            sel = np.flatnonzero((v["g"] == g) & (v["albedo"] == albedo))
+            sel = sel[np.argsort(v["tau"][sel])]
+            tau = v["tau"][sel]
+            for row, q in enumerate("RT"):
+                ax = axes[row, column]
+                ax.plot(tau, v[f"{q}_pov_hemispherical"][sel], "-", color=colour, label=f"albedo {albedo:g}")
+                ax.plot(tau, v[f"{q}_ad_hemispherical"][sel], "o", mfc="none", color=colour)
+                ax.set_title(f"hemispherical {q}, g {g:g}: POV-Ray (lines), adding-doubling (o)", fontsize=8)
+                ax = axes[row + 2, column]
+                ax.plot(tau, v[f"{q}_pov_multiple"][sel], "-", color=colour, label=f"albedo {albedo:g}")
+                ax.plot(tau, v[f"{q}_pov_single"][sel], ":", color=colour)
+                ax.errorbar(tau, v[f"{q}_cycles"][sel], yerr=3 * v[f"{q}_cycles_se"][sel], fmt="x", color=colour)
+                ax.set_title(f"nadir {q}, g {g:g}: POV-Ray multiple (-), single (:), Cycles (x)", fontsize=8)
+    for ax in axes.ravel():
+        ax.set_xscale("log")
+        ax.set_xlabel("optical thickness tau")
+    axes[0, 0].legend(fontsize=7)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 def _validate(args, argv) -> int:
@@ -118,36 +227,70 @@ def _forward(args, argv) -> int:
     return 0
 
 
-def read_params_csv(path: Path) -> LeafParams:
-    """Parameter sets from a CSV with a header; errors name the file and line."""
+def _reproduce(args, argv) -> int:
+    """``reproduce``: fit the leaf set, then write figures, tables, summary and manifest in one run folder."""
+    from .forward import ForwardResult
+    from .inversion import make_model
+    from .reproduce import ReproduceConfig, figures, reproduce, summary, tables, write_surface_figures
+
+    quality = MediaQuality(intervals=args.intervals, samples=args.samples)
+    cache = RenderCache(args.cache) if args.cache else None
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"{path}: cannot read: {err}") from err
-    reader = csv.reader(text.splitlines())
-    header = next(reader, None)
-    if not header:
-        raise InputError(f"{path}: empty file")
-    header = [h.strip() for h in header]
-    missing = [c for c in PARAM_COLUMNS[:3] if c not in header]
-    if missing:
-        raise InputError(f"{path}:1: missing column(s) {', '.join(missing)}; header is {header}")
-    columns = {c: [] for c in PARAM_COLUMNS if c in header}
-    for line, row in enumerate(reader, start=2):
-        if len(row) != len(header):
-            raise InputError(f"{path}:{line}: {len(row)} fields, header has {len(header)}")
-        for name in columns:
-            cell = row[header.index(name)].strip()
-            try:
-                columns[name].append(float(cell))
-            except ValueError:
-                raise InputError(f"{path}:{line}: {name} is not a number: {cell!r}") from None
-    if not columns["sigma_a"]:
-        raise InputError(f"{path}: no data rows")
-    try:
-        return LeafParams(**{k: np.array(v) for k, v in columns.items()})
-    except ParameterError as err:
-        raise InputError(f"{path}: {err} (data row index counts from 0 below the header)") from err
+        config = ReproduceConfig(
+            targets=args.targets, angers_dir=args.angers, leaves=args.leaves, step_nm=args.step,
+            wavelength_min=args.wl_min, wavelength_max=args.wl_max, scattering=tuple(args.scattering),
+            parameterisations=tuple(args.parameterisation), start=args.start, tol=args.tol,
+            max_iterations=args.max_iterations, quality=quality, workers=args.workers, cache=cache,
+            surfaces=not args.no_surfaces, lattice_step=tuple(args.lattice_step),
+            comparison_targets=args.comparison_targets, degeneracy_starts=args.degeneracy_starts,
+        )
+    except ValueError as err:
+        raise InputError(str(err)) from err
+
+    def factory(scattering):
+        return make_model(scattering, quality, cache=cache, workers=args.workers,
+                          scheduler=getattr(args, "scheduler", None))
+
+    rep = reproduce(config, model_factory=factory, progress=lambda message: print(message, file=sys.stderr))
+    if not rep.runs:
+        raise InputError(f"no scattering model could run: {rep.unavailable}")
+    run_id = args.run_id or f"reproduce-{rep.targets.source}"
+    with _run_folder(args.results, run_id) as folder:
+        outputs = []
+        for name, (header, rows) in tables(rep).items():
+            with (folder / name).open("w", newline="") as stream:
+                writer = csv.writer(stream, lineterminator="\n")
+                writer.writerow(header)
+                writer.writerows([[f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row] for row in rows])
+            outputs.append(name)
+        import matplotlib.pyplot as plt
+
+        for name, fig in figures(rep).items():
+            fig.savefig(folder / name, dpi=110)
+            plt.close(fig)
+            outputs.append(name)
+        outputs += write_surface_figures(rep, folder)
+        outputs.append("summary.md")
+        (folder / "summary.md").write_text(summary(rep, outputs + ["manifest.json"]))
+        leaves = [run.parameterisation.to_leaf(run.fit.x[np.isfinite(run.fit.x).all(1)]) for run in rep.runs]
+        params = LeafParams(*(np.concatenate([getattr(p, k) for p in leaves]) for k in PARAM_COLUMNS))
+        fitted = ForwardResult(
+            np.concatenate([run.fit.reflectance[np.isfinite(run.fit.x).all(1)] for run in rep.runs]),
+            np.concatenate([run.fit.transmittance[np.isfinite(run.fit.x).all(1)] for run in rep.runs]),
+            rep.all_renders(),
+        )
+        manifest = build_manifest(argv, params, quality, fitted, outputs)
+        manifest["targets"] = {"description": rep.targets.description, "ids": list(rep.targets.ids),
+                               "wavelengths_nm": [float(rep.targets.wavelength_nm[0]), float(rep.targets.wavelength_nm[-1]),
+                                                  float(config.step_nm)]}
+        manifest["unavailable_scattering"] = rep.unavailable
+        manifest["packages"].update(package_versions(("prosail", "pyvista", "vtk")))
+        write_manifest(folder / "manifest.json", manifest)
+    for run in rep.runs:
+        rr, rt = run.fit.rmse()
+        print(f"{run.label}: RMSE R {rr:.4f}, T {rt:.4f}; {run.wall_s / rep.targets.shape[0]:.2f} s per leaf")
+    print(f"wrote {args.results / run_id}")
+    return 0
 
 
 def _render(params, quality, args):
@@ -159,7 +302,7 @@ def _render(params, quality, args):
         if done == total:
             print(file=sys.stderr)
 
-    return forward(params, quality, cache=cache, workers=args.workers, progress=bar)
+    return forward(params, quality, cache=cache, workers=args.workers, progress=bar, scheduler=args.scheduler)
 
 
 @contextmanager

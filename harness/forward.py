@@ -1,18 +1,20 @@
 """Forward model: leaf parameters -> POV-Ray batch renders -> calibrated R and T.
 
 ``forward(params)`` packs N parameter sets three to a tile (one per colour
-channel), splits them into one batch per worker, renders each batch in one
-POV-Ray process (the process start costs about 0.65 s of wall time, a media
-pixel about 30 microseconds), and divides each leaf pixel by the white reference
-pixel of the same render and channel.
+channel), cuts the tiles into renders of ``TILES_PER_RENDER`` tiles each (fixed,
+so the renders and their cache keys do not depend on the number of workers or on
+where they run), renders each in one POV-Ray process (the process start costs
+about 0.65 s of wall time, mostly waiting, a media tile about 0.4 ms of CPU) on a
+:mod:`harness.backend` (in process, a local Dask cluster, or a remote one), and
+divides each leaf pixel by the white reference pixel of the same render and
+channel.
 """
 
 from __future__ import annotations
 
-import os
+import functools
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -20,8 +22,10 @@ from typing import Callable
 import numpy as np
 
 from . import povray
+from .backend import Backend, TaskError, get_backend
 from .cache import RenderCache, cache_key, default_cache_dir
-from .params import LeafParams
+from .multiple_scattering import OrdersQuality, SuccessiveOrdersResult, successive_orders
+from .params import LeafParams, ParameterError
 from .result import ReflectanceTransmittance
 from .scene import (
     BATCH_SCENE,
@@ -34,8 +38,18 @@ from .scene import (
     scene_files_digest,
 )
 
-#: Largest batch per render (tiles of three sets); keeps parse time and memory moderate.
-MAX_TILES_PER_RENDER = 10_000
+#: Tiles (of up to three sets) per render, whatever the backend and worker count.
+#: A render costs about 0.65 s of POV-Ray start-up (mostly waiting) plus 0.4 ms of
+#: CPU per tile: 2000 tiles make the start-up under half of a render's wall time
+#: and 10,000 sets still two to five renders; 100,000 sets make 17 to 50.  On
+#: 2 cores (benchmarks/scaling.py --sweep) 2000 was 0-15% faster than 1000 and
+#: within 10% of the former one-render-per-CPU split.  Changing it changes every
+#: cache key.
+TILES_PER_RENDER = 2000
+SCATTERING_MODELS = ("single", "multiple")
+#: Largest departure of a white reference from 1.0: one half-float step.
+WHITE_TOLERANCE = 2.0**-11
+DETECTORS = ("nadir", "hemispherical")
 
 
 @dataclass(frozen=True)
@@ -50,9 +64,14 @@ class RenderRecord:
 
 @dataclass(frozen=True)
 class ForwardResult(ReflectanceTransmittance):
-    """Reflectance and transmittance factors with the renders that produced them."""
+    """Reflectance and transmittance factors with the renders that produced them.
+
+    ``multiple_scattering`` holds the successive orders (their convergence and
+    both detectors) when ``forward(..., scattering="multiple")`` made them.
+    """
 
     renders: tuple[RenderRecord, ...] = field(default=())
+    multiple_scattering: SuccessiveOrdersResult | None = None
 
 
 def forward(
@@ -63,28 +82,58 @@ def forward(
     workers: int | None = None,
     timeout_s: float = 600.0,
     progress: Callable[[int, int], None] | None = None,
+    scheduler: str | None = None,
+    backend: Backend | None = None,
+    scattering: str = "single",
+    detector: str = "nadir",
+    orders: OrdersQuality = OrdersQuality(),
 ) -> ForwardResult:
-    """Nadir reflectance and transmittance factors of N leaf slabs, rendered by POV-Ray.
+    """Reflectance and transmittance factors of N leaf slabs, rendered by POV-Ray.
+
+    ``scattering="single"`` is POV-Ray's media as they are; ``"multiple"`` adds
+    the successive orders of :mod:`harness.multiple_scattering` (orders 2 and
+    up; ``orders`` sets their discretisation).  ``detector="nadir"`` is
+    HyperBlend's cameras (radiance along the normal over a white reference's);
+    ``"hemispherical"`` is an integrating sphere's (reflected and diffusely
+    transmitted flux over the incident flux), multiple scattering only.
+
+    Results, cache keys and render records do not depend on ``workers``,
+    ``scheduler`` or ``backend``: only on the parameters, ``quality``, the
+    scene files and the POV-Ray version.
 
     Parameters
     ----------
     params : the N slabs.
     quality : media sampling settings.
-    cache : render cache; default :func:`harness.cache.default_cache_dir`.
-    workers : POV-Ray processes at once; default the number of CPUs.
+    cache : render cache; default :func:`harness.cache.default_cache_dir`.  On a
+        remote cluster it is the workers' path (see :mod:`harness.backend`).
+    workers : local worker processes, each running
+        :data:`harness.backend.RENDERS_PER_WORKER` POV-Ray processes at once;
+        default the number of CPUs.
     timeout_s : wall-clock limit of one POV-Ray process, s.
     progress : called as ``progress(renders_done, renders_total)``.
+    scheduler : a Dask scheduler address, default ``$POVLEAF_SCHEDULER``; see
+        :func:`harness.backend.get_backend`.
+    backend : an open :class:`harness.backend.Backend` to run on (it stays open);
+        overrides ``workers`` and ``scheduler``.
     """
+    if scattering not in SCATTERING_MODELS:
+        raise ParameterError(f"scattering must be one of {SCATTERING_MODELS}, got {scattering!r}")
+    if detector not in DETECTORS:
+        raise ParameterError(f"detector must be one of {DETECTORS}, got {detector!r}")
+    if detector == "hemispherical" and scattering == "single":
+        raise ParameterError("the hemispherical detector comes with scattering='multiple' only")
     cache = cache if cache is not None else RenderCache(default_cache_dir())
-    workers = workers or os.cpu_count() or 1
     tiles = pack_tiles(params)
-    chunks = _chunks(tiles.tile_count, workers)
-    with ThreadPoolExecutor(max_workers=min(workers, len(chunks))) as pool:
-        futures = [pool.submit(_render_tiles, tiles[sl], quality, cache, timeout_s) for sl in chunks]
-        for done, _ in enumerate(as_completed(futures), start=1):
-            if progress is not None:
-                progress(done, len(futures))
-        parts = [future.result() for future in futures]
+    chunks = _chunks(tiles.tile_count)
+    task = functools.partial(_render_tiles, quality=quality, cache=cache, timeout_s=timeout_s)
+    items = [tiles[sl] for sl in chunks]
+    labels = [f"render {k + 1} of {len(chunks)} (tiles {sl.start}-{sl.stop - 1})" for k, sl in enumerate(chunks)]
+    if backend is not None:
+        parts = _run(backend, task, items, labels, progress)
+    else:
+        with get_backend(scheduler, workers, tasks=len(chunks)) as own:
+            parts = _run(own, task, items, labels, progress)
     reflectance = np.empty(len(params))
     transmittance = np.empty(len(params))
     for chunk, (values, _) in zip(chunks, parts):
@@ -92,12 +141,29 @@ def forward(
         filled = index >= 0
         reflectance[index[filled]] = values["reflectance"][filled]
         transmittance[index[filled]] = values["transmittance"][filled]
-    return ForwardResult(reflectance, transmittance, tuple(record for _, record in parts))
+    records = tuple(record for _, record in parts)
+    if scattering == "single":
+        return ForwardResult(reflectance, transmittance, records)
+    higher = successive_orders(params, orders, cache=cache, timeout_s=timeout_s, workers=workers)
+    if detector == "hemispherical":
+        return ForwardResult(higher.hemispherical.reflectance, higher.hemispherical.transmittance, records, higher)
+    return ForwardResult(reflectance + higher.nadir.reflectance, transmittance + higher.nadir.transmittance,
+                         records, higher)
 
 
-def _chunks(tile_count: int, workers: int) -> list[slice]:
-    """Contiguous tile ranges: one per worker, none above MAX_TILES_PER_RENDER."""
-    per_chunk = min(MAX_TILES_PER_RENDER, -(-tile_count // workers))
+def _run(backend: Backend, task, items, labels, progress) -> list:
+    """``backend.map`` of the renders; a failed POV-Ray render stays a PovrayError, naming the render."""
+    try:
+        return backend.map(task, items, labels=labels, progress=progress)
+    except TaskError as err:
+        if isinstance(err.error, povray.PovrayError):
+            raise povray.PovrayError(str(err)) from err
+        raise
+
+
+def _chunks(tile_count: int, per_chunk: int | None = None) -> list[slice]:
+    """Contiguous tile ranges of ``per_chunk`` (default TILES_PER_RENDER) tiles; the last may be shorter."""
+    per_chunk = per_chunk or TILES_PER_RENDER
     return [slice(start, min(start + per_chunk, tile_count)) for start in range(0, tile_count, per_chunk)]
 
 
@@ -157,8 +223,10 @@ def calibrate(image: np.ndarray, tile_count: int) -> dict[str, np.ndarray]:
     n = tile_count
     white_r = row[2 * n]
     white_t = row[2 * (n + 1) + 1]
-    if not (white_r > 0).all() or not (white_t > 0).all():
-        raise povray.PovrayError(f"white references rendered {white_r}, {white_t}: not lit")
+    # the whites render to exactly 1.0 (half floats hold it exactly); anything else
+    # means the scene or POV-Ray changed, and nothing rendered with it is cached
+    if np.abs(white_r - 1.0).max() > WHITE_TOLERANCE or np.abs(white_t - 1.0).max() > WHITE_TOLERANCE:
+        raise povray.PovrayError(f"white references rendered {white_r}, {white_t}: expected 1.0")
     return {
         "reflectance": row[0 : 2 * n : 2] / white_r,
         "transmittance": row[1 : 2 * n : 2] / white_t,

@@ -108,9 +108,9 @@ def batch_include(tiles: Tiles, quality: MediaQuality) -> str:
         ("AbsorptionDepth", tiles.absorption_depth),
         ("ScatteringDepth", tiles.scattering_depth),
     ):
-        rows = ",\n".join("  <" + ", ".join(_number(v) for v in row) + ">" for row in values)
+        rows = ",\n".join("  <" + ", ".join(number(v) for v in row) + ">" for row in values)
         lines.append(f"#declare {name} = array[{tiles.tile_count}] {{\n{rows}\n}};")
-    values = ",\n".join("  " + _number(v) for v in tiles.asymmetry)
+    values = ",\n".join("  " + number(v) for v in tiles.asymmetry)
     lines.append(f"#declare Asymmetry = array[{tiles.tile_count}] {{\n{values}\n}};")
     return "\n".join(lines) + "\n"
 
@@ -134,7 +134,7 @@ def scene_files_digest(scene_dir: Path = SCENE_DIR) -> dict[str, str]:
     }
 
 
-def _number(value: float) -> str:
+def number(value: float) -> str:
     """A float as POV-Ray reads it, round-trip exact; refuses anything non-finite."""
     value = float(value)
     if not np.isfinite(value):

@@ -60,8 +60,11 @@ __all__ = [
 ]
 
 #: Files larger than this (bytes) are refused before being read. An ANGERS
-#: leaf file is about 38 KB and its metadata.csvy about 35 KB.
-MAX_FILE_BYTES = 64 * 1024 * 1024
+#: leaf file is about 38 KB and its metadata.csvy about 35 KB; a spectrum at
+#: 0.1 nm steps over 350-2500 nm is about 0.7 MB. Parsing costs about 0.45 s and
+#: 35 MB of memory per MB of CSV (measured, 2-core VM), so the cap bounds a read
+#: at a few seconds and a few hundred MB.
+MAX_FILE_BYTES = 8 * 1024 * 1024
 
 #: Largest allowed excess of R + T over 1 (fraction). Across all 226 ANGERS
 #: leaves R + T peaks at 0.9779 (an03r0232 at 942 nm), so the real data never
@@ -130,13 +133,18 @@ class Spectra:
     metadata: Mapping[str, object]
 
 
-def read_spectra(path: str | os.PathLike[str]) -> Spectra:
+def read_spectra(
+    path: str | os.PathLike[str], *, wavelength_range_nm: tuple[float, float] | None = None
+) -> Spectra:
     """Read one leaf's spectra, choosing the format by suffix.
 
     Parameters
     ----------
     path : str or path-like
         A ``.csvy`` (ANGERS), ``.csv`` or ``.toml`` (HyperBlend) file.
+    wavelength_range_nm : (low, high), optional
+        Every wavelength must lie in ``[low, high]`` nm, e.g. the span of the
+        coefficient table the spectra will be modelled with (no extrapolation).
 
     Returns
     -------
@@ -152,7 +160,7 @@ def read_spectra(path: str | os.PathLike[str]) -> Spectra:
     suffix = Path(path).suffix.lower()
     if suffix not in readers:
         raise _error(path, f"unknown spectra format {suffix!r}; expected one of {sorted(readers)}")
-    return readers[suffix](path)
+    return readers[suffix](path, wavelength_range=_wavelength_range(wavelength_range_nm))
 
 
 def read_angers_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, object]]:
@@ -206,7 +214,10 @@ def read_angers_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, ob
 
 
 def read_angers(
-    directory: str | os.PathLike[str], ids: Iterable[str] | None = None
+    directory: str | os.PathLike[str],
+    ids: Iterable[str] | None = None,
+    *,
+    wavelength_range_nm: tuple[float, float] | None = None,
 ) -> list[Spectra]:
     """Read ANGERS leaves with their metadata rows attached.
 
@@ -217,6 +228,8 @@ def read_angers(
     ids : iterable of str, optional
         Observation ids to read, in the order wanted. Default: every
         ``spectra/*.csvy`` file, sorted by id.
+    wavelength_range_nm : (low, high), optional
+        As for :func:`read_spectra`.
 
     Returns
     -------
@@ -229,6 +242,7 @@ def read_angers(
         An id without a spectra file or without a metadata row, a spectra file
         whose columns name another leaf, or any invalid file.
     """
+    wavelength_range = _wavelength_range(wavelength_range_nm)
     directory = Path(directory)
     spectra_dir = directory / "spectra"
     metadata_path = directory / "metadata.csvy"
@@ -243,14 +257,16 @@ def read_angers(
             raise _error(spectra_dir, f"unknown ANGERS id {leaf!r}: no {leaf}.csvy")
         if leaf not in metadata:
             raise _error(metadata_path, f"no metadata row for {leaf!r}")
-        spectra = _read_angers_csvy(available[leaf], metadata[leaf])
+        spectra = _read_angers_csvy(available[leaf], metadata[leaf], wavelength_range)
         if spectra.sample_id != leaf:
             raise _error(available[leaf], f"columns name leaf {spectra.sample_id!r}, not {leaf!r}")
         leaves.append(spectra)
     return leaves
 
 
-def _read_angers_csvy(path, metadata: Mapping[str, object] | None = None) -> Spectra:
+def _read_angers_csvy(
+    path, metadata: Mapping[str, object] | None = None, wavelength_range=None
+) -> Spectra:
     """Parse one ANGERS leaf file; ``sample_id`` is the id in its column names."""
     lines = _read_lines(path)
     header, start = _yaml_header(path, lines)
@@ -265,17 +281,17 @@ def _read_angers_csvy(path, metadata: Mapping[str, object] | None = None) -> Spe
     leaf = r_columns[0].removesuffix(".001")
     columns = [_column_index(path, header_line, names, name)
                for name in (_ANGERS_WAVELENGTH, f"{leaf}.001", f"{leaf}.002")]
-    return _table_spectra(path, rows, header_line, names, columns, leaf, metadata or {})
+    return _table_spectra(path, rows, header_line, names, columns, leaf, metadata or {}, wavelength_range)
 
 
-def _read_plain_csv(path) -> Spectra:
+def _read_plain_csv(path, wavelength_range=None) -> Spectra:
     """Parse a ``wavelength_nm,reflectance,transmittance`` CSV file."""
     header_line, names, rows = _header_row(path, _csv_rows(path, _read_lines(path), 0), "spectra")
     columns = [_column_index(path, header_line, names, name) for name in _CSV_COLUMNS]
-    return _table_spectra(path, rows, header_line, names, columns, Path(path).stem, {})
+    return _table_spectra(path, rows, header_line, names, columns, Path(path).stem, {}, wavelength_range)
 
 
-def _read_toml(path) -> Spectra:
+def _read_toml(path, wavelength_range=None) -> Spectra:
     """Parse a HyperBlend target file ``wlrt = [[wl, r, t], ...]``."""
     text = "\n".join(_read_lines(path))
     try:
@@ -302,7 +318,7 @@ def _read_toml(path) -> Spectra:
             if not math.isfinite(_toml_number(value)):
                 raise _error(path, f"wlrt row {i + 1}: non-finite {name} {value!r}", line)
         values[i] = [_toml_number(value) for value in row]
-    return _spectra(path, lines, values, Path(path).stem, {})
+    return _spectra(path, lines, values, Path(path).stem, {}, wavelength_range)
 
 
 def _read_lines(path) -> list[str]:
@@ -382,15 +398,24 @@ def _metadata_boolean(cell: str) -> bool:
 
 
 def _csv_rows(path, lines: list[str], start: int) -> list[tuple[int, list[str]]]:
-    """Parse ``lines[start:]`` as CSV; return (1-based line, fields) of non-blank rows."""
-    reader = csv.reader(lines[start:])
+    """Parse ``lines[start:]`` as CSV; return (1-based line, fields) of non-blank rows.
+
+    A row must sit on one line: a quote left open would otherwise swallow the
+    lines after it and the error would surface far from its cause.
+    """
+    reader = csv.reader(lines[start:], strict=True)
     rows = []
+    previous = 0
     try:
         for fields in reader:
+            if reader.line_num - previous > 1:
+                problem = f"malformed CSV: quoted field opened on line {start + previous + 1} is not closed on it"
+                raise _error(path, problem, start + previous + 1)
+            previous = reader.line_num
             if fields and (len(fields) > 1 or fields[0].strip()):
                 rows.append((start + reader.line_num, fields))
-    except csv.Error as exc:
-        raise _error(path, f"malformed CSV: {exc}", start + reader.line_num) from None
+    except csv.Error as exc:  # reported at the first line of the row being parsed
+        raise _error(path, f"malformed CSV: {exc}", start + previous + 1) from None
     return rows
 
 
@@ -417,7 +442,7 @@ def _check_width(path, line: int, fields: list[str], names: list[str]) -> None:
         raise _error(path, f"row has {len(fields)} fields, header has {len(names)}", line)
 
 
-def _table_spectra(path, rows, header_line, names, columns, sample_id, metadata) -> Spectra:
+def _table_spectra(path, rows, header_line, names, columns, sample_id, metadata, wavelength_range) -> Spectra:
     """Convert CSV rows to a Spectra using ``columns`` = (wl, R, T) indices."""
     if not rows:
         raise _error(path, "no data rows after the column header", header_line)
@@ -431,7 +456,7 @@ def _table_spectra(path, rows, header_line, names, columns, sample_id, metadata)
                 values[i, j] = _cell(fields[k], missing_ok=j > 0)
             except ValueError as exc:
                 raise _error(path, f"column {names[k]!r}: {exc}", line) from None
-    return _spectra(path, lines, values, sample_id, metadata)
+    return _spectra(path, lines, values, sample_id, metadata, wavelength_range)
 
 
 def _cell(text: str, missing_ok: bool) -> float:
@@ -452,17 +477,21 @@ def _finite_float(text: str) -> float:
     return value
 
 
-def _spectra(path, lines, values: np.ndarray, sample_id: str, metadata) -> Spectra:
+def _spectra(path, lines, values: np.ndarray, sample_id: str, metadata, wavelength_range=None) -> Spectra:
     """Validate (n, 3) ``values`` = (wl [nm], R, T) read from ``lines`` and freeze them.
 
-    ``lines[i]`` is the 1-based line of row ``i`` (None where unknown).
+    ``lines[i]`` is the 1-based line of row ``i`` (None where unknown);
+    ``wavelength_range`` is None or a checked (low, high) from :func:`_wavelength_range`.
     """
     wavelength, reflectance, transmittance = (np.ascontiguousarray(c) for c in values.T)
     step = np.diff(wavelength, prepend=-np.inf)
+    low, high = wavelength_range or (-math.inf, math.inf)
     checks = [
         (wavelength <= 0, "wavelength {w:g} nm is not positive"),
         (step == 0, "duplicate wavelength {w:g} nm"),
         (step < 0, "wavelength {w:g} nm follows {prev:g} nm: not increasing"),
+        ((wavelength < low) | (wavelength > high),
+         f"wavelength {{w:g}} nm is outside the coefficient table's {low:g}-{high:g} nm"),
         (reflectance < 0, "negative reflectance {r:g} at {w:g} nm"),
         (transmittance < 0, "negative transmittance {t:g} at {w:g} nm"),
         (reflectance > 1, "reflectance {r:g} above 1 at {w:g} nm"),
@@ -480,6 +509,19 @@ def _spectra(path, lines, values: np.ndarray, sample_id: str, metadata) -> Spect
         array.flags.writeable = False
     return Spectra(wavelength, reflectance, transmittance, str(sample_id), str(path),
                    MappingProxyType(dict(metadata)))
+
+
+def _wavelength_range(wavelength_range_nm) -> tuple[float, float] | None:
+    """Check a (low, high) wavelength span [nm] given by the caller (ValueError if unusable)."""
+    if wavelength_range_nm is None:
+        return None
+    try:
+        low, high = (float(v) for v in wavelength_range_nm)
+    except (TypeError, ValueError):
+        raise ValueError(f"wavelength_range_nm must be (low, high) in nm, got {wavelength_range_nm!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
+        raise ValueError(f"wavelength_range_nm must be finite with 0 < low <= high, got {wavelength_range_nm!r}")
+    return low, high
 
 
 def _toml_number(value: int | float) -> float:

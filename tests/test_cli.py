@@ -33,12 +33,12 @@ def test_forward_writes_table_and_manifest(tmp_path):
 @pytest.mark.parametrize(
     "text, message",
     [
-        ("", "empty file"),
+        ("", "file is empty"),
         ("sigma_a,g\n1,0\n", "missing column"),
         ("sigma_a,sigma_s,g\n", "no data rows"),
-        ("sigma_a,sigma_s,g\n1,2\n", ":2: 2 fields"),
+        ("sigma_a,sigma_s,g\n1,2\n", ":2: row has 2 fields"),
         ("sigma_a,sigma_s,g\n1 } #system(\"rm\"),2,0\n", "not a number"),
-        ("sigma_a,sigma_s,g\nnan,2,0\n", "must be finite"),
+        ("sigma_a,sigma_s,g\nnan,2,0\n", ":2: sigma_a is not a number"),
         ("sigma_a,sigma_s,g\n-1,2,0\n", "must be >= 0"),
         ("sigma_a,sigma_s,g\n1,2,1.5\n", "g must lie"),
     ],

@@ -46,9 +46,11 @@ def _stand_in_povray(tmp_path, monkeypatch, script):
 
 
 def test_timeout_is_retried_then_reported(tmp_path, monkeypatch):
-    _stand_in_povray(tmp_path, monkeypatch, "sleep 30\n")
-    with pytest.raises(PovrayError, match="timed out"):
+    # counts its calls in the run's folder; exec, so that the kill reaches the sleep
+    _stand_in_povray(tmp_path, monkeypatch, f'echo >> "{tmp_path}/calls"\nexec sleep 30\n')
+    with pytest.raises(PovrayError, match="timed out after 0.5 s .*2 attempt"):
         povray.render(_job(tmp_path, GOOD, timeout_s=0.5), attempts=2)
+    assert len((tmp_path / "calls").read_text().splitlines()) == 2
 
 
 def test_exit_zero_without_image_is_an_error(tmp_path, monkeypatch):

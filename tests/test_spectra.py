@@ -182,6 +182,10 @@ BAD_FILES = [
     pytest.param('x.toml', '"\\u0077lrt" = [[400, 2.0, 0.0]]\n', None, "reflectance 2 above 1 at 400 nm", id='toml_key_spelled_with_escape_has_no_line'),
     pytest.param('x.toml', "wlrt = [\n  [400, 0.1, 0.1],,\n]\n", 2, "invalid TOML", id='malformed_toml'),
     pytest.param('x.toml', "wlrt = [\n  [400, 0.1, 0.1],\n", 3, "invalid TOML", id='unclosed_toml'),
+    pytest.param('x.csv', GOOD_CSV + '402,"0.1,0.1\n403,0.1,0.1\n', 4, "malformed CSV: unexpected end of data", id='csv_unclosed_quote'),
+    pytest.param('x.csv', GOOD_CSV + '402,"0.1"x,0.1\n', 4, "malformed CSV: ',' expected after '\"'", id='csv_text_after_quote'),
+    pytest.param('x.csvy', ANGERS_HEADER + 'wavelengths,a.001,a.002\n400,"0.1\n",0.1\n', 12, "quoted field opened on line 12 is not closed on it", id='csvy_quote_spanning_lines'),
+    pytest.param('x.csv', GOOD_CSV + "402," + "1" * 200_000 + ",0.1\n", 4, "malformed CSV: field larger than field limit", id='csv_field_over_limit'),
 ]
 
 
@@ -336,7 +340,7 @@ def test_file_over_size_cap_is_refused_unread(tmp_path):
     path = tmp_path / "huge.csv"
     with open(path, "wb") as handle:  # sparse: no data is written
         handle.truncate(spectra.MAX_FILE_BYTES + 1)
-    with raises_at(path, None, "larger than the 67108864-byte cap"):
+    with raises_at(path, None, f"larger than the {spectra.MAX_FILE_BYTES}-byte cap"):
         read_spectra(path)
 
 

@@ -97,7 +97,13 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--step", type=float, default=5.0, help="wavelength step, nm")
     rep.add_argument("--wl-min", type=float, default=400.0, help="first wavelength, nm")
     rep.add_argument("--wl-max", type=float, default=2300.0, help="last wavelength, nm")
-    rep.add_argument("--scattering", nargs="+", default=["single", "multiple"], help="scattering models")
+    rep.add_argument("--scattering", nargs="+", default=["single"],
+                     help="scattering models: single and/or multiple (multiple costs about 1-3 s per evaluation "
+                     "on 2 cores: use few leaves, a coarse step and a coarse --grid-depths/--grid-g)")
+    rep.add_argument("--detector", choices=("nadir", "hemispherical"), default="nadir",
+                     help="nadir: HyperBlend's cameras; hemispherical: an integrating sphere (multiple scattering only)")
+    rep.add_argument("--grid-depths", type=float, nargs="+", default=None, help="optical depths of the start grid")
+    rep.add_argument("--grid-g", type=float, nargs="+", default=None, help="asymmetries of the start grid")
     rep.add_argument("--parameterisation", nargs="+", default=["hyperblend", "physical"], help="parameterisations")
     rep.add_argument("--start", choices=("grid", "polynomial"), default="grid", help="starting points")
     rep.add_argument("--tol", type=float, default=2.5e-4, help="max(|dR|, |dT|) that counts as fitted")
@@ -243,13 +249,16 @@ def _reproduce(args, argv) -> int:
             max_iterations=args.max_iterations, quality=quality, workers=args.workers, cache=cache,
             surfaces=not args.no_surfaces, lattice_step=tuple(args.lattice_step),
             comparison_targets=args.comparison_targets, degeneracy_starts=args.degeneracy_starts,
+            grid_depths=tuple(args.grid_depths) if args.grid_depths else None,
+            grid_g=tuple(args.grid_g) if args.grid_g else None, detector=args.detector,
         )
     except ValueError as err:
         raise InputError(str(err)) from err
 
     def factory(scattering):
+        detector = args.detector if scattering == "multiple" else "nadir"
         return make_model(scattering, quality, cache=cache, workers=args.workers,
-                          scheduler=getattr(args, "scheduler", None))
+                          scheduler=getattr(args, "scheduler", None), detector=detector)
 
     rep = reproduce(config, model_factory=factory, progress=lambda message: print(message, file=sys.stderr))
     if not rep.runs:

@@ -77,15 +77,17 @@ class OrdersQuality:
         which 16 streams blur (2.2 -> 1.7 of multiple-scattering nadir T at
         tau 1, omega 0.9, g 0.9; 32 streams give 2.16, Cycles 2.19 +- 0.02).
     depth_nodes : height nodes of the piecewise-linear sources.
-    thick_depth_nodes, thick_optical_depth : slabs with sigma_t* d above
-        thick_optical_depth get thick_depth_nodes instead (hemispherical R at
-        tau 20, omega 0.999: -0.0102 with 48 Chebyshev nodes, -0.0026 with 96,
-        in a numerical twin of the scheme).
+    thick_depth_nodes, thick_media, thick_optical_depth : slabs with
+        sigma_t d above thick_optical_depth get thick_depth_nodes and
+        thick_media instead.  Their errors are amplified by the many orders a
+        nearly conservative thick slab needs: hemispherical R at tau 20,
+        omega 0.999, g 0.5 was 0.0083 low with 96 nodes and 100 intervals x 3
+        over 30 mean free paths, 0.0035 low with 200 intervals over 20.
     min_orders, max_orders : orders rendered at least / at most.
     tolerance : stop once the extrapolated R and T (every detector) change by
         less than this (absolute) between checks ``check_every`` orders apart.
     path_limit : a detector ray is cut after this many mean free paths of the
-        most transparent leaf on its tile (exp(-30) of the source remains).
+        most transparent leaf on its tile (exp(-20) of the source remains).
     max_channel_ratio : leaves share a tile only if their extinctions differ by
         at most this factor, so each is sampled finely along the cut ray.
     media : POV-Ray sampling along each ray.
@@ -96,12 +98,13 @@ class OrdersQuality:
     forward_g: float = 0.75
     depth_nodes: int = 48
     thick_depth_nodes: int = 96
+    thick_media: MediaQuality = MediaQuality(intervals=200)
     thick_optical_depth: float = 8.0
     min_orders: int = 8
     max_orders: int = 80
     check_every: int = 4
     tolerance: float = 2e-4
-    path_limit: float = 30.0
+    path_limit: float = 20.0
     max_channel_ratio: float = 1.25
     media: MediaQuality = MediaQuality()
 
@@ -246,8 +249,10 @@ def successive_orders(
             if members.size:
                 streams = quality.forward_streams if is_forward else quality.streams
                 nodes = quality.thick_depth_nodes if is_thick else quality.depth_nodes
+                media = quality.thick_media if is_thick else quality.media
                 results.append(
-                    (members, _successive_orders(params[members], streams, nodes, quality, cache, timeout_s, workers, progress))
+                    (members, _successive_orders(params[members], streams, nodes, media, quality, cache, timeout_s,
+                                                 workers, progress))
                 )
     return _merge(len(params), results)
 
@@ -288,13 +293,15 @@ def _successive_orders(
     params: LeafParams,
     streams: int,
     depth_nodes: int,
+    media: MediaQuality,
     quality: OrdersQuality,
     cache: RenderCache,
     timeout_s: float,
     workers: int,
     progress: Callable[[int, int], None] | None,
 ) -> SuccessiveOrdersResult:
-    """The successive orders of N slabs: ``streams`` per hemisphere, ``depth_nodes`` heights."""
+    """The successive orders of N slabs: ``streams`` per hemisphere, ``depth_nodes`` heights,
+    ``media`` sampling along each transport ray."""
     n = len(params)
     mu, w = hemisphere_quadrature(streams)
     m = streams
@@ -338,7 +345,8 @@ def _successive_orders(
 
     for order in range(1, quality.max_orders + 1):
         sources.append(source[:, : 2 * m].reshape(tiles, -1, CHANNELS) * node_weight[None, :, None])
-        radiance = _render_order(source, t_ext, out_mu, heights, active, quality, cache, timeout_s, workers)
+        radiance = _render_order(source, t_ext, out_mu, heights, active, media, quality.path_limit, cache, timeout_s,
+                                 workers)
         renders += 1
         orders[active] = order
         exits = np.stack(
@@ -428,7 +436,8 @@ def _render_order(
     out_mu: np.ndarray,
     heights: np.ndarray,
     active: np.ndarray,
-    quality: OrdersQuality,
+    media: MediaQuality,
+    path_limit: float,
     cache: RenderCache,
     timeout_s: float,
     workers: int,
@@ -464,7 +473,7 @@ def _render_order(
     y = heights[ray_node]
     sin = np.sqrt(np.clip(1.0 - mu * mu, 0.0, None))
     lightest = np.where(extinction[live] > 0, extinction[live], np.inf).min(axis=1)
-    path = np.where(np.isinf(lightest), 1e4, quality.path_limit / lightest)  # empty tiles: any length
+    path = np.where(np.isinf(lightest), 1e4, path_limit / lightest)  # empty tiles: any length
     reach = np.minimum(path[:, None], (np.where(up, y, 1.0 - y) / np.abs(mu))[None, :])  # (live, rays)
     chunks = [slice(i, i + TILES_PER_RENDER) for i in range(0, live.size, TILES_PER_RENDER)]
 
@@ -482,7 +491,7 @@ def _render_order(
             ray_origin=np.tile(np.stack([0 * y, np.where(up, y + RAY_GAP, y - RAY_GAP), 0 * y], axis=1), (count, 1)),
             ray_direction=np.tile(np.stack([sin, -mu, 0 * mu], axis=1), (count, 1)),
         )
-        return render_transport(batch, quality.media, cache, timeout_s).reshape(count, ray_dir.size, 3)
+        return render_transport(batch, media, cache, timeout_s).reshape(count, ray_dir.size, 3)
 
     with ThreadPoolExecutor(max_workers=min(workers, len(chunks))) as pool:
         seen = np.concatenate(list(pool.map(render, chunks)))

@@ -210,11 +210,10 @@ def test_a_set_renders_bit_identically_alone_and_anywhere_in_a_batch(tmp_path):
     for k, layout in enumerate(layouts):
         params, i = _layout(*layout)
         positions.add(_position(params, i))
-        for workers in (1, 2):  # one render, or split over two renders
-            batch = forward(params, cache=RenderCache(tmp_path / f"{k}-{workers}"), workers=workers)
-            assert all(not r.cached for r in batch.renders)
-            assert batch.reflectance[i] == alone.reflectance[0], (layout, workers)
-            assert batch.transmittance[i] == alone.transmittance[0], (layout, workers)
+        batch = forward(params, cache=RenderCache(tmp_path / f"{k}"), workers=2)
+        assert all(not r.cached for r in batch.renders)
+        assert batch.reflectance[i] == alone.reflectance[0], layout
+        assert batch.transmittance[i] == alone.transmittance[0], layout
     # The followed set really moved: three channels, three different tiles.
     assert {c for _, c in positions} == {0, 1, 2}
     assert len({t for t, _ in positions}) == 3

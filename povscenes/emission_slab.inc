@@ -1,19 +1,17 @@
-// emission_slab.inc -- one homogeneous leaf slab as a source of scattered light:
-// a box of extinction that emits, with an emission density that follows depth.
+// emission_slab.inc -- the interior of one homogeneous leaf slab as a source of
+// scattered light: extinction, and an emission whose density follows depth.
 // Used by the successive orders of scattering (harness/multiple_scattering.py):
 // the order-n scattered radiance is this slab's emission carried through its
 // extinction, which POV-Ray integrates along each detector ray.
 //
-// The slab spans y = 0 (bottom) to y = 1 (top), as in leaf_slab.inc.  It is
-// wide along x (the direction the detector rays lean towards) so that rays at
-// grazing angles see a horizontally homogeneous slab, and thin along z.
+// The slab spans y = 0 (bottom) to y = 1 (top), as in leaf_slab.inc; the boxes
+// that carry this interior are written by ms_transport.pov.
 //
 // Each colour channel carries its own leaf.  The emission profile is a
 // `density_map` over `gradient y`: entry k holds the rgb source at height
 // SourceHeight[k], and POV-Ray interpolates linearly between entries.  The
 // gradient is scaled by 2 so that the top face, y = 1, maps to 0.5 rather than
 // wrapping round to 0.
-#ifndef (EmissionSlabDepth)  #declare EmissionSlabDepth = 0.5; #end  // scene units along z
 #ifndef (MediaIntervals)     #declare MediaIntervals = 100;    #end  // intervals along each ray
 #ifndef (MediaSamples)       #declare MediaSamples = 3;        #end  // samples per interval
 
@@ -44,17 +42,4 @@
         }
       }
     }
-#end
-
-// The part of a slab between heights Bottom and Top (0 <= Bottom < Top <= 1),
-// HalfWidth scene units from the tile's axis to its x faces, with an interior
-// from EmissionInterior.
-#macro EmissionSlab(SlabInterior, Bottom, Top, HalfWidth)
-  box {
-    <-HalfWidth, Bottom, -EmissionSlabDepth / 2>, <HalfWidth, Top, EmissionSlabDepth / 2>
-    pigment { rgbt 1 }                  // fully transparent boundary: index-matched
-    finish { ambient 0 diffuse 0 specular 0 }
-    hollow
-    interior { SlabInterior }
-  }
 #end

@@ -20,10 +20,11 @@
 #ifndef (TransportInclude) #declare TransportInclude = "transport.inc"; #end
 #include TransportInclude  // TileCount, SourceHeight[], Extinction[], Source[][], Ray*[]
 
-#ifndef (RayPitch) #declare RayPitch = 1.0; #end  // scene units between the rays' slabs, along z
+#ifndef (RayPitch)          #declare RayPitch = 1.0;          #end  // scene units between the rays' slabs, along z
+#ifndef (EmissionSlabDepth) #declare EmissionSlabDepth = 0.5; #end  // scene units, a slab copy along z
+#ifndef (RayFaceSize)       #declare RayFaceSize = 1e-4;      #end  // scene units; tiny, so the origin is exact
 
 #include "emission_slab.inc"
-#include "ray_detector.inc"
 
 global_settings { assumed_gamma 1.0 ambient_light 0 max_trace_level 8 }
 background { rgb 0 }
@@ -41,11 +42,19 @@ background { rgb 0 }
   #declare Tile = Tile + 1;
 #end
 
+// Each ray's slab copy: wide along x, the direction the rays lean towards, so
+// that grazing rays see a horizontally homogeneous slab, and thin along z.
+// (Written out, not as macros: POV-Ray re-reads a macro's file on every call,
+// which doubled the parse time.)
 #declare Ray = 0;
 #while (Ray < RayCount)
-  object {
-    EmissionSlab(TileInterior[RayTile[Ray]], RayBottom[Ray], RayTop[Ray], RayHalfWidth[Ray])
-    translate <0, 0, Ray * RayPitch>
+  box {
+    <-RayHalfWidth[Ray], RayBottom[Ray], Ray * RayPitch - EmissionSlabDepth / 2>,
+    <RayHalfWidth[Ray], RayTop[Ray], Ray * RayPitch + EmissionSlabDepth / 2>
+    pigment { rgbt 1 }
+    finish { ambient 0 diffuse 0 specular 0 }
+    hollow
+    interior { TileInterior[RayTile[Ray]] }
   }
   #declare Ray = Ray + 1;
 #end
@@ -56,7 +65,16 @@ camera {
     mesh {
       #declare Ray = 0;
       #while (Ray < RayCount)
-        DetectorRay(RayOrigin[Ray] + <0, 0, Ray * RayPitch>, RayDirection[Ray])
+        // one mesh_camera face per ray: with distribution 0 the ray starts at the
+        // face's centroid along its normal, and POV-Ray's face normal is
+        // (V3 - V1) x (V2 - V1), as for nadir_detector.inc's faces (the oblique
+        // rays of tests/test_multiple_scattering.py would see the wrong path
+        // length, or nothing, otherwise)
+        #declare D = vnormalize(RayDirection[Ray]);
+        #declare U = vnormalize(vcross(<0, 0, 1>, D));  // the rays lie in x-y planes
+        #declare V = vcross(D, U);                       // U x V = D
+        #declare O = RayOrigin[Ray] + <0, 0, Ray * RayPitch>;
+        triangle { O + RayFaceSize * V, O + RayFaceSize * U, O - RayFaceSize * (U + V) }
         #declare Ray = Ray + 1;
       #end
     }

@@ -1,0 +1,559 @@
+"""Slab engines and the effect library of the closed loop (issue 5).
+
+A leaf model is: concentrations -> optical depths per wavelength
+(:mod:`harness.biochemistry`) -> one or two slabs -> a slab engine -> optional
+interfaces, detector and instrument.  Each effect is a switchable component with
+its own parameters (:data:`EFFECTS`); :func:`simulate` runs the chain.
+
+Slab engines (the pluggable ``slab_model(params: LeafParams) -> ReflectanceTransmittance``)
+------------------------------------------------------------------------------------------
+All return :class:`SlabOptics`: hemispherical fluxes for a normal collimated beam
+(``reflectance``; ``transmittance`` = diffuse + unscattered, what an integrating
+sphere sees; ``unscattered_transmittance`` = exp(-tau)) and for diffuse
+(isotropic-radiance) incidence (``diffuse_reflectance``,
+``diffuse_transmittance``), which the adding formulas of the interfaces and of
+two layers need.  The slabs are index matched (no reflection at their faces).
+
+* :class:`AddingDoublingTable` -- the fitting engine.  Exact multiple scattering
+  by adding-doubling (iadpython, with the quadrature and delta-M corrections of
+  :mod:`harness.adding_doubling`), tabulated once per ``g`` on a grid of
+  ln(tau) x sqrt(1 - albedo) and interpolated by bicubic splines.  A spectrum
+  of 2051 wavelengths then costs about a millisecond instead of the 2-8 s of
+  2051 exact solutions.  Interpolation error against the exact solver, 200 random
+  slabs, tau 0.5-20, g = 0.5: 48 x 48 grid 2.5e-6 in R, 1.0e-5 in T (measured
+  2026-12, the default); 32 x 32: 3.2e-5, 6.6e-5.  The table takes 2-5 s to build
+  (about 1 ms per slab on a 2-core VM) and is cached per process.
+* :func:`adding_doubling_optics` -- the same solver, slab by slab, no table
+  (1-4 ms per slab): the exact check of a fitted leaf.
+* :func:`single_scattering_optics` -- first order only, hemispherical fluxes by
+  quadrature over the exit (and, for diffuse incidence, entrance) cosines with
+  the azimuth-averaged Henyey-Greenstein phase function.  The "multiple
+  scattering off" position of the multiple-scattering switch.
+* :class:`PovraySlabModel` -- POV-Ray renders (``harness.forward.forward`` with
+  ``scattering="multiple", detector="hemispherical"``) for the collimated
+  fluxes; POV-Ray's scene has only a normal sun, so the diffuse-incidence fluxes
+  still come from the adding-doubling table.  0.5-3 s per slab: for verifying a
+  fitted leaf at a handful of wavelengths, never inside a fit.
+
+Effects (each off unless switched on)
+-------------------------------------
+``multiple_scattering``  (no parameters) -- all orders (adding-doubling) instead
+    of the first.
+``sphere_detection``  (no parameters) -- the detector counts the unscattered
+    beam in T, as an integrating sphere does (ANGERS); off, T is the diffuse part
+    only, as POV-Ray's invisible light source makes it.
+``surface``  (``alpha_deg``) -- a dielectric interface of refractive index
+    n(lambda) (PROSPECT-D's, :mod:`harness.prospect_coefficients`) on both faces
+    of the slab, combined with the slab by the adding formulas of a plate
+    (G. G. Stokes 1862; W. A. Allen et al. 1969, J. Opt. Soc. Am. 59, 1376, as
+    used by PROSPECT: Jacquemoud & Baret 1990).  The incident beam crosses the
+    top interface with the transmissivity ``t_av(alpha, n)`` averaged over a
+    solid angle of half-width ``alpha`` (F. Stern 1964, Appl. Opt. 3, 111;
+    W. A. Allen 1973, J. Opt. Soc. Am. 63, 664; PROSPECT's alpha = 40 deg
+    mimics the roughness of the leaf surface); light inside meets the faces as
+    diffuse light (``t21 = t_av(90, n) / n^2``).  See :func:`add_interfaces`.
+``bandpass``  (``fwhm_nm``, ``offset_nm``) -- each measured wavelength lambda_k
+    is the model spectrum averaged with a Gaussian of FWHM ``fwhm_nm`` centred
+    at ``lambda_k + offset_nm`` (a spectrometer's slit function and a
+    wavelength-calibration shift).  Computed on the table's 1 nm grid; at the ends
+    of 400-2500 nm the kernel is truncated (``mode="nearest"``).
+``two_layer``  (``absorption_share``, ``scattering_share``) -- the leaf is two
+    slabs (palisade above, spongy below): the upper one holds those fractions of
+    tau_a and tau_s, the lower the rest, combined by flux adding
+    (:func:`add_layers`).  Light between the layers is treated as diffuse (the
+    two-stream assumption), so two equal halves differ from the single slab by
+    the angular shape of the light between them (measured in tests/test_effects.py).
+
+All R and T are unitless fractions of the incident flux.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Callable, Mapping
+
+import numpy as np
+from scipy.interpolate import RectBivariateSpline
+from scipy.ndimage import gaussian_filter1d
+
+from .biochemistry import LeafBiochemistry, optical_depths, slab_from_depths
+from .params import MAX_OPTICAL_THICKNESS, LeafParams
+from .prospect_coefficients import ProspectCoefficients, read_prospect_d
+from .result import ReflectanceTransmittance
+
+# --------------------------------------------------------------------------- slab optics
+
+
+@dataclass(frozen=True)
+class SlabOptics(ReflectanceTransmittance):
+    """Hemispherical fluxes of N index-matched slabs (module docstring), unitless.
+
+    ``reflectance``, ``transmittance``: normal collimated incidence, T including
+    the unscattered beam ``unscattered_transmittance``.  ``diffuse_reflectance``,
+    ``diffuse_transmittance``: isotropic-radiance incidence (T total).  The slabs
+    are symmetric, so the values hold for light from either side.
+    """
+
+    unscattered_transmittance: np.ndarray = None
+    diffuse_reflectance: np.ndarray = None
+    diffuse_transmittance: np.ndarray = None
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in ("unscattered_transmittance", "diffuse_reflectance", "diffuse_transmittance"):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if value.shape != self.reflectance.shape:
+                raise ValueError(f"{name} shape {value.shape} differs from {self.reflectance.shape}")
+            object.__setattr__(self, name, value)
+
+    @property
+    def diffuse_part_of_transmittance(self) -> np.ndarray:
+        return self.transmittance - self.unscattered_transmittance
+
+
+#: Tabulation grid of :class:`AddingDoublingTable`: ln(tau) from TABLE_TAU_MIN to 20.
+TABLE_TAU_MIN = 0.01
+
+
+def _iad_fluxes(g: float, tau: np.ndarray, albedo: np.ndarray, quad_pts: int) -> np.ndarray:
+    """(N, 4): [R, T_total] for normal and [R, T] for diffuse incidence, by iadpython.
+
+    Uses the corrected slab of :mod:`harness.adding_doubling` (private class
+    ``_IndexMatchedSlab``: its Radau quadrature and delta-M for g < 0).
+    """
+    from .adding_doubling import _IndexMatchedSlab, single_threaded_blas
+
+    slab = _IndexMatchedSlab(quad_pts)
+    out = np.zeros((tau.size, 4))
+    with single_threaded_blas():
+        for i, (t, w) in enumerate(zip(tau, albedo)):
+            if t <= 0.0:
+                out[i] = [0.0, 1.0, 0.0, 1.0]
+                continue
+            slab.set_optics(w, t, g)
+            r, _, tt, _ = slab.rt_matrices()
+            urx = slab.twonuw @ r
+            utx = slab.twonuw @ tt
+            out[i] = [urx[-1], utx[-1], slab.twonuw @ urx, slab.twonuw @ utx]
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _table(g: float, n_tau: int, n_albedo: int, quad_pts: int):
+    log_tau = np.linspace(np.log(TABLE_TAU_MIN), np.log(MAX_OPTICAL_THICKNESS), n_tau)
+    u = np.linspace(0.0, 1.0, n_albedo)  # u = sqrt(1 - albedo)
+    tt, uu = np.meshgrid(np.exp(log_tau), u, indexing="ij")
+    start = time.perf_counter()
+    values = _iad_fluxes(g, tt.ravel(), 1.0 - uu.ravel() ** 2, quad_pts).reshape(n_tau, n_albedo, 4)
+    seconds = time.perf_counter() - start
+    values[..., 1] -= np.exp(-tt)  # tabulate the diffuse part; the beam is added exactly
+    splines = tuple(RectBivariateSpline(log_tau, u, values[..., k]) for k in range(4))
+    return splines, seconds
+
+
+@dataclass(frozen=True)
+class AddingDoublingTable:
+    """Tabulated exact adding-doubling (module docstring): a fast ``slab_model``.
+
+    ``n_tau`` x ``n_albedo`` grid per distinct g, ``quad_pts`` Radau points.  Slabs
+    thinner than tau = 0.01 are evaluated at 0.01 with their albedo (not reached by
+    the leaf models here, whose scattering depth is >= 0.05).
+    """
+
+    n_tau: int = 48
+    n_albedo: int = 48
+    quad_pts: int = 32
+
+    def build_seconds(self, g: float) -> float:
+        return _table(round(float(g), 6), self.n_tau, self.n_albedo, self.quad_pts)[1]
+
+    def __call__(self, params: LeafParams) -> SlabOptics:
+        tau = params.optical_thickness
+        sigma_t = params.sigma_a + params.sigma_s
+        albedo = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
+        x = np.log(np.clip(tau, TABLE_TAU_MIN, MAX_OPTICAL_THICKNESS))
+        u = np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0))
+        out = np.empty((4, tau.size))
+        for g in np.unique(params.g):
+            sel = params.g == g
+            splines, _ = _table(round(float(g), 6), self.n_tau, self.n_albedo, self.quad_pts)
+            for k in range(4):
+                out[k, sel] = splines[k].ev(x[sel], u[sel])
+        direct = np.exp(-tau)
+        zero = tau <= 0
+        out[:, zero] = np.array([[0.0], [0.0], [0.0], [1.0]])
+        out = np.clip(out, 0.0, 1.0)
+        return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3])
+
+
+def adding_doubling_optics(params: LeafParams, quad_pts: int = 32) -> SlabOptics:
+    """Exact adding-doubling, slab by slab (1-4 ms each): for checking fitted leaves."""
+    tau = params.optical_thickness
+    sigma_t = params.sigma_a + params.sigma_s
+    albedo = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
+    out = np.empty((tau.size, 4))
+    for g in np.unique(params.g):
+        sel = params.g == g
+        out[sel] = _iad_fluxes(float(g), tau[sel], albedo[sel], quad_pts)
+    return SlabOptics(out[:, 0], out[:, 1], np.exp(-tau), out[:, 2], out[:, 3])
+
+
+# --------------------------------------------------------------------------- single scattering
+
+
+def _hg(cos_angle, g):
+    """Henyey-Greenstein phase function, normalised to 1 over 4 pi sr (1/sr)."""
+    return (1.0 - g * g) / (4.0 * np.pi * (1.0 + g * g - 2.0 * g * cos_angle) ** 1.5)
+
+
+@functools.lru_cache(maxsize=16)
+def _azimuth_averaged_hg(g: float, n_mu: int, n_phi: int = 256):
+    """Gauss nodes mu on (0,1), weights, and azimuth-averaged HG matrices.
+
+    ``same[i, j] = pbar(mu_i, mu_j)`` (both directions in the same hemisphere),
+    ``opposite[i, j] = pbar(-mu_i, mu_j)``; columns j run over the nodes and then
+    mu = 1 (the normal beam).  1/sr.
+    """
+    x, w = np.polynomial.legendre.leggauss(n_mu)
+    mu, weight = 0.5 * (x + 1.0), 0.5 * w
+    mu0 = np.append(mu, 1.0)
+    phi = (np.arange(n_phi) + 0.5) * np.pi / n_phi  # midpoint rule on (0, pi)
+    sin_i = np.sqrt(1.0 - mu**2)[:, None, None]
+    sin_j = np.sqrt(1.0 - mu0**2)[None, :, None]
+    cross = sin_i * sin_j * np.cos(phi)[None, None, :]
+    prod = mu[:, None, None] * mu0[None, :, None]
+    same = _hg(prod + cross, g).mean(axis=2)
+    opposite = _hg(-prod + cross, g).mean(axis=2)
+    return mu, weight, same, opposite
+
+
+def single_scattering_optics(params: LeafParams, n_mu: int = 32) -> SlabOptics:
+    """First-order hemispherical fluxes of index-matched slabs (unitless).
+
+    For incidence cosine mu0 (irradiance E on a plane normal to the beam) the
+    once-scattered fluxes over the incident flux E mu0 are::
+
+        R(mu0) = 2 pi omega int_0^1 pbar(-mu, mu0) mu / (mu + mu0) (1 - exp(-tau (1/mu0 + 1/mu))) dmu
+        T(mu0) = 2 pi omega int_0^1 pbar(mu, mu0) mu (exp(-tau/mu) - exp(-tau/mu0)) / (mu - mu0) dmu
+
+    (``tau exp(-tau/mu0) / mu0^2`` times ``mu`` at mu = mu0), with the
+    azimuth-averaged Henyey-Greenstein phase function pbar; ``T`` gets the
+    unscattered beam exp(-tau) added.  Diffuse incidence: ``2 int R(mu0) mu0 dmu0``.
+    ``n_mu`` Gauss-Legendre nodes.
+    """
+    tau = params.optical_thickness
+    sigma_t = params.sigma_a + params.sigma_s
+    omega = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
+    out = np.zeros((4, tau.size))
+    for g in np.unique(params.g):
+        sel = np.flatnonzero(params.g == g)
+        mu, weight, same, opposite = _azimuth_averaged_hg(round(float(g), 6), n_mu)
+        mu0 = np.append(mu, 1.0)
+        t = tau[sel][:, None, None]
+        m = mu[None, :, None]
+        m0 = mu0[None, None, :]
+        reflect = m / (m + m0) * -np.expm1(-t * (1.0 / m0 + 1.0 / m))
+        diff = m - m0
+        close = np.abs(diff) < 1e-9
+        e_mu, e_mu0 = np.exp(-t / m), np.exp(-t / m0)
+        safe = np.where(close, 1.0, diff)
+        trans = m * np.where(close, t * e_mu0 / m0**2, (e_mu - e_mu0) / safe)
+        r_mu0 = 2 * np.pi * np.einsum("i,kij,ij->kj", weight, reflect, opposite)
+        t_mu0 = 2 * np.pi * np.einsum("i,kij,ij->kj", weight, trans, same)
+        om = omega[sel]
+        out[0, sel] = om * r_mu0[:, -1]
+        out[1, sel] = om * t_mu0[:, -1]
+        out[2, sel] = om * 2.0 * (r_mu0[:, :-1] @ (weight * mu))
+        out[3, sel] = om * 2.0 * (t_mu0[:, :-1] @ (weight * mu))
+    direct = np.exp(-tau)
+    # diffuse incidence: the unscattered part is the exponential integral 2 E3(tau)
+    from scipy.special import expn
+
+    diffuse_direct = 2.0 * expn(3, tau)
+    return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3] + diffuse_direct)
+
+
+# --------------------------------------------------------------------------- POV-Ray engine
+
+
+@dataclass
+class PovraySlabModel:
+    """POV-Ray multiple scattering (hemispherical detector) as a slab engine.
+
+    Collimated fluxes from ``harness.forward.forward(params, scattering="multiple",
+    detector="hemispherical", **forward_kwargs)`` (diffuse T; the unscattered beam
+    exp(-tau) is added here, as a sphere sees it); diffuse-incidence fluxes from
+    ``diffuse_engine`` (POV-Ray's scene has only a normal sun).  ``calls`` and
+    ``seconds`` count the renders' cost.
+    """
+
+    diffuse_engine: Callable[[LeafParams], SlabOptics] = field(default_factory=AddingDoublingTable)
+    forward_kwargs: Mapping = field(default_factory=dict)
+    calls: int = 0
+    seconds: float = 0.0
+
+    def __call__(self, params: LeafParams) -> SlabOptics:
+        from .forward import forward
+
+        start = time.perf_counter()
+        result = forward(params, scattering="multiple", detector="hemispherical", **dict(self.forward_kwargs))
+        self.seconds += time.perf_counter() - start
+        self.calls += 1
+        diffuse = self.diffuse_engine(params)
+        direct = np.exp(-params.optical_thickness)
+        return SlabOptics(result.reflectance, result.transmittance + direct, direct,
+                          diffuse.diffuse_reflectance, diffuse.diffuse_transmittance)
+
+
+# --------------------------------------------------------------------------- adding formulas
+
+
+@dataclass(frozen=True)
+class Body:
+    """Fluxes of a (possibly asymmetric) stack of slabs, unitless arrays.
+
+    ``r``: normal beam from above; ``t_diffuse``, ``t_direct``: its transmitted
+    diffuse and unscattered parts; ``rd_top``, ``rd_bottom``: diffuse incidence from
+    above / below; ``td``: diffuse transmittance (the same both ways).
+    """
+
+    r: np.ndarray
+    t_diffuse: np.ndarray
+    t_direct: np.ndarray
+    rd_top: np.ndarray
+    rd_bottom: np.ndarray
+    td: np.ndarray
+
+    @classmethod
+    def from_slab(cls, optics: SlabOptics) -> "Body":
+        return cls(optics.reflectance, optics.diffuse_part_of_transmittance, optics.unscattered_transmittance,
+                   optics.diffuse_reflectance, optics.diffuse_reflectance, optics.diffuse_transmittance)
+
+
+def add_layers(top: Body, bottom: Body) -> Body:
+    """``top`` over ``bottom``, flux adding with diffuse light between them.
+
+    The direct beam leaving ``top`` meets ``bottom`` as a normal beam, the rest as
+    diffuse light; interreflections ``1 / (1 - rd_bottom(top) rd_top(bottom))``.
+    """
+    k = 1.0 / (1.0 - top.rd_bottom * bottom.rd_top)
+    up = top.t_diffuse * bottom.rd_top + top.t_direct * bottom.r  # reflected by the lower layer
+    r = top.r + top.td * up * k
+    t_direct = top.t_direct * bottom.t_direct
+    t_total = (top.t_diffuse * bottom.td + top.t_direct * (bottom.t_diffuse + bottom.t_direct)
+               + up * top.rd_bottom * bottom.td * k)
+    rd_top = top.rd_top + top.td * bottom.rd_top * top.td * k
+    rd_bottom = bottom.rd_bottom + bottom.td * top.rd_bottom * bottom.td * k
+    td = top.td * bottom.td * k
+    return Body(r, t_total - t_direct, t_direct, rd_top, rd_bottom, td)
+
+
+def average_transmissivity(alpha_deg: float, n) -> np.ndarray:
+    """Transmissivity of a dielectric interface (air -> n) averaged over a cone of half-width alpha.
+
+    F. Stern (1964), Appl. Opt. 3, 111; W. A. Allen (1973), J. Opt. Soc. Am. 63, 664;
+    the formula of PROSPECT's ``tav`` (as in ``prosail.prospect_d.calctav``).  alpha
+    = 90 deg: isotropic (diffuse) light.  Unitless.
+    """
+    n = np.asarray(n, dtype=float)
+    n2 = n * n
+    np_ = n2 + 1.0
+    nm = n2 - 1.0
+    a = (n + 1.0) ** 2 / 2.0
+    k = -(n2 - 1.0) ** 2 / 4.0
+    sa = np.sin(np.deg2rad(alpha_deg))
+    if alpha_deg >= 90.0:
+        b1 = 0.0
+    else:
+        b1 = np.sqrt((sa * sa - np_ / 2.0) ** 2 + k)
+    b2 = sa * sa - np_ / 2.0
+    b = b1 - b2
+    ts = (k**2 / (6 * b**3) + k / b - b / 2) - (k**2 / (6 * a**3) + k / a - a / 2)
+    tp1 = -2 * n2 * (b - a) / np_**2
+    tp2 = -2 * n2 * np_ * np.log(b / a) / nm**2
+    tp3 = n2 * (1 / b - 1 / a) / 2
+    tp4 = 16 * n2**2 * (n2**2 + 1) * np.log((2 * np_ * b - nm**2) / (2 * np_ * a - nm**2)) / (np_**3 * nm**2)
+    tp5 = 16 * n2**3 * (1.0 / (2 * np_ * b - nm**2) - 1 / (2 * np_ * a - nm**2)) / np_**3
+    return (ts + tp1 + tp2 + tp3 + tp4 + tp5) / (2 * sa**2)
+
+
+def add_interfaces(body: Body, n, alpha_deg: float = 40.0):
+    """(R, T, T_unscattered) of ``body`` between two dielectric faces of index n.
+
+    Plate model of Allen et al. (1969) / Stokes (1862) as in PROSPECT, with a
+    scattering body in place of PROSPECT's absorbing plate:
+
+    * top face, from outside: transmits ``t_alpha = t_av(alpha, n)`` of the beam,
+      reflects the rest; from inside (diffuse light): ``t21 = t_av(90, n) / n^2``,
+      ``r21 = 1 - t21``.
+    * bottom face from inside: the same ``r21``, ``t21`` for diffuse light; the
+      unscattered beam meets it at normal incidence, ``r0 = ((n - 1)/(n + 1))^2``.
+    * body + bottom face first (B), then the top face over B; light reflected
+      between the faces and the body is treated as diffuse.
+
+    ``T_unscattered`` is the part of T that was never scattered nor reflected
+    (what :data:`EFFECTS` ``sphere_detection`` adds).  Unitless arrays.
+    """
+    n = np.asarray(n, dtype=float)
+    t_alpha = average_transmissivity(alpha_deg, n)
+    t21 = average_transmissivity(90.0, n) / n**2
+    r21 = 1.0 - t21
+    r0 = ((n - 1.0) / (n + 1.0)) ** 2
+    kb = 1.0 / (1.0 - body.rd_bottom * r21)
+    back = r21 * body.t_diffuse + r0 * body.t_direct  # reflected up by the bottom face
+    t_b = t21 * body.t_diffuse + (1.0 - r0) * body.t_direct + back * body.rd_bottom * t21 * kb
+    r_b = body.r + back * body.td * kb
+    rd_b = body.rd_top + body.td * r21 * body.td * kb
+    td_b = body.td * t21 * kb
+    kt = 1.0 / (1.0 - r21 * rd_b)
+    reflectance = (1.0 - t_alpha) + t_alpha * r_b * t21 * kt
+    transmittance = t_alpha * t_b + t_alpha * r_b * r21 * td_b * kt
+    unscattered = t_alpha * (1.0 - r0) * body.t_direct
+    return reflectance, transmittance, unscattered
+
+
+def bandpass(spectrum: np.ndarray, grid_nm: np.ndarray, wavelength_nm: np.ndarray,
+             fwhm_nm: float, offset_nm: float) -> np.ndarray:
+    """Gaussian slit function of FWHM ``fwhm_nm`` centred at lambda + ``offset_nm``.
+
+    ``spectrum`` is on the uniform ``grid_nm``; returns values at ``wavelength_nm``.
+    """
+    step = float(grid_nm[1] - grid_nm[0])
+    sigma = fwhm_nm / (2.0 * np.sqrt(2.0 * np.log(2.0))) / step
+    smooth = gaussian_filter1d(spectrum, sigma, mode="nearest", truncate=5.0) if sigma > 1e-3 else spectrum
+    return np.interp(np.asarray(wavelength_nm) + offset_nm, grid_nm, smooth)
+
+
+# --------------------------------------------------------------------------- the effect library
+
+
+@dataclass(frozen=True)
+class Effect:
+    """One switchable effect: its parameters with defaults, bounds and typical scales."""
+
+    name: str
+    description: str
+    defaults: Mapping[str, float] = field(default_factory=dict)
+    bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    scales: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        return tuple(self.defaults)
+
+
+EFFECTS: Mapping[str, Effect] = MappingProxyType({
+    "multiple_scattering": Effect(
+        "multiple_scattering", "all orders of scattering (adding-doubling) instead of the first"),
+    "sphere_detection": Effect(
+        "sphere_detection", "the detector counts the unscattered beam in T (integrating sphere)"),
+    "surface": Effect(
+        "surface", "Fresnel interfaces of index n(lambda) on both faces (PROSPECT's plate model)",
+        {"alpha_deg": 40.0}, {"alpha_deg": (5.0, 89.0)}, {"alpha_deg": 20.0}),
+    "bandpass": Effect(
+        "bandpass", "Gaussian instrument bandpass and wavelength offset",
+        {"fwhm_nm": 3.0, "offset_nm": 0.0}, {"fwhm_nm": (0.05, 40.0), "offset_nm": (-10.0, 10.0)},
+        {"fwhm_nm": 5.0, "offset_nm": 2.0}),
+    "two_layer": Effect(
+        "two_layer", "two slabs with different shares of absorption and scattering (leaf asymmetry)",
+        {"absorption_share": 0.5, "scattering_share": 0.5},
+        {"absorption_share": (0.02, 0.98), "scattering_share": (0.02, 0.98)},
+        {"absorption_share": 0.2, "scattering_share": 0.2}),
+})
+
+
+def effect_parameters(effects) -> dict[str, float]:
+    """Default parameters of the switched-on ``effects``, keyed ``effect.parameter``."""
+    out = {}
+    for name in effects:
+        if name not in EFFECTS:
+            raise ValueError(f"unknown effect {name!r}; known: {sorted(EFFECTS)}")
+        for p, v in EFFECTS[name].defaults.items():
+            out[f"{name}.{p}"] = v
+    return out
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """Modelled R and T at the requested wavelengths (unitless) and what made them."""
+
+    wavelength_nm: np.ndarray
+    reflectance: np.ndarray
+    transmittance: np.ndarray
+    effects: tuple[str, ...]
+
+
+def simulate(
+    leaf: LeafBiochemistry,
+    wavelength_nm,
+    effects=(),
+    effect_params: Mapping[str, float] | None = None,
+    *,
+    engine: Callable[[LeafParams], SlabOptics] | None = None,
+    coefficients: ProspectCoefficients | None = None,
+) -> Simulation:
+    """R and T of ``leaf`` at ``wavelength_nm`` with the switched-on ``effects``.
+
+    ``effect_params``: ``{"effect.parameter": value}``, defaults from :data:`EFFECTS`.
+    ``engine``: the slab model; default :class:`AddingDoublingTable` when
+    ``multiple_scattering`` is on, :func:`single_scattering_optics` when not.
+    Passing an engine (e.g. :class:`PovraySlabModel`) overrides the switch.
+    """
+    effects = tuple(effects)
+    values = effect_parameters(effects)
+    for key, value in (effect_params or {}).items():
+        if key not in values:
+            raise ValueError(f"parameter {key!r} belongs to no switched-on effect ({sorted(values)})")
+        values[key] = float(value)
+    table = coefficients or read_prospect_d()
+    wl = np.asarray(wavelength_nm, dtype=float)
+    if "bandpass" in effects:  # the 1 nm grid around the requested wavelengths
+        margin = 5.0 * values["bandpass.fwhm_nm"] + abs(values["bandpass.offset_nm"]) + 2.0
+        keep = (table.wavelength_nm >= wl.min() - margin) & (table.wavelength_nm <= wl.max() + margin)
+        sub = _subtable(table, keep)
+    else:  # the requested wavelengths only (coefficients interpolated linearly between nm)
+        sub = table.at(wl)
+    grid = sub.wavelength_nm
+    tau_a, tau_s = optical_depths(leaf, sub)
+    if engine is None:
+        engine = _default_engine() if "multiple_scattering" in effects else single_scattering_optics
+    if "two_layer" in effects:
+        fa, fs = values["two_layer.absorption_share"], values["two_layer.scattering_share"]
+        top = slab_from_depths(fa * tau_a, fs * tau_s, leaf.g, leaf.thickness)
+        low = slab_from_depths((1 - fa) * tau_a, (1 - fs) * tau_s, leaf.g, leaf.thickness)
+        both = engine(LeafParams(np.concatenate([top.sigma_a, low.sigma_a]),
+                                 np.concatenate([top.sigma_s, low.sigma_s]), leaf.g, leaf.thickness))
+        n = grid.size
+        halves = [SlabOptics(*(getattr(both, a)[s] for a in (
+            "reflectance", "transmittance", "unscattered_transmittance", "diffuse_reflectance",
+            "diffuse_transmittance"))) for s in (slice(0, n), slice(n, None))]
+        body = add_layers(Body.from_slab(halves[0]), Body.from_slab(halves[1]))
+    else:
+        body = Body.from_slab(engine(slab_from_depths(tau_a, tau_s, leaf.g, leaf.thickness)))
+    if "surface" in effects:
+        r, t, t_unscattered = add_interfaces(body, sub.refractive_index, values["surface.alpha_deg"])
+    else:
+        r, t, t_unscattered = body.r, body.t_diffuse + body.t_direct, body.t_direct
+    if "sphere_detection" not in effects:
+        t = t - t_unscattered
+    if "bandpass" in effects:
+        fwhm, offset = values["bandpass.fwhm_nm"], values["bandpass.offset_nm"]
+        r = bandpass(r, grid, wl, fwhm, offset)
+        t = bandpass(t, grid, wl, fwhm, offset)
+    return Simulation(wl, np.asarray(r), np.asarray(t), effects)
+
+
+@functools.lru_cache(maxsize=1)
+def _default_engine() -> AddingDoublingTable:
+    return AddingDoublingTable()
+
+
+def _subtable(table: ProspectCoefficients, keep: np.ndarray) -> ProspectCoefficients:
+    if keep.all():
+        return table
+    return ProspectCoefficients(table.wavelength_nm[keep], table.refractive_index[keep],
+                                MappingProxyType({k: v[keep] for k, v in table.specific.items()}),
+                                table.source)

@@ -1,0 +1,149 @@
+"""PROSPECT-D specific absorption coefficients and refractive index, read from ``prosail``.
+
+The table is the one distributed with PROSPECT-D (``dataSpec_PDB.m``, 16 January
+2017) and shipped inside the ``prosail`` package as ``prospect_d_spectra.txt``;
+it is located in the installed package and parsed at run time (nothing is
+copied into this repository).
+
+Reference: J.-B. Féret, A. A. Gitelson, S. D. Noble, S. Jacquemoud (2017),
+"PROSPECT-D: Towards modeling leaf optical properties through a complete
+lifecycle", Remote Sensing of Environment 193, 204-215.  The brown-pigment
+coefficient is F. Baret's (INRA Avignon), in arbitrary units.
+
+Columns of the file (one row per nm, 400-2500 nm):
+
+===  =====================  ===========================================
+ #   name here              unit
+===  =====================  ===========================================
+ 1   ``wavelength_nm``      nm
+ 2   ``refractive_index``   unitless (leaf material, real part)
+ 3   ``chlorophyll``        cm2/ug  (chlorophyll a+b, per ug/cm2 of leaf)
+ 4   ``carotenoids``        cm2/ug
+ 5   ``anthocyanins``       cm2/ug
+ 6   ``brown``              arbitrary units (per unit of Cbrown)
+ 7   ``water``              1/cm    (per cm of equivalent water thickness,
+                                     i.e. per g/cm2)
+ 8   ``dry_matter``         cm2/g   (per g/cm2 of leaf mass per area)
+===  =====================  ===========================================
+
+So ``sum_i C_i K_i(lambda)`` with the concentrations in their PROSPECT units
+(ug/cm2, ug/cm2, ug/cm2, -, cm, g/cm2) is a unitless absorption optical
+depth of the whole leaf (PROSPECT divides it by N, its number of plates).
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.resources
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import numpy as np
+
+#: Name of the table inside the ``prosail`` package.
+TABLE_NAME = "prospect_d_spectra.txt"
+#: Constituents in file order (columns 3-8), with their concentration units.
+CONSTITUENTS = ("chlorophyll", "carotenoids", "anthocyanins", "brown", "water", "dry_matter")
+CONCENTRATION_UNITS = MappingProxyType(
+    {
+        "chlorophyll": "ug/cm2",
+        "carotenoids": "ug/cm2",
+        "anthocyanins": "ug/cm2",
+        "brown": "arbitrary",
+        "water": "cm (= g/cm2 of water)",
+        "dry_matter": "g/cm2",
+    }
+)
+COEFFICIENT_UNITS = MappingProxyType(
+    {
+        "chlorophyll": "cm2/ug",
+        "carotenoids": "cm2/ug",
+        "anthocyanins": "cm2/ug",
+        "brown": "arbitrary",
+        "water": "1/cm",
+        "dry_matter": "cm2/g",
+    }
+)
+REFERENCE = (
+    "Féret, Gitelson, Noble & Jacquemoud (2017), PROSPECT-D: Towards modeling leaf "
+    "optical properties through a complete lifecycle, Remote Sens. Environ. 193, 204-215"
+)
+
+
+@dataclass(frozen=True, eq=False)
+class ProspectCoefficients:
+    """The PROSPECT-D table on its wavelength grid (read-only arrays, all shape (n,)).
+
+    ``wavelength_nm`` [nm]; ``refractive_index`` [unitless]; ``specific[name]``
+    the specific absorption coefficient of constituent ``name`` in the unit
+    :data:`COEFFICIENT_UNITS` gives.  ``source``: the file read.
+    """
+
+    wavelength_nm: np.ndarray
+    refractive_index: np.ndarray
+    specific: MappingProxyType
+    source: str
+
+    def at(self, wavelength_nm) -> "ProspectCoefficients":
+        """The table at ``wavelength_nm`` (linear interpolation; ValueError outside 400-2500 nm)."""
+        wl = np.asarray(wavelength_nm, dtype=float).reshape(-1)
+        lo, hi = self.wavelength_nm[0], self.wavelength_nm[-1]
+        if wl.size == 0 or wl.min() < lo or wl.max() > hi or not np.isfinite(wl).all():
+            raise ValueError(f"wavelengths must lie in the table's {lo:g}-{hi:g} nm")
+        interp = lambda y: _frozen(np.interp(wl, self.wavelength_nm, y))  # noqa: E731
+        return ProspectCoefficients(
+            _frozen(wl.copy()),
+            interp(self.refractive_index),
+            MappingProxyType({k: interp(v) for k, v in self.specific.items()}),
+            self.source,
+        )
+
+    def matrix(self, names=CONSTITUENTS) -> np.ndarray:
+        """(n, len(names)) matrix of specific absorption coefficients, columns in ``names`` order."""
+        return np.column_stack([self.specific[name] for name in names])
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array = np.ascontiguousarray(array, dtype=float)
+    array.flags.writeable = False
+    return array
+
+
+def table_path() -> str:
+    """Path of ``prospect_d_spectra.txt`` in the installed ``prosail`` package."""
+    return str(importlib.resources.files("prosail").joinpath(TABLE_NAME))
+
+
+def parse_table(text: str, source: str = "<text>") -> ProspectCoefficients:
+    """Parse the PROSPECT-D table: ``#`` comment lines, then 8 numeric columns per row."""
+    rows = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip()
+        if not stripped or stripped.startswith("#"):
+            continue
+        fields = stripped.split()
+        if len(fields) != 8:
+            raise ValueError(f"{source}:{number}: expected 8 columns, got {len(fields)}")
+        try:
+            rows.append([float(f) for f in fields])
+        except ValueError:
+            raise ValueError(f"{source}:{number}: non-numeric field in {stripped[:80]!r}") from None
+    if not rows:
+        raise ValueError(f"{source}: no data rows")
+    table = np.array(rows)
+    if not np.isfinite(table).all():
+        raise ValueError(f"{source}: non-finite values")
+    wl = table[:, 0]
+    if np.any(np.diff(wl) <= 0):
+        raise ValueError(f"{source}: wavelengths not strictly increasing")
+    if np.any(table[:, 1] < 1.0) or np.any(table[:, 2:] < 0.0):
+        raise ValueError(f"{source}: refractive index below 1 or negative absorption coefficient")
+    specific = MappingProxyType({name: _frozen(table[:, 2 + k]) for k, name in enumerate(CONSTITUENTS)})
+    return ProspectCoefficients(_frozen(wl), _frozen(table[:, 1]), specific, source)
+
+
+@functools.lru_cache(maxsize=1)
+def read_prospect_d() -> ProspectCoefficients:
+    """The PROSPECT-D table from the installed ``prosail`` package (read once, cached)."""
+    resource = importlib.resources.files("prosail").joinpath(TABLE_NAME)
+    return parse_table(resource.read_text(encoding="latin-1"), source=table_path())

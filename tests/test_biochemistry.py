@@ -1,0 +1,136 @@
+"""PROSPECT-D coefficient reader, the constrained leaf model, and a fit of one ANGERS leaf."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness.biochemistry import (
+    BOUNDS,
+    LeafBiochemistry,
+    absorption_depth,
+    angers_truth,
+    leaf_params,
+    scattering_depth,
+    slab_from_depths,
+)
+from harness.params import MAX_OPTICAL_THICKNESS
+from harness.prospect_coefficients import CONSTITUENTS, parse_table, read_prospect_d, table_path
+
+ANGERS = Path(os.environ.get("ANGERS_DIR", Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "angers"))
+
+
+def test_table_is_prosails_own():
+    import prosail
+
+    table = read_prospect_d()
+    lib = prosail.spectral_lib.prospectd
+    assert table.wavelength_nm[0] == 400 and table.wavelength_nm[-1] == 2500
+    assert np.all(np.diff(table.wavelength_nm) == 1)
+    np.testing.assert_array_equal(table.refractive_index, lib.nr)
+    for name, ours in zip(CONSTITUENTS, (lib.kab, lib.kcar, lib.kant, lib.kbrown, lib.kw, lib.km)):
+        np.testing.assert_array_equal(table.specific[name], ours)
+    assert table.source == table_path()
+    assert not table.wavelength_nm.flags.writeable
+
+
+def test_table_values_have_their_physical_shape():
+    table = read_prospect_d()
+    wl = table.wavelength_nm
+    kab = table.specific["chlorophyll"]
+    # chlorophyll absorbs in the blue and red, not in the near infrared
+    assert kab[(wl > 660) & (wl < 690)].max() > 10 * kab[(wl > 800) & (wl < 1000)].max()
+    # water: the 1450 and 1940 nm bands, 1/cm
+    kw = table.specific["water"]
+    assert kw[wl == 1940][0] > 50 and kw[wl == 1450][0] > 10 and kw[wl == 800][0] < 0.1
+    assert np.all((table.refractive_index > 1.2) & (table.refractive_index < 1.6))
+
+
+def test_parse_table_refuses_bad_rows():
+    with pytest.raises(ValueError, match="8 columns"):
+        parse_table("# c\n400 1.5 0 0 0 0 0\n")
+    with pytest.raises(ValueError, match="increasing"):
+        parse_table("401 1.5 0 0 0 0 0 0\n400 1.5 0 0 0 0 0 0\n")
+    with pytest.raises(ValueError, match="no data"):
+        parse_table("# only comments\n")
+
+
+def test_interpolated_table():
+    table = read_prospect_d().at([400.5, 700, 2450])
+    full = read_prospect_d()
+    assert table.specific["water"][1] == full.specific["water"][300]
+    with pytest.raises(ValueError):
+        read_prospect_d().at([399])
+
+
+def test_absorption_is_linear_in_concentrations():
+    table = read_prospect_d()
+    a = LeafBiochemistry(chlorophyll=10, carotenoids=0, anthocyanins=0, water=0, dry_matter=0)
+    b = a.replace(chlorophyll=20)
+    np.testing.assert_allclose(absorption_depth(b, table), 2 * absorption_depth(a, table))
+    only_water = LeafBiochemistry(chlorophyll=0, carotenoids=0, anthocyanins=0, water=0.01, dry_matter=0)
+    np.testing.assert_allclose(absorption_depth(only_water, table), 0.01 * table.specific["water"])
+
+
+def test_scattering_power_law():
+    leaf = LeafBiochemistry(scattering=2.0, scattering_exponent=1.0)
+    np.testing.assert_allclose(scattering_depth(leaf, [400, 800, 1600]), [4.0, 2.0, 1.0])
+    assert np.all(scattering_depth(leaf.replace(scattering_exponent=0.0), [400, 2000]) == 2.0)
+
+
+def test_bounds_are_enforced():
+    with pytest.raises(ValueError, match="chlorophyll"):
+        LeafBiochemistry(chlorophyll=-1)
+    with pytest.raises(ValueError, match="finite"):
+        LeafBiochemistry(water=float("nan"))
+    assert set(BOUNDS) == set(LeafBiochemistry().as_dict())
+
+
+def test_leaf_params_are_optical_depths_whatever_the_thickness():
+    leaf = LeafBiochemistry()
+    thin, thick = leaf_params(leaf), leaf_params(leaf.replace(thickness=7.0))
+    np.testing.assert_allclose(thin.absorption_depth, thick.absorption_depth)
+    np.testing.assert_allclose(thin.scattering_depth, thick.scattering_depth)
+    assert len(thin) == 2101
+
+
+def test_thick_slabs_are_capped_keeping_albedo():
+    p = slab_from_depths(np.array([1.0, 30.0]), np.array([2.0, 3.0]), g=0.5)
+    assert p.optical_thickness[1] == pytest.approx(MAX_OPTICAL_THICKNESS)
+    assert p.sigma_s[1] / (p.sigma_a[1] + p.sigma_s[1]) == pytest.approx(3.0 / 33.0)
+    assert p.optical_thickness[0] == pytest.approx(3.0)
+
+
+def test_fit_recovers_a_synthetic_leaf():
+    """Self-consistency: a leaf simulated with the fitting engine is found again."""
+    from harness.closed_loop import fit_leaf
+    from harness.effects import simulate
+
+    truth = LeafBiochemistry(chlorophyll=45, carotenoids=9, anthocyanins=1.0, water=0.015,
+                             dry_matter=0.006, scattering=2.5, scattering_exponent=0.3)
+    wl = np.arange(400.0, 2451.0, 5.0)
+    effects = ("multiple_scattering", "sphere_detection", "surface")
+    sim = simulate(truth, wl, effects, {"surface.alpha_deg": 40.0})
+    fit = fit_leaf(wl, sim.reflectance, sim.transmittance, effects)
+    assert fit.rmse_r < 1e-4 and fit.rmse_t < 1e-4
+    assert fit.leaf.chlorophyll == pytest.approx(45, rel=0.02)
+    assert fit.leaf.water == pytest.approx(0.015, rel=0.02)
+    assert fit.leaf.dry_matter == pytest.approx(0.006, rel=0.05)
+
+
+@pytest.mark.skipif(not (ANGERS / "metadata.csvy").exists(), reason=f"ANGERS data not found at {ANGERS}")
+def test_fit_of_one_angers_leaf():
+    from harness.closed_loop import fit_leaf
+    from harness.spectra import read_angers
+
+    (leaf,) = read_angers(ANGERS, ["an03r0001"])
+    truth = angers_truth(leaf.metadata)
+    fit = fit_leaf(leaf.wavelength_nm, leaf.reflectance, leaf.transmittance,
+                   ("multiple_scattering", "sphere_detection", "surface", "two_layer"))
+    # measured 2026-12: RMSE R 0.010, T 0.017; Cab 15.8 vs 12.5, EWT 0.0127 vs 0.0122
+    assert fit.rmse_r < 0.015 and fit.rmse_t < 0.025
+    assert abs(fit.leaf.chlorophyll - truth["chlorophyll"]) < 8
+    assert abs(fit.leaf.water - truth["water"]) < 0.003

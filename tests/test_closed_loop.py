@@ -1,0 +1,244 @@
+"""The closed loop: fit, diagnosis, scoring, and the synthetic 'undeclared effect' suite.
+
+``CASES`` defines the suite (>= 20 cases): a leaf is simulated with effects that
+the fit is not told about (``truth`` minus ``base``), realistic noise is added
+(white plus spectrally correlated), and the loop must find exactly the undeclared
+effects.  ``scripts/undeclared_effects.py`` runs all of them and prints the
+detection, false-claim and unexplained rates; the tests run a fast subset.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness.biochemistry import LeafBiochemistry, angers_truth
+from harness.closed_loop import (
+    blocked_cv_rmse,
+    closed_loop,
+    diagnose,
+    effective_points,
+    fit_leaf,
+    retrieval_summary,
+    score_candidate,
+)
+from harness.effects import simulate
+
+ANGERS = Path(os.environ.get("ANGERS_DIR", Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "angers"))
+BASE = ("multiple_scattering", "sphere_detection")
+
+LEAVES = {
+    "green": LeafBiochemistry(chlorophyll=45, carotenoids=9, anthocyanins=0.5, water=0.013,
+                              dry_matter=0.005, scattering=2.8, scattering_exponent=0.3),
+    "pale": LeafBiochemistry(chlorophyll=15, carotenoids=4, anthocyanins=0.2, water=0.010,
+                             dry_matter=0.004, scattering=3.3, scattering_exponent=0.2),
+    "dark": LeafBiochemistry(chlorophyll=70, carotenoids=14, anthocyanins=1.5, water=0.018,
+                             dry_matter=0.008, scattering=2.4, scattering_exponent=0.4),
+    "dry": LeafBiochemistry(chlorophyll=30, carotenoids=7, anthocyanins=0.3, brown=0.3, water=0.006,
+                            dry_matter=0.009, scattering=3.0, scattering_exponent=0.1),
+}
+
+
+@dataclass(frozen=True)
+class Case:
+    """One synthetic leaf: ``truth`` effects (with ``params``) simulated, ``base`` declared to the fit."""
+
+    name: str
+    leaf: str
+    truth: tuple[str, ...]
+    params: dict = field(default_factory=dict)
+    base: tuple[str, ...] = BASE
+    seed: int = 0
+    white_noise: float = 0.003     # per-point standard deviation, R and T
+    correlated_noise: float = 0.002  # AR(1) component, correlation CORRELATION per nm
+    correlation: float = 0.95
+
+    @property
+    def undeclared(self) -> tuple[str, ...]:
+        return tuple(e for e in self.truth if e not in self.base)
+
+
+CASES = (
+    # nulls: nothing undeclared
+    Case("null-green", "green", BASE, seed=1),
+    Case("null-pale", "pale", BASE, seed=2),
+    Case("null-dark", "dark", BASE, seed=3),
+    Case("null-dry", "dry", BASE, seed=4),
+    # surface reflection
+    Case("surface-40-green", "green", BASE + ("surface",), {"surface.alpha_deg": 40.0}, seed=5),
+    Case("surface-60-pale", "pale", BASE + ("surface",), {"surface.alpha_deg": 60.0}, seed=6),
+    Case("surface-25-dark", "dark", BASE + ("surface",), {"surface.alpha_deg": 25.0}, seed=7),
+    Case("surface-50-dry", "dry", BASE + ("surface",), {"surface.alpha_deg": 50.0}, seed=8),
+    # instrument bandpass and wavelength offset
+    Case("bandpass-10-green", "green", BASE + ("bandpass",), {"bandpass.fwhm_nm": 10.0}, seed=9),
+    Case("offset-2-pale", "pale", BASE + ("bandpass",), {"bandpass.fwhm_nm": 0.1, "bandpass.offset_nm": 2.0}, seed=10),
+    Case("bandpass-15-offset-m3-dark", "dark", BASE + ("bandpass",),
+         {"bandpass.fwhm_nm": 15.0, "bandpass.offset_nm": -3.0}, seed=11),
+    Case("bandpass-8-offset-1-dry", "dry", BASE + ("bandpass",),
+         {"bandpass.fwhm_nm": 8.0, "bandpass.offset_nm": 1.0}, seed=12),
+    # two-layer asymmetry
+    Case("two-layer-85-50-green", "green", BASE + ("two_layer",),
+         {"two_layer.absorption_share": 0.85, "two_layer.scattering_share": 0.5}, seed=13),
+    Case("two-layer-80-30-pale", "pale", BASE + ("two_layer",),
+         {"two_layer.absorption_share": 0.8, "two_layer.scattering_share": 0.3}, seed=14),
+    Case("two-layer-90-60-dark", "dark", BASE + ("two_layer",),
+         {"two_layer.absorption_share": 0.9, "two_layer.scattering_share": 0.6}, seed=15),
+    Case("two-layer-20-50-dry", "dry", BASE + ("two_layer",),
+         {"two_layer.absorption_share": 0.2, "two_layer.scattering_share": 0.5}, seed=16),
+    # detector: the fit assumes the unscattered beam is not seen
+    Case("sphere-green", "green", BASE, base=("multiple_scattering",), seed=17),
+    Case("sphere-pale", "pale", BASE, base=("multiple_scattering",), seed=18),
+    # multiple scattering: the fit assumes single scattering
+    Case("multiple-green", "green", BASE, base=("sphere_detection",), seed=19),
+    Case("multiple-dark", "dark", BASE, base=("sphere_detection",), seed=20),
+    # two undeclared effects at once
+    Case("surface+bandpass-green", "green", BASE + ("surface", "bandpass"),
+         {"surface.alpha_deg": 40.0, "bandpass.fwhm_nm": 12.0}, seed=21),
+    Case("surface+two-layer-pale", "pale", BASE + ("surface", "two_layer"),
+         {"surface.alpha_deg": 40.0, "two_layer.absorption_share": 0.85, "two_layer.scattering_share": 0.4}, seed=22),
+    Case("bandpass+two-layer-dark", "dark", BASE + ("bandpass", "two_layer"),
+         {"bandpass.fwhm_nm": 10.0, "bandpass.offset_nm": 1.5, "two_layer.absorption_share": 0.85,
+          "two_layer.scattering_share": 0.5}, seed=23),
+    Case("surface+offset-dry", "dry", BASE + ("surface", "bandpass"),
+         {"surface.alpha_deg": 45.0, "bandpass.fwhm_nm": 0.1, "bandpass.offset_nm": -2.0}, seed=24),
+)
+
+
+def noise(case: Case, n: int, step_nm: float) -> np.ndarray:
+    """(2, n) noise for R and T: white plus AR(1) with correlation ``case.correlation`` per nm."""
+    rng = np.random.default_rng(case.seed)
+    rho = case.correlation**step_nm
+    out = np.empty((2, n))
+    for k in range(2):
+        e = rng.normal(0.0, case.correlated_noise * np.sqrt(1 - rho**2), n)
+        ar = np.empty(n)
+        ar[0] = rng.normal(0.0, case.correlated_noise)
+        for i in range(1, n):
+            ar[i] = rho * ar[i - 1] + e[i]
+        out[k] = ar + rng.normal(0.0, case.white_noise, n)
+    return out
+
+
+def synthesize(case: Case, step_nm: float = 1.0):
+    """(wavelength, R, T, noise-free R, T) of ``case`` on 400-2450 nm."""
+    wl = np.arange(400.0, 2451.0, step_nm)
+    sim = simulate(LEAVES[case.leaf], wl, case.truth, case.params)
+    e = noise(case, wl.size, step_nm)
+    return wl, sim.reflectance + e[0], sim.transmittance + e[1], sim.reflectance, sim.transmittance
+
+
+@dataclass(frozen=True)
+class CaseOutcome:
+    case: Case
+    added: tuple[str, ...]
+    detected: tuple[str, ...]
+    missed: tuple[str, ...]
+    false_claims: tuple[str, ...]
+    unexplained: bool
+    final_rmse: float
+    noise_rmse: float
+    seconds: float
+
+
+def run_case(case: Case, step_nm: float = 1.0, cv_blocks: int = 5, unexplained_factor: float = 1.2,
+             **loop_kwargs) -> CaseOutcome:
+    """Run the loop on one case; 'unexplained': final residual RMSE > factor x the noise RMS."""
+    wl, r, t, r0, t0 = synthesize(case, step_nm)
+    result = closed_loop(wl, r, t, base_effects=case.base, cv_blocks=cv_blocks, **loop_kwargs)
+    added = result.added
+    noise_rmse = float(np.sqrt(np.mean(np.concatenate([r - r0, t - t0]) ** 2)))
+    final_rmse = float(np.sqrt(np.mean(result.final.residuals**2)))
+    return CaseOutcome(
+        case, added,
+        detected=tuple(e for e in case.undeclared if e in added),
+        missed=tuple(e for e in case.undeclared if e not in added),
+        false_claims=tuple(e for e in added if e not in case.truth),
+        unexplained=final_rmse > unexplained_factor * noise_rmse,
+        final_rmse=final_rmse, noise_rmse=noise_rmse, seconds=result.seconds,
+    )
+
+
+def rates(outcomes) -> dict[str, float]:
+    """Detection (undeclared effects found / undeclared), false-claim (cases with a claim not
+    in the truth / cases; and on nulls only), unexplained (cases / cases)."""
+    undeclared = sum(len(o.case.undeclared) for o in outcomes)
+    nulls = [o for o in outcomes if not o.case.undeclared]
+    return {
+        "cases": len(outcomes),
+        "detection": sum(len(o.detected) for o in outcomes) / undeclared if undeclared else float("nan"),
+        "false_claim": sum(bool(o.false_claims) for o in outcomes) / len(outcomes),
+        "false_claim_nulls": sum(bool(o.false_claims) for o in nulls) / len(nulls) if nulls else float("nan"),
+        "unexplained": sum(o.unexplained for o in outcomes) / len(outcomes),
+    }
+
+
+# --------------------------------------------------------------------------- tests
+
+
+def test_suite_definition():
+    assert len(CASES) >= 20
+    assert len({c.name for c in CASES}) == len(CASES)
+    assert sum(not c.undeclared for c in CASES) >= 4
+    undeclared = {e for c in CASES for e in c.undeclared}
+    assert undeclared == {"surface", "bandpass", "two_layer", "sphere_detection", "multiple_scattering"}
+
+
+def test_noise_is_realistic_and_reproducible():
+    case = CASES[0]
+    a, b = noise(case, 2051, 1.0), noise(case, 2051, 1.0)
+    np.testing.assert_array_equal(a, b)
+    assert 0.003 < a.std() < 0.0045
+    x = a[0] - a[0].mean()
+    assert 0.2 < np.sum(x[1:] * x[:-1]) / np.sum(x * x) < 0.5  # correlated, not white
+
+
+def test_fit_diagnosis_and_scores_on_a_surface_case():
+    case = next(c for c in CASES if c.name == "surface-40-green")
+    wl, r, t, _, _ = synthesize(case, step_nm=5.0)
+    base = fit_leaf(wl, r, t, case.base)
+    diag = diagnose(base, ("surface", "two_layer"))
+    assert set(diag.region_rmse) == {"visible", "red_edge", "nir", "swir"}
+    assert diag.explained["surface"] > diag.explained["two_layer"]
+    assert effective_points(base) < base.n_points
+    score = score_candidate(base, "surface", wl, r, t, cv_blocks=3)
+    assert score.delta_bic < -10 and score.cv_gain > 0.02
+    assert score.fit.effect_params["surface.alpha_deg"] == pytest.approx(40.0, abs=8.0)
+
+
+@pytest.mark.parametrize("name", ["null-green", "surface-40-green"])
+def test_loop_fast_subset(name):
+    case = next(c for c in CASES if c.name == name)
+    outcome = run_case(case, step_nm=5.0, cv_blocks=3, candidates=("surface", "bandpass", "two_layer"))
+    assert outcome.false_claims == ()
+    assert outcome.missed == ()
+
+
+def test_blocked_cv_of_a_perfect_model_is_small():
+    leaf = LEAVES["green"]
+    wl = np.arange(400.0, 2451.0, 10.0)
+    sim = simulate(leaf, wl, BASE)
+    assert blocked_cv_rmse(wl, sim.reflectance, sim.transmittance, BASE, blocks=3) < 2e-3
+
+
+def test_retrieval_summary():
+    s = retrieval_summary([1.0, 2.0, 3.0, np.nan], [1.0, 2.0, 4.0, 5.0])
+    assert s["n"] == 3 and s["rmse"] == pytest.approx(np.sqrt(1 / 3))
+    assert s["bias"] == pytest.approx(-1 / 3)
+
+
+@pytest.mark.skipif(not (ANGERS / "metadata.csvy").exists(), reason=f"ANGERS data not found at {ANGERS}")
+def test_loop_on_one_angers_leaf_adds_the_surface():
+    from harness.spectra import read_angers
+
+    (leaf,) = read_angers(ANGERS, ["an03r0002"])
+    wl = leaf.wavelength_nm
+    step = (wl - wl[0]) % 5 == 0
+    result = closed_loop(wl[step], leaf.reflectance[step], leaf.transmittance[step], cv_blocks=0,
+                         candidates=("surface", "two_layer"), max_steps=1)
+    assert result.added == ("surface",)
+    truth = angers_truth(leaf.metadata)
+    assert abs(result.final.leaf.chlorophyll - truth["chlorophyll"]) < 8

@@ -129,9 +129,9 @@ def outcome_of(message: str) -> str:
 
 def parameter_files(r: Report, tmp: Path) -> None:
     r.text("## Bad parameter files", "Each file is given to `harness.params.read_params_csv` and to "
-           "`python -m harness forward FILE` (in process, `harness.cli.main`).  The CLI still reads "
-           "parameters with its own reader in `harness/cli.py`; the last column shows what it "
-           "left in `--results` and `--cache` (must be nothing).")
+           "`python -m harness forward FILE` (in process, `harness.cli.main`, which reads it with the "
+           "same function); the last column shows what it left in `--results` and `--cache` (must be "
+           "nothing).")
     rows = []
     for case, data, _, _ in bad_input.BAD_PARAM_FILES:
         folder = tmp / "params" / case

@@ -156,3 +156,16 @@ def test_transport_render_matches_exact_line_integrals(tmp_path, extinction):
     visible = expected > 1e-4 * expected.max()  # below that, half floats lose digits
     assert visible.sum() >= 0.5 * visible.size
     np.testing.assert_allclose(seen[visible], expected[visible], rtol=1.5e-3)
+
+
+def test_forward_refuses_unknown_scattering_and_detector():
+    from harness.forward import forward
+    from harness.params import LeafParams
+
+    leaf = LeafParams(sigma_a=0.1, sigma_s=1.0)
+    with pytest.raises(ParameterError, match="scattering must be one of"):
+        forward(leaf, scattering="double")
+    with pytest.raises(ParameterError, match="detector must be one of"):
+        forward(leaf, scattering="multiple", detector="sphere")
+    with pytest.raises(ParameterError, match="multiple"):
+        forward(leaf, detector="hemispherical")

@@ -13,7 +13,6 @@ import numbers
 import os
 import re
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 

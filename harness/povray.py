@@ -187,10 +187,17 @@ def render(job: RenderJob, attempts: int = 2) -> np.ndarray:
     raise PovrayError(f"{problem} (scene {job.scene}, {attempts} attempt(s); log {log_path})")
 
 
+def _default_interrupt() -> None:
+    """In the child: Ctrl-C stops POV-Ray even when this process was started with SIGINT
+    ignored (a background job of a non-interactive shell), so a cancel is a cancel."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run(args: list[str], env: dict, job: RenderJob) -> subprocess.CompletedProcess:
     """Run POV-Ray to completion (or kill it at the timeout), known to :func:`cancel_running` meanwhile."""
     with subprocess.Popen(args, cwd=job.workdir, env=env, stdin=subprocess.DEVNULL,
-                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, errors="replace") as process:
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, errors="replace",
+                          preexec_fn=_default_interrupt) as process:
         with _RUNNING_LOCK:
             _RUNNING.add(process)
         try:

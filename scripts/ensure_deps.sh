@@ -16,6 +16,17 @@ if ! command -v povray >/dev/null 2>&1; then
   fi
 fi
 
+# pyvista renders its surface figures off screen through EGL (Mesa's software renderer)
+if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1'; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "installing EGL and Mesa (for off-screen pyvista figures)..." >&2
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null
+  else
+    echo "warning: libEGL is missing, pyvista figures will fail; install: sudo apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri" >&2
+  fi
+fi
+
 if ! command -v python3 >/dev/null 2>&1; then
   echo "error: python3 (3.10 or newer) is missing; install it with: sudo apt-get install python3 python3-venv" >&2
   exit 1

@@ -340,7 +340,9 @@ def cli(*args, env=None, **kw) -> subprocess.Popen:
     """``python -m harness ARGS`` as a subprocess of this checkout."""
     return subprocess.Popen(
         [sys.executable, "-m", "harness", *map(str, args)],
-        cwd=REPO, env={**os.environ, **(env or {})}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
+        cwd=REPO, env={**os.environ, **(env or {})}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        # a run started from a background job inherits SIGINT ignored; a user's Ctrl-C is not
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), **kw,
     )
 
 

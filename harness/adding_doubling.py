@@ -373,6 +373,35 @@ def _evaluate(params: LeafParams, quad_pts: int) -> np.ndarray:
     return out
 
 
+def index_matched_fluxes(g: float, tau, albedo, quad_pts: int = DEFAULT_QUAD_PTS) -> np.ndarray:
+    """(N, 4) hemispherical fluxes of index-matched slabs of one asymmetry ``g`` (unitless).
+
+    Columns: reflectance and *total* transmittance (diffuse + unscattered beam) for
+    a normal collimated beam, then reflectance and total transmittance for
+    diffuse (isotropic-radiance) incidence, i.e. the R and T matrices weighted
+    by ``2 nu w`` over the incidence cosines.  The corrected slab of this module
+    (Radau quadrature, delta-M), ``quad_pts`` points per hemisphere; ``tau`` and
+    ``albedo`` are arrays of equal length; a slab with tau <= 0 gives [0, 1, 0, 1].
+    """
+    tau = np.atleast_1d(np.asarray(tau, dtype=float))
+    albedo = np.atleast_1d(np.asarray(albedo, dtype=float))
+    if tau.shape != albedo.shape:
+        raise ValueError(f"tau {tau.shape} and albedo {albedo.shape} differ in shape")
+    slab = _IndexMatchedSlab(_check_quad_pts(quad_pts))
+    out = np.zeros((tau.size, 4))
+    with single_threaded_blas():
+        for i, (t, w) in enumerate(zip(tau, albedo)):
+            if t <= 0.0:
+                out[i] = [0.0, 1.0, 0.0, 1.0]
+                continue
+            slab.set_optics(w, t, g)
+            r, _, tt, _ = slab.rt_matrices()
+            urx = slab.twonuw @ r
+            utx = slab.twonuw @ tt
+            out[i] = [urx[-1], utx[-1], slab.twonuw @ urx, slab.twonuw @ utx]
+    return out
+
+
 def slab_adding_doubling(
     params: LeafParams, quad_pts: int = DEFAULT_QUAD_PTS
 ) -> AddingDoublingResult:

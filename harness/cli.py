@@ -12,6 +12,7 @@ import csv
 import shutil
 import sys
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -111,7 +112,7 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--no-surfaces", action="store_true", help="skip parameter surfaces and the inversion comparison")
     rep.add_argument("--lattice-step", type=float, nargs=2, default=(0.005, 0.02), metavar=("DR", "DT"),
                      help="(r, t) spacing of the surface lattice")
-    rep.add_argument("--comparison-targets", type=int, default=200, help="targets of the inversion comparison")
+    rep.add_argument("--comparison-targets", type=int, default=200, help="targets of the inversion comparison (0: skip it)")
     rep.add_argument("--degeneracy-starts", type=int, default=6,
                      help="random starts per target in the degeneracy experiment (0: skip it)")
     common(rep)
@@ -126,6 +127,28 @@ def _parser() -> argparse.ArgumentParser:
     crossval.add_argument("--cycles-samples", type=int, default=65536, help="Cycles paths per value")
     common(crossval)
     crossval.set_defaults(run=_crossval, default_run_id="crossval")
+    loop = sub.add_parser(
+        "loop",
+        help="closed loop on measured leaves: fit, diagnose, add effects; report against PROSPECT-D",
+        description="For each leaf (spectra files, or --angers DIR --leaves N): fit the single-scattering "
+        "baseline, run the closed loop from multiple scattering + sphere detection (harness.closed_loop), invert "
+        "PROSPECT-D on the same points; writes results/<run-id>/ (report.md, CSV tables, PNG figures, manifest.json).",
+    )
+    loop.add_argument("spectra", nargs="*", type=Path, help="spectra files (.csvy, .csv wavelength_nm,reflectance,"
+                      "transmittance, .toml)")
+    loop.add_argument("--angers", type=Path, default=None, help="ANGERS folder (metadata.csvy, spectra/)")
+    loop.add_argument("--leaves", type=int, default=40, help="with --angers: this many leaves, every k-th by id")
+    loop.add_argument("--step", type=float, default=5.0, help="wavelength step, nm (default 5)")
+    loop.add_argument("--wl-min", type=float, default=400.0, help="first wavelength, nm")
+    loop.add_argument("--wl-max", type=float, default=2450.0, help="last wavelength, nm")
+    loop.add_argument("--cv-blocks", type=int, default=5, help="blocked-CV folds (0: BIC only)")
+    loop.add_argument("--candidates", nargs="+", default=None, help="effects the loop may add "
+                      "(default surface bandpass two_layer)")
+    loop.add_argument("--no-anchor", action="store_true", help="skip the PROSPECT-D inversion")
+    loop.add_argument("--jobs", type=int, default=1, help="leaves at once, in worker processes (default 1)")
+    loop.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
+    loop.add_argument("--run-id", help="sub-folder of --results (default: loop-angers or loop-<first file stem>)")
+    loop.set_defaults(run=_loop, default_run_id=None)
     return parser
 
 
@@ -151,6 +174,76 @@ def _crossval(args, argv) -> int:
         write_manifest(folder / "manifest.json", manifest)
     print(f"{len(params)} slabs: {'PASS' if cv.passed else 'FAIL'}; wrote {args.results / run_id}")
     return 0 if cv.passed else 1
+
+
+def _loop(args, argv) -> int:
+    """``loop``: the closed loop per leaf, then report.md, tables, figures and manifest in one run folder."""
+    from dataclasses import asdict
+
+    from .biochemistry import leaf_params
+    from .loop_report import LeafInput, LoopConfig, every_kth, figures, markdown, run_leaves, tables
+    from .prospect_coefficients import read_prospect_d
+    from .spectra import SpectraError, read_angers, read_spectra
+
+    try:
+        config = LoopConfig(step_nm=args.step, wl_min=args.wl_min, wl_max=args.wl_max, cv_blocks=args.cv_blocks,
+                            anchor=not args.no_anchor,
+                            **({"candidates": tuple(args.candidates)} if args.candidates else {}))
+        if args.angers is not None and args.spectra:
+            raise InputError("give spectra files or --angers DIR, not both")
+        if args.angers is not None:
+            if not (args.angers / "metadata.csvy").is_file():
+                raise InputError(f"{args.angers}: no metadata.csvy here (expected an ANGERS folder)")
+            ids = every_kth([p.stem for p in (args.angers / "spectra").glob("*.csvy")], args.leaves)
+            spectra = read_angers(args.angers, ids, wavelength_range_nm=(400.0, 2500.0))
+            source = f"ANGERS ({args.angers.name}/, every {max(1, len(list((args.angers / 'spectra').glob('*.csvy'))) // args.leaves)}-th leaf by id)"
+        elif args.spectra:
+            spectra = [read_spectra(p, wavelength_range_nm=(400.0, 2500.0)) for p in args.spectra]
+            source = ", ".join(p.name for p in args.spectra)
+        else:
+            raise InputError("no leaves: give spectra files or --angers DIR")
+        leaves = [LeafInput.from_spectra(s) for s in spectra]
+        run_id = args.run_id or ("loop-angers" if args.angers is not None else f"loop-{args.spectra[0].stem}")
+        start = time.perf_counter()
+        results = run_leaves(leaves, config, workers=args.jobs, progress=lambda m: print(m, file=sys.stderr))
+    except (SpectraError, ValueError) as err:
+        raise InputError(str(err)) from err
+    wall = time.perf_counter() - start
+    tabs = tables(results, config)
+    with _run_folder(args.results, run_id) as folder:
+        outputs = list(tabs)
+        for name, (header, rows) in tabs.items():
+            with (folder / name).open("w", newline="") as stream:
+                writer = csv.writer(stream, lineterminator="\n")
+                writer.writerow(header)
+                writer.writerows([[f"{v:.9g}" if isinstance(v, (float, np.floating)) else v for v in row]
+                                  for row in rows])
+        import matplotlib.pyplot as plt
+
+        for name, fig in figures(results).items():
+            fig.savefig(folder / name, dpi=110)
+            plt.close(fig)
+            outputs.append(name)
+        outputs += ["report.md", "manifest.json"]
+        command = "python -m harness " + " ".join(argv)
+        (folder / "report.md").write_text(markdown(results, config, tabs, source=source, command=command,
+                                                   outputs=outputs, wall_seconds=wall, workers=args.jobs))
+        table = read_prospect_d()
+        slabs = [leaf_params(r.loop.final.leaf, table.at(r.wavelength_nm)) for r in results]
+        params = LeafParams(*(np.concatenate([getattr(p, k) for p in slabs]) for k in PARAM_COLUMNS))
+        manifest = build_manifest(argv, params, MediaQuality(), ForwardResult(np.zeros(0), np.zeros(0)), outputs)
+        manifest.update(
+            note="no POV-Ray renders: the fits use the tabulated adding-doubling and the closed-form single "
+            "scattering; parameter hash = the final fitted slabs",
+            loop_config=asdict(config), source=source, leaves=[r.leaf.sample_id for r in results],
+            inputs=[str(p) for p in args.spectra] or [str(args.angers)], wall_seconds=round(wall, 1), jobs=args.jobs,
+            packages_loop=package_versions(("prosail", "iadpython")),
+        )
+        write_manifest(folder / "manifest.json", manifest)
+    for r in results:
+        print(f"{r.leaf.sample_id}: added {', '.join(r.loop.added) or 'nothing'}", file=sys.stderr)
+    print(f"{len(results)} leaves; wrote {args.results / run_id}")
+    return 0
 
 
 def _jsonable(quality) -> dict:

@@ -31,7 +31,7 @@ Nothing here reads or writes files; the results are typed dataclasses.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
@@ -416,13 +416,17 @@ class LoopStep:
 
 @dataclass(frozen=True)
 class LoopResult:
-    """The loop's outcome: the effects it added, in order, and the final fit."""
+    """The loop's outcome: the effects it added, in order, and the final fit.
+
+    ``initial``: the fit of the base model the loop started from.
+    """
 
     base_effects: tuple[str, ...]
     added: tuple[str, ...]
     final: FitResult
     steps: tuple[LoopStep, ...]
     seconds: float
+    initial: FitResult | None = None
 
     @property
     def effects(self) -> tuple[str, ...]:
@@ -452,6 +456,7 @@ def closed_loop(
     t0 = time.perf_counter()
     current = fit_leaf(wavelength_nm, reflectance, transmittance, base_effects, free=free,
                        start=start, mask=mask)
+    initial = current
     current_cv = None
     if cv_blocks:
         current_cv = blocked_cv_rmse(wavelength_nm, reflectance, transmittance, current.effects,
@@ -476,7 +481,8 @@ def closed_loop(
             break
         added.append(best.effects[-1])
         current, current_cv = best.fit, best.cv_rmse
-    return LoopResult(tuple(base_effects), tuple(added), current, tuple(steps), time.perf_counter() - t0)
+    return LoopResult(tuple(base_effects), tuple(added), current, tuple(steps), time.perf_counter() - t0,
+                      initial)
 
 
 def retrieval_summary(estimated: Sequence[float], measured: Sequence[float]) -> dict[str, float]:

@@ -119,26 +119,11 @@ TABLE_TAU_MIN = 0.01
 
 
 def _iad_fluxes(g: float, tau: np.ndarray, albedo: np.ndarray, quad_pts: int) -> np.ndarray:
-    """(N, 4): [R, T_total] for normal and [R, T] for diffuse incidence, by iadpython.
+    """(N, 4): [R, T_total] for normal and [R, T] for diffuse incidence, by iadpython
+    (:func:`harness.adding_doubling.index_matched_fluxes`: its Radau quadrature and delta-M)."""
+    from .adding_doubling import index_matched_fluxes
 
-    Uses the corrected slab of :mod:`harness.adding_doubling` (private class
-    ``_IndexMatchedSlab``: its Radau quadrature and delta-M for g < 0).
-    """
-    from .adding_doubling import _IndexMatchedSlab, single_threaded_blas
-
-    slab = _IndexMatchedSlab(quad_pts)
-    out = np.zeros((tau.size, 4))
-    with single_threaded_blas():
-        for i, (t, w) in enumerate(zip(tau, albedo)):
-            if t <= 0.0:
-                out[i] = [0.0, 1.0, 0.0, 1.0]
-                continue
-            slab.set_optics(w, t, g)
-            r, _, tt, _ = slab.rt_matrices()
-            urx = slab.twonuw @ r
-            utx = slab.twonuw @ tt
-            out[i] = [urx[-1], utx[-1], slab.twonuw @ urx, slab.twonuw @ utx]
-    return out
+    return index_matched_fluxes(g, tau, albedo, quad_pts)
 
 
 @functools.lru_cache(maxsize=16)

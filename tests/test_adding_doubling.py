@@ -387,3 +387,17 @@ def test_nadir_is_refused_where_the_truncated_phase_function_is_wrong(g):
     if g > 0:
         assert np.all(np.isnan(nadir.reflectance))
     assert np.all(np.isfinite(nadir.transmittance_change))
+
+
+def test_index_matched_fluxes_agree_with_the_oracle():
+    from harness.adding_doubling import index_matched_fluxes, slab_adding_doubling
+    from harness.params import LeafParams
+
+    tau = np.array([0.3, 2.0, 8.0])
+    albedo = np.array([0.5, 0.9, 0.99])
+    fluxes = index_matched_fluxes(0.5, tau, albedo)
+    oracle = slab_adding_doubling(LeafParams(sigma_a=tau * (1 - albedo), sigma_s=tau * albedo, g=0.5))
+    np.testing.assert_allclose(fluxes[:, 0], oracle.reflectance, atol=1e-6)
+    np.testing.assert_allclose(fluxes[:, 1], oracle.transmittance + np.exp(-tau), atol=1e-4)
+    assert np.all((fluxes[:, 2:] > 0) & (fluxes[:, 2:] < 1))
+    assert index_matched_fluxes(0.5, [0.0], [0.5]).tolist() == [[0.0, 1.0, 0.0, 1.0]]

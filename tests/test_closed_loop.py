@@ -56,10 +56,16 @@ class Case:
     white_noise: float = 0.003     # per-point standard deviation, R and T
     correlated_noise: float = 0.002  # AR(1) component, correlation CORRELATION per nm
     correlation: float = 0.95
+    library: tuple[str, ...] | None = None  # effects the loop may add (None: all of CANDIDATE_EFFECTS)
 
     @property
     def undeclared(self) -> tuple[str, ...]:
         return tuple(e for e in self.truth if e not in self.base)
+
+    @property
+    def outside_library(self) -> tuple[str, ...]:
+        """Undeclared effects the loop's library lacks: no claim can explain them."""
+        return () if self.library is None else tuple(e for e in self.undeclared if e not in self.library)
 
 
 CASES = (
@@ -107,6 +113,15 @@ CASES = (
          {"surface.alpha_deg": 45.0, "bandpass.fwhm_nm": 0.1, "bandpass.offset_nm": -2.0}, seed=24),
 )
 
+#: Library gaps: an undeclared effect is left out of the loop's library, so the loop must end
+#: with an 'unexplained residual' (and, ideally, claim nothing in its place).
+GAP_CASES = (
+    Case("gap-bandpass-10-green", "green", BASE + ("bandpass",), {"bandpass.fwhm_nm": 10.0}, seed=9,
+         library=("surface", "two_layer")),
+    Case("gap-bandpass-15-offset-m3-dark", "dark", BASE + ("bandpass",),
+         {"bandpass.fwhm_nm": 15.0, "bandpass.offset_nm": -3.0}, seed=11, library=("surface", "two_layer")),
+)
+
 
 def noise(case: Case, n: int, step_nm: float) -> np.ndarray:
     """(2, n) noise for R and T: white plus AR(1) with correlation ``case.correlation`` per nm."""
@@ -148,6 +163,8 @@ def run_case(case: Case, step_nm: float = 1.0, cv_blocks: int = 5, unexplained_f
              **loop_kwargs) -> CaseOutcome:
     """Run the loop on one case; 'unexplained': final residual RMSE > factor x the noise RMS."""
     wl, r, t, r0, t0 = synthesize(case, step_nm)
+    if case.library is not None:
+        loop_kwargs.setdefault("candidates", case.library)
     result = closed_loop(wl, r, t, base_effects=case.base, cv_blocks=cv_blocks, **loop_kwargs)
     added = result.added
     noise_rmse = float(np.sqrt(np.mean(np.concatenate([r - r0, t - t0]) ** 2)))
@@ -215,6 +232,16 @@ def test_loop_fast_subset(name):
     outcome = run_case(case, step_nm=5.0, cv_blocks=3, candidates=("surface", "bandpass", "two_layer"))
     assert outcome.false_claims == ()
     assert outcome.missed == ()
+
+
+def test_unexplained_residual_when_the_library_lacks_the_effect():
+    """Simulated with a shifted 15 nm bandpass; the loop may add only surface and two_layer."""
+    case = next(c for c in GAP_CASES if c.name == "gap-bandpass-15-offset-m3-dark")
+    assert case.outside_library == ("bandpass",)
+    outcome = run_case(case, step_nm=5.0, cv_blocks=3)
+    assert outcome.unexplained  # structured residual left: 'unexplained residual'
+    assert outcome.final_rmse > 1.5 * outcome.noise_rmse
+    assert outcome.false_claims == ()  # and nothing from the library claimed in its place
 
 
 def test_blocked_cv_of_a_perfect_model_is_small():

@@ -1,0 +1,66 @@
+"""``python -m harness loop`` on a small CSV leaf: the report, its files, and bad input."""
+
+import json
+
+import numpy as np
+
+from harness.biochemistry import LeafBiochemistry
+from harness.cli import main
+from harness.effects import simulate
+
+EXPECTED = {"report.md", "manifest.json", "before_after.csv", "effects.csv", "steps.csv", "leaves.csv",
+            "residuals.png"}
+
+
+def _leaf_csv(path, step_nm=20.0):
+    """A leaf simulated with the surface effect on (undeclared to the loop), small white noise."""
+    wl = np.arange(400.0, 2441.0, step_nm)
+    leaf = LeafBiochemistry(chlorophyll=45, carotenoids=9, anthocyanins=0.5, water=0.013, dry_matter=0.005,
+                            scattering=2.8, scattering_exponent=0.3)
+    sim = simulate(leaf, wl, ("multiple_scattering", "sphere_detection", "surface"), {"surface.alpha_deg": 40.0})
+    rng = np.random.default_rng(5)
+    r = np.clip(sim.reflectance + rng.normal(0, 0.002, wl.size), 0.0, 1.0)
+    t = np.clip(sim.transmittance + rng.normal(0, 0.002, wl.size), 0.0, 1.0)
+    lines = ["wavelength_nm,reflectance,transmittance"] + [f"{a:g},{b:.6f},{c:.6f}" for a, b, c in zip(wl, r, t)]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_loop_on_a_csv_leaf_writes_the_report(tmp_path):
+    spectra = _leaf_csv(tmp_path / "leaf.csv")
+    results = tmp_path / "results"
+    argv = ["loop", str(spectra), "--step", "20", "--cv-blocks", "3", "--candidates", "surface", "two_layer",
+            "--results", str(results)]
+    assert main(argv) == 0
+    folder = results / "loop-leaf"
+    assert {p.name for p in folder.iterdir()} == EXPECTED
+    assert [p.name for p in results.iterdir()] == ["loop-leaf"]  # no staging left behind
+    report = (folder / "report.md").read_text()
+    assert "surface: 1" in report  # the chosen effect, named in the report
+    assert "delta-BIC" in report and "PROSPECT-D" in report
+    assert "python -m harness loop" in report
+    steps = (folder / "steps.csv").read_text().splitlines()
+    assert any(",surface," in line and line.split(",")[8] == "yes" for line in steps[1:])
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["rerun"].startswith("python -m harness loop")
+    assert manifest["leaves"] == ["leaf"]
+    header = (folder / "before_after.csv").read_text().splitlines()[0]
+    assert "rmse_R_VIS" in header and "rmse_T_SWIR" in header
+
+
+def test_loop_bad_spectra_file_exits_2_and_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("wavelength_nm,reflectance,transmittance\n400,0.1\n")
+    results = tmp_path / "results"
+    assert main(["loop", str(bad), "--results", str(results)]) == 2
+    assert "error:" in capsys.readouterr().err
+    assert not results.exists() or not any(results.iterdir())
+
+
+def test_loop_without_leaves_is_a_clear_error(tmp_path, capsys):
+    results = tmp_path / "results"
+    assert main(["loop", "--results", str(results)]) == 2
+    assert "no leaves" in capsys.readouterr().err
+    assert main(["loop", "--angers", str(tmp_path / "nowhere"), "--results", str(results)]) == 2
+    assert "metadata.csvy" in capsys.readouterr().err
+    assert not results.exists()

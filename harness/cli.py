@@ -14,6 +14,7 @@ import sys
 import tempfile
 import time
 from contextlib import contextmanager
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -169,7 +170,7 @@ def _crossval(args, argv) -> int:
         outputs = ["crossval.csv", "summary.md", "crossval.png"]
         empty = ForwardResult(np.zeros(0), np.zeros(0))
         manifest = build_manifest(argv, params, quality.media, empty, outputs)
-        manifest.update(orders_quality=_jsonable(quality), cycles_samples=cv.cycles_samples, cycles_seed=1,
+        manifest.update(orders_quality=asdict(quality), cycles_samples=cv.cycles_samples, cycles_seed=1,
                         renders=cv.renders, packages_crossval=package_versions(("iadpython", "bpy")))
         write_manifest(folder / "manifest.json", manifest)
     print(f"{len(params)} slabs: {'PASS' if cv.passed else 'FAIL'}; wrote {args.results / run_id}")
@@ -244,12 +245,6 @@ def _loop(args, argv) -> int:
         print(f"{r.leaf.sample_id}: added {', '.join(r.loop.added) or 'nothing'}", file=sys.stderr)
     print(f"{len(results)} leaves; wrote {args.results / run_id}")
     return 0
-
-
-def _jsonable(quality) -> dict:
-    from dataclasses import asdict
-
-    return asdict(quality)
 
 
 def _plot_crossval(path: Path, cv) -> None:

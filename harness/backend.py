@@ -233,6 +233,7 @@ def get_backend(
     *,
     tasks: int | None = None,
     env: dict[str, str] | None = None,
+    threads: int = RENDERS_PER_WORKER,
 ) -> Backend:
     """The backend for a job; see the module docstring for the rules.
 
@@ -244,18 +245,21 @@ def get_backend(
         default the number of CPUs.  Ignored for a remote scheduler.
     tasks : how many tasks the job has, if known: small jobs run in process.
     env : extra environment variables for LocalCluster workers.
+    threads : tasks at once per worker (and in-process slots per worker): the default
+        suits renders, which wait on POV-Ray; CPU-bound Python tasks (a per-leaf
+        fit) want 1.
     """
     scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    slots = RENDERS_PER_WORKER * workers
+    slots = threads * workers
     if _inside_worker():
         return InProcessBackend(1)  # a task of a Dask job: its worker's threads are the parallelism
     if scheduler == "in-process" or (scheduler is None and tasks is not None and tasks <= slots):
         return InProcessBackend(slots)
     if scheduler in (None, "local"):
-        return local_cluster(workers, env=env)
+        return local_cluster(workers, threads=threads, env=env)
     return connect(scheduler)
 
 

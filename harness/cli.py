@@ -146,7 +146,10 @@ def _parser() -> argparse.ArgumentParser:
     loop.add_argument("--candidates", nargs="+", default=None, help="effects the loop may add "
                       "(default surface bandpass two_layer)")
     loop.add_argument("--no-anchor", action="store_true", help="skip the PROSPECT-D inversion")
-    loop.add_argument("--jobs", type=int, default=1, help="leaves at once, in worker processes (default 1)")
+    loop.add_argument("--jobs", type=int, default=1, help="leaves at once: Dask worker processes on this machine "
+                      "(default 1: in this process)")
+    loop.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                      help="Dask scheduler to fit the leaves on, e.g. tcp://host:8786 (default: $POVLEAF_SCHEDULER)")
     loop.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
     loop.add_argument("--run-id", help="sub-folder of --results (default: loop-angers or loop-<first file stem>)")
     loop.set_defaults(run=_loop, default_run_id=None)
@@ -206,7 +209,7 @@ def _loop(args, argv) -> int:
         leaves = [LeafInput.from_spectra(s) for s in spectra]
         run_id = args.run_id or ("loop-angers" if args.angers is not None else f"loop-{args.spectra[0].stem}")
         start = time.perf_counter()
-        results = run_leaves(leaves, config, workers=args.jobs, progress=lambda m: print(m, file=sys.stderr))
+        results = run_leaves(leaves, config, workers=args.jobs, scheduler=args.scheduler, progress=lambda m: print(m, file=sys.stderr))
     except (SpectraError, ValueError) as err:
         raise InputError(str(err)) from err
     wall = time.perf_counter() - start

@@ -30,6 +30,7 @@ Nothing here reads or writes files; the results are typed dataclasses.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
@@ -380,9 +381,14 @@ def effective_points(fit: FitResult) -> float:
 
 
 def score_candidate(current: FitResult, effect: str, wavelength_nm, reflectance, transmittance, *,
-                    current_cv: float | None = None, cv_blocks: int = 5, mask=None,
-                    n_effective: float | None = None) -> CandidateScore:
-    """Fit ``current.effects + (effect,)`` (started from ``current``) and score it."""
+                    current_cv: float | Callable[[], float] | None = None, cv_blocks: int = 5, mask=None,
+                    n_effective: float | None = None, cv_if_bic_below: float | None = None) -> CandidateScore:
+    """Fit ``current.effects + (effect,)`` (started from ``current``) and score it.
+
+    ``current_cv``: the current model's blocked-CV RMSE, or a callable returning it
+    (computed here when None).  ``cv_if_bic_below``: skip the cross-validation
+    (``cv_rmse``, ``cv_gain`` NaN) when ``delta_bic`` is not below this value.
+    """
     effects = current.effects + (effect,)
     # two starts: the current fit (nested models) and the default leaf (an effect such as the
     # surface shifts every concentration, and from the current fit the optimiser can stall)
@@ -391,17 +397,24 @@ def score_candidate(current: FitResult, effect: str, wavelength_nm, reflectance,
             for leaf in (current.leaf, LeafBiochemistry(g=current.leaf.g, thickness=current.leaf.thickness))]
     fit = min(fits, key=lambda f: f.rss)
     n_eff = effective_points(current) if n_effective is None else n_effective
-    delta = fit.bic(n_eff) - current.bic(n_eff)
-    if cv_blocks:
-        cv = blocked_cv_rmse(wavelength_nm, reflectance, transmittance, effects, blocks=cv_blocks,
-                             start=fit.leaf, effect_start=fit.effect_params, free=current.free, mask=mask)
-        base_cv = current_cv if current_cv is not None else blocked_cv_rmse(
-            wavelength_nm, reflectance, transmittance, current.effects, blocks=cv_blocks,
-            start=current.leaf, effect_start=current.effect_params, free=current.free, mask=mask)
-        gain = 1.0 - cv / base_cv if base_cv > 0 else 0.0
-    else:
-        cv, gain = float("nan"), float("nan")
-    return CandidateScore(effects, fit, float(delta), float(cv), float(gain))
+    score = CandidateScore(effects, fit, float(fit.bic(n_eff) - current.bic(n_eff)), float("nan"), float("nan"))
+    if cv_blocks and (cv_if_bic_below is None or score.delta_bic < cv_if_bic_below):
+        if current_cv is None:
+            current_cv = blocked_cv_rmse(wavelength_nm, reflectance, transmittance, current.effects,
+                                         blocks=cv_blocks, start=current.leaf, effect_start=current.effect_params,
+                                         free=current.free, mask=mask)
+        score = with_cv(score, wavelength_nm, reflectance, transmittance, current_cv, blocks=cv_blocks, mask=mask)
+    return score
+
+
+def with_cv(score: CandidateScore, wavelength_nm, reflectance, transmittance,
+            current_cv: float | Callable[[], float], *, blocks: int = 5, mask=None) -> CandidateScore:
+    """``score`` with its blocked-CV RMSE, and its gain over ``current_cv`` (a value or a callable)."""
+    fit = score.fit
+    cv = blocked_cv_rmse(wavelength_nm, reflectance, transmittance, score.effects, blocks=blocks,
+                         start=fit.leaf, effect_start=fit.effect_params, free=fit.free, mask=mask)
+    base = current_cv() if callable(current_cv) else current_cv
+    return dataclasses.replace(score, cv_rmse=float(cv), cv_gain=float(1.0 - cv / base if base > 0 else 0.0))
 
 
 @dataclass(frozen=True)
@@ -457,11 +470,15 @@ def closed_loop(
     current = fit_leaf(wavelength_nm, reflectance, transmittance, base_effects, free=free,
                        start=start, mask=mask)
     initial = current
-    current_cv = None
-    if cv_blocks:
-        current_cv = blocked_cv_rmse(wavelength_nm, reflectance, transmittance, current.effects,
-                                     blocks=cv_blocks, start=current.leaf,
-                                     effect_start=current.effect_params, free=free, mask=mask)
+    cv_of: dict[tuple[str, ...], float] = {}  # blocked-CV RMSE by effect set, computed when first needed
+
+    def current_cv() -> float:
+        if current.effects not in cv_of:
+            cv_of[current.effects] = blocked_cv_rmse(
+                wavelength_nm, reflectance, transmittance, current.effects, blocks=cv_blocks,
+                start=current.leaf, effect_start=current.effect_params, free=free, mask=mask)
+        return cv_of[current.effects]
+
     steps, added = [], []
     for _ in range(max_steps):
         remaining = [e for e in candidates if e not in current.effects]
@@ -469,18 +486,27 @@ def closed_loop(
             break
         diagnosis = diagnose(current, remaining)
         n_eff = effective_points(current)
-        scores = tuple(
+        # the cross-validation (cv_blocks refits) only where the BIC test passes: it cannot
+        # change the outcome elsewhere
+        scores = [
             score_candidate(current, e, wavelength_nm, reflectance, transmittance, current_cv=current_cv,
-                            cv_blocks=cv_blocks, mask=mask, n_effective=n_eff)
+                            cv_blocks=cv_blocks, mask=mask, n_effective=n_eff, cv_if_bic_below=-bic_threshold)
             for e in remaining
-        )
+        ]
+        if cv_blocks:  # ... and for the lowest BIC, as evidence in the report when it fails
+            k = min(range(len(scores)), key=lambda i: scores[i].delta_bic)
+            if not np.isfinite(scores[k].cv_rmse):
+                scores[k] = with_cv(scores[k], wavelength_nm, reflectance, transmittance, current_cv,
+                                    blocks=cv_blocks, mask=mask)
+        scores = tuple(scores)
         ok = [s for s in scores if s.delta_bic < -bic_threshold and (not cv_blocks or s.cv_gain > cv_min_gain)]
         best = min(ok, key=lambda s: s.delta_bic) if ok else None
         steps.append(LoopStep(current.effects, diagnosis, scores, best.effects[-1] if best else None))
         if best is None:
             break
         added.append(best.effects[-1])
-        current, current_cv = best.fit, best.cv_rmse
+        current = best.fit
+        cv_of[current.effects] = best.cv_rmse
     return LoopResult(tuple(base_effects), tuple(added), current, tuple(steps), time.perf_counter() - t0,
                       initial)
 

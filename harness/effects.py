@@ -17,12 +17,14 @@ two layers need.  The slabs are index matched (no reflection at their faces).
 * :class:`AddingDoublingTable` -- the fitting engine.  Exact multiple scattering
   by adding-doubling (iadpython, with the quadrature and delta-M corrections of
   :mod:`harness.adding_doubling`), tabulated once per ``g`` on a grid of
-  ln(tau) x sqrt(1 - albedo) and interpolated by bicubic splines.  A spectrum
-  of 2051 wavelengths then costs about a millisecond instead of the 2-8 s of
-  2051 exact solutions.  Interpolation error against the exact solver, 200 random
-  slabs, tau 0.5-20, g = 0.5: 48 x 48 grid 2.5e-6 in R, 1.0e-5 in T (measured
-  2026-12, the default); 32 x 32: 3.2e-5, 6.6e-5.  The table takes 2-5 s to build
-  (about 1 ms per slab on a 2-core VM) and is cached per process.
+  ln(tau) x sqrt(1 - albedo), interpolated by bicubic splines, which are sampled
+  once on a 1024 x 1024 grid and read bilinearly.  A spectrum of 2051 wavelengths
+  then costs about a millisecond instead of the 2-8 s of 2051 exact solutions.
+  Interpolation error against the exact solver, 200 random slabs, tau 0.5-20,
+  g = 0.5: 48 x 48 splines 2.5e-6 in R, 1.0e-5 in T (32 x 32: 3.2e-5, 6.6e-5);
+  read bilinearly from the fine grid, 300 slabs, tau 0.05-20, g 0 / 0.5 / 0.9:
+  at most 9.5e-6 in R, 1.3e-5 in T (measured 2026-12-13).  The table takes 2-5 s
+  to build (about 1 ms per slab on a 2-core VM) and is cached per process (4 g).
 * :func:`adding_doubling_optics` -- the same solver, slab by slab, no table
   (1-4 ms per slab): the exact check of a fitted leaf.
 * :func:`single_scattering_optics` -- first order only, hemispherical fluxes by
@@ -126,8 +128,15 @@ def _iad_fluxes(g: float, tau: np.ndarray, albedo: np.ndarray, quad_pts: int) ->
     return index_matched_fluxes(g, tau, albedo, quad_pts)
 
 
-@functools.lru_cache(maxsize=16)
+#: Points per axis of the regular grid the splines are sampled on for bilinear lookup.
+FINE_NODES = 1024
+
+
+@functools.lru_cache(maxsize=4)
 def _table(g: float, n_tau: int, n_albedo: int, quad_pts: int):
+    """(fine, seconds): the bicubic splines through the adding-doubling nodes, sampled on a
+    FINE_NODES^2 grid of (ln tau, u) for bilinear lookup (adds at most 7e-6 to the
+    spline's error, and is 5x faster to evaluate in a fit than the splines); (4, F, F)."""
     log_tau = np.linspace(np.log(TABLE_TAU_MIN), np.log(MAX_OPTICAL_THICKNESS), n_tau)
     u = np.linspace(0.0, 1.0, n_albedo)  # u = sqrt(1 - albedo)
     tt, uu = np.meshgrid(np.exp(log_tau), u, indexing="ij")
@@ -135,8 +144,20 @@ def _table(g: float, n_tau: int, n_albedo: int, quad_pts: int):
     values = _iad_fluxes(g, tt.ravel(), 1.0 - uu.ravel() ** 2, quad_pts).reshape(n_tau, n_albedo, 4)
     seconds = time.perf_counter() - start
     values[..., 1] -= np.exp(-tt)  # tabulate the diffuse part; the beam is added exactly
-    splines = tuple(RectBivariateSpline(log_tau, u, values[..., k]) for k in range(4))
-    return splines, seconds
+    fine_x = np.linspace(log_tau[0], log_tau[-1], FINE_NODES)
+    fine_u = np.linspace(0.0, 1.0, FINE_NODES)
+    fine = np.stack([RectBivariateSpline(log_tau, u, values[..., k])(fine_x, fine_u) for k in range(4)])
+    return fine, seconds
+
+
+def _bilinear(fine: np.ndarray, fx: np.ndarray, fu: np.ndarray) -> np.ndarray:
+    """(4, N) values of ``fine`` (4, F, F) at fractional grid indices ``fx``, ``fu`` in [0, F - 1]."""
+    last = fine.shape[1] - 2
+    i = np.minimum(fx.astype(np.intp), last)
+    j = np.minimum(fu.astype(np.intp), last)
+    a, b = fx - i, fu - j
+    return ((1 - a) * ((1 - b) * fine[:, i, j] + b * fine[:, i, j + 1])
+            + a * ((1 - b) * fine[:, i + 1, j] + b * fine[:, i + 1, j + 1]))
 
 
 @dataclass(frozen=True)
@@ -159,14 +180,14 @@ class AddingDoublingTable:
         tau = params.optical_thickness
         sigma_t = params.sigma_a + params.sigma_s
         albedo = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
-        x = np.log(np.clip(tau, TABLE_TAU_MIN, MAX_OPTICAL_THICKNESS))
-        u = np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0))
+        x0, x1 = np.log(TABLE_TAU_MIN), np.log(MAX_OPTICAL_THICKNESS)
+        fx = (np.log(np.clip(tau, TABLE_TAU_MIN, MAX_OPTICAL_THICKNESS)) - x0) * ((FINE_NODES - 1) / (x1 - x0))
+        fu = np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0)) * (FINE_NODES - 1)
         out = np.empty((4, tau.size))
         for g in np.unique(params.g):
             sel = params.g == g
-            splines, _ = _table(round(float(g), 6), self.n_tau, self.n_albedo, self.quad_pts)
-            for k in range(4):
-                out[k, sel] = splines[k].ev(x[sel], u[sel])
+            fine, _ = _table(round(float(g), 6), self.n_tau, self.n_albedo, self.quad_pts)
+            out[:, sel] = _bilinear(fine, fx[sel], fu[sel])
         direct = np.exp(-tau)
         zero = tau <= 0
         out[:, zero] = np.array([[0.0], [0.0], [0.0], [1.0]])

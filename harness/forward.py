@@ -162,9 +162,13 @@ def _run(backend: Backend, task, items, labels, progress) -> list:
 
 
 def _chunks(tile_count: int, per_chunk: int | None = None) -> list[slice]:
-    """Contiguous tile ranges of ``per_chunk`` (default TILES_PER_RENDER) tiles; the last may be shorter."""
+    """The fewest contiguous tile ranges of at most ``per_chunk`` (default TILES_PER_RENDER)
+    tiles, of sizes differing by at most one: 2,001 tiles are two renders of about
+    1,000 that run side by side, not one of 2,000 and one of a tile."""
     per_chunk = per_chunk or TILES_PER_RENDER
-    return [slice(start, min(start + per_chunk, tile_count)) for start in range(0, tile_count, per_chunk)]
+    count = -(-tile_count // per_chunk)
+    bounds = [round(k * tile_count / count) for k in range(count + 1)] if count else [0]
+    return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
 def _render_tiles(

@@ -22,6 +22,8 @@ matplotlib figures); :mod:`harness.cli` writes the files.
 
 from __future__ import annotations
 
+import functools
+import os
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -163,29 +165,34 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig) -> LeafLoop:
     return LeafLoop(leaf, wl, r, t, baseline, loop, anchor, note, time.perf_counter() - t0)
 
 
-def run_leaves(leaves: Sequence[LeafInput], config: LoopConfig, *, workers: int = 1,
+def run_leaves(leaves: Sequence[LeafInput], config: LoopConfig, *, workers: int = 1, scheduler: str | None = None,
                progress: Callable[[str], None] | None = None) -> list[LeafLoop]:
-    """:func:`analyse_leaf` for each leaf, in input order; ``workers`` > 1: that many processes."""
+    """:func:`analyse_leaf` for each leaf, in input order, one Dask task per leaf.
+
+    ``workers`` <= 1 and no ``scheduler`` (nor ``$POVLEAF_SCHEDULER``): in this process,
+    one leaf after the other.  Otherwise :func:`harness.backend.get_backend` with one
+    task per worker process at a time (a fit is CPU-bound Python): a LocalCluster of
+    ``workers`` processes, or the cluster at ``scheduler``.
+    """
+    from .backend import SCHEDULER_ENV, get_backend
+
     say = progress or (lambda message: None)
-    out: list[LeafLoop | None] = [None] * len(leaves)
+    start = time.perf_counter()
 
-    def done(i, result):
-        out[i] = result
+    def tick(done, total):
+        say(f"{done}/{total} leaves, {time.perf_counter() - start:.0f} s")
+
+    scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
+    if scheduler is None and (workers <= 1 or len(leaves) == 1):
+        scheduler = "in-process"
+        workers = 1
+    with get_backend(scheduler, workers, threads=1) as backend:
+        results = backend.map(functools.partial(analyse_leaf, config=config), list(leaves),
+                              labels=[leaf.sample_id for leaf in leaves], progress=tick)
+    for result in results:
         say(f"{result.leaf.sample_id}: added {', '.join(result.loop.added) or 'nothing'}; RMSE R "
-            f"{result.loop.final.rmse_r:.4f} T {result.loop.final.rmse_t:.4f}; {result.seconds:.1f} s "
-            f"({sum(x is not None for x in out)}/{len(leaves)})")
-
-    if workers <= 1 or len(leaves) == 1:
-        for i, leaf in enumerate(leaves):
-            done(i, analyse_leaf(leaf, config))
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futures = {pool.submit(analyse_leaf, leaf, config): i for i, leaf in enumerate(leaves)}
-            for future in as_completed(futures):
-                done(futures[future], future.result())
-    return out
+            f"{result.loop.final.rmse_r:.4f} T {result.loop.final.rmse_t:.4f}; {result.seconds:.1f} s")
+    return results
 
 
 # --------------------------------------------------------------------------- numbers

@@ -100,7 +100,13 @@ class ProspectCoefficients:
 
     def matrix(self, names=CONSTITUENTS) -> np.ndarray:
         """(n, len(names)) matrix of specific absorption coefficients, columns in ``names`` order."""
+        if tuple(names) == tuple(CONSTITUENTS):
+            return self._constituent_matrix  # built once: a fit asks for it at every evaluation
         return np.column_stack([self.specific[name] for name in names])
+
+    @functools.cached_property
+    def _constituent_matrix(self) -> np.ndarray:
+        return _frozen(np.column_stack([self.specific[name] for name in CONSTITUENTS]))
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:

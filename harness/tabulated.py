@@ -1,0 +1,178 @@
+"""A forward model interpolated from a table of POV-Ray renders.
+
+A multiple-scattering evaluation costs seconds of POV-Ray time (successive
+orders, :mod:`harness.multiple_scattering`), and a per-wavelength fit of one leaf
+needs tens of thousands of them.  The (R, T) of a homogeneous slab depend on
+three numbers only -- optical thickness tau, single-scattering albedo omega and
+the Henyey-Greenstein asymmetry g -- so a table rendered once over those three
+and interpolated serves every fit that follows (HyperBlend 0.2 did the same with
+its lookup table of Blender renders).
+
+Axes: ``ln tau`` (:data:`TABLE_TAU` = 0.02-12: the physical parameterisation's
+reach, tau_a, tau_s <= 6 each), ``u = sqrt(1 - omega)`` (R is close to linear in
+u near omega = 1, as diffusion theory says) and ``g``.  Tabulated values: the
+reflectance factor and the *diffuse* part of the transmittance, T - exp(-tau);
+the unscattered beam is added exactly.  Interpolation: cubic tensor-product
+splines (``scipy.interpolate.RegularGridInterpolator``, method ``"cubic"``).
+Outside the table, tau < 0.02 scales the diffuse values linearly in tau (single
+scattering is first order in tau there), tau > 12 is refused.
+
+The table is built by :meth:`TabulatedModel.build` through :func:`harness.forward.forward`,
+so its renders are cached like any other: the first build renders (about
+15 minutes on 2 cores for multiple scattering), later builds read the cache.
+:meth:`TabulatedModel.check` renders held-out slabs and reports the interpolation
+error (``results/reproduce-*/table_check.csv``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import RegularGridInterpolator
+
+from .params import MAX_ABS_ASYMMETRY, LeafParams
+from .result import ReflectanceTransmittance
+
+#: Optical thickness nodes (log-spaced), unitless.
+TABLE_TAU = np.geomspace(0.02, 12.0, 10)
+#: u = sqrt(1 - albedo) nodes: albedo 1 (u = 0) to 0 (u = 1).
+TABLE_U = np.linspace(0.0, 1.0, 9)
+#: Henyey-Greenstein asymmetry nodes, denser towards HyperBlend's upper limit.
+TABLE_G = np.array([0.0, 0.25, 0.5, 0.7, 0.85, 0.95, MAX_ABS_ASYMMETRY])
+
+
+@dataclass(frozen=True)
+class TableAxes:
+    """The tabulation grid: optical thickness, sqrt(1 - albedo), asymmetry (all unitless)."""
+
+    tau: np.ndarray = field(default_factory=lambda: TABLE_TAU.copy())
+    u: np.ndarray = field(default_factory=lambda: TABLE_U.copy())
+    g: np.ndarray = field(default_factory=lambda: TABLE_G.copy())
+
+    def __post_init__(self):
+        for name in ("tau", "u", "g"):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.ndim != 1 or a.size < 4 or np.any(np.diff(a) <= 0):
+                raise ValueError(f"table axis {name} needs >= 4 increasing nodes, got {a}")
+            object.__setattr__(self, name, a)
+        if self.tau[0] <= 0 or not (self.u[0] == 0.0 and self.u[-1] == 1.0):
+            raise ValueError("tau nodes must be > 0 and u nodes must run from 0 to 1")
+        if self.g[0] < 0 or self.g[-1] > MAX_ABS_ASYMMETRY:
+            raise ValueError(f"g nodes must lie in [0, {MAX_ABS_ASYMMETRY}]")
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return self.tau.size, self.u.size, self.g.size
+
+    def slabs(self) -> LeafParams:
+        """Every node as a unit-thickness slab, in C order of (tau, u, g)."""
+        tau, u, g = (a.reshape(-1) for a in np.meshgrid(self.tau, self.u, self.g, indexing="ij"))
+        albedo = 1.0 - u**2
+        return LeafParams(sigma_a=tau * (1.0 - albedo), sigma_s=tau * albedo, g=g)
+
+
+def slab_coordinates(params: LeafParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(tau, u, g) of each slab: optical thickness, sqrt(1 - albedo), asymmetry."""
+    tau = params.optical_thickness
+    sigma_t = params.sigma_a + params.sigma_s
+    albedo = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
+    return tau, np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0)), np.asarray(params.g, dtype=float)
+
+
+@dataclass(frozen=True)
+class TableCheck:
+    """Interpolated against rendered (R, T) at held-out slabs: the table's error budget."""
+
+    params: LeafParams
+    rendered_r: np.ndarray
+    rendered_t: np.ndarray
+    interpolated_r: np.ndarray
+    interpolated_t: np.ndarray
+
+    @property
+    def max_error(self) -> tuple[float, float]:
+        return (float(np.abs(self.interpolated_r - self.rendered_r).max()),
+                float(np.abs(self.interpolated_t - self.rendered_t).max()))
+
+    @property
+    def rms_error(self) -> tuple[float, float]:
+        return (float(np.sqrt(np.mean((self.interpolated_r - self.rendered_r) ** 2))),
+                float(np.sqrt(np.mean((self.interpolated_t - self.rendered_t) ** 2))))
+
+
+@dataclass(frozen=True)
+class TabulatedModel:
+    """(R, T) of slabs interpolated from rendered nodes; call it like a forward model.
+
+    ``reflectance`` and ``diffuse_transmittance``: (tau, u, g) arrays of the rendered
+    nodes.  ``scattering``, ``detector``: what was rendered (:func:`harness.forward.forward`).
+    ``render_seconds``: wall time of the build (0 when every render came from the cache
+    is not distinguished: it is the build's wall time).
+    """
+
+    axes: TableAxes
+    reflectance: np.ndarray
+    diffuse_transmittance: np.ndarray
+    scattering: str
+    detector: str
+    render_seconds: float
+    renders: tuple = ()
+
+    def __post_init__(self):
+        for name in ("reflectance", "diffuse_transmittance"):
+            if np.asarray(getattr(self, name)).shape != self.axes.shape:
+                raise ValueError(f"{name} must have the table's shape {self.axes.shape}")
+        points = (np.log(self.axes.tau), self.axes.u, self.axes.g)
+        object.__setattr__(self, "_r", RegularGridInterpolator(points, self.reflectance, method="cubic"))
+        object.__setattr__(self, "_t", RegularGridInterpolator(points, self.diffuse_transmittance, method="cubic"))
+
+    @classmethod
+    def build(cls, scattering: str = "multiple", detector: str = "nadir", axes: TableAxes | None = None,
+              **forward_kwargs) -> "TabulatedModel":
+        """Render every node with :func:`harness.forward.forward` (kwargs: cache, workers, ...)."""
+        from .forward import forward
+
+        axes = axes or TableAxes()
+        slabs = axes.slabs()
+        start = time.perf_counter()
+        out = forward(slabs, scattering=scattering, detector=detector, **forward_kwargs)
+        seconds = time.perf_counter() - start
+        direct = np.exp(-slabs.optical_thickness)
+        return cls(axes, out.reflectance.reshape(axes.shape), (out.transmittance - direct).reshape(axes.shape),
+                   scattering, detector, seconds, tuple(out.renders))
+
+    def __call__(self, params: LeafParams) -> ReflectanceTransmittance:
+        tau, u, g = slab_coordinates(params)
+        if np.any(tau > self.axes.tau[-1] * (1 + 1e-9)):
+            raise ValueError(f"optical thickness above the table's {self.axes.tau[-1]:g}: "
+                             f"{float(tau.max()):g}; build a table with larger tau nodes")
+        if np.any((g < self.axes.g[0]) | (g > self.axes.g[-1])):
+            raise ValueError(f"g outside the table's [{self.axes.g[0]:g}, {self.axes.g[-1]:g}]")
+        lo = self.axes.tau[0]
+        x = np.column_stack([np.log(np.maximum(tau, lo)), u, g])
+        scale = np.where(tau < lo, tau / lo, 1.0)  # diffuse parts are first order in tau below the table
+        r = np.clip(self._r(x) * scale, 0.0, 1.0)
+        t = np.clip(self._t(x) * scale, 0.0, 1.0) + np.exp(-tau)
+        return ReflectanceTransmittance(r, np.minimum(t, 1.0))
+
+    def check(self, params: LeafParams, **forward_kwargs) -> TableCheck:
+        """Render ``params`` for real (same scattering and detector) and compare."""
+        from .forward import forward
+
+        rendered = forward(params, scattering=self.scattering, detector=self.detector, **forward_kwargs)
+        inter = self(params)
+        return TableCheck(params, rendered.reflectance, rendered.transmittance, inter.reflectance,
+                          inter.transmittance)
+
+
+def held_out_slabs(n: int, axes: TableAxes | None = None, seed: int = 7) -> LeafParams:
+    """``n`` slabs drawn uniformly in (ln tau, u, g) inside the table, away from its nodes."""
+    axes = axes or TableAxes()
+    rng = np.random.default_rng(seed)
+    tau = np.exp(rng.uniform(np.log(axes.tau[0]), np.log(axes.tau[-1]), n))
+    u = rng.uniform(0.0, 1.0, n)
+    g = rng.uniform(axes.g[0], axes.g[-1], n)
+    albedo = 1.0 - u**2
+    return LeafParams(sigma_a=tau * (1.0 - albedo), sigma_s=tau * albedo, g=g)

@@ -25,14 +25,13 @@ import platform
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import distributed
-import psutil
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from peak_memory import PeakMemory  # noqa: E402
 from throughput import random_sets  # noqa: E402
 
 import harness.forward as fwd  # noqa: E402
@@ -42,59 +41,6 @@ from harness.cache import RenderCache  # noqa: E402
 from harness.scene import pack_tiles  # noqa: E402
 
 CASES = (("one shared g (3 sets per tile)", 1), ("every g distinct (1 set per tile)", None))
-
-
-class PeakMemory:
-    """Peak summed RSS of this process and of chosen child process trees, sampled in a thread."""
-
-    def __init__(self, roots: list[int] | None, exclude: list[int], interval_s: float = 0.02):
-        self.roots, self.exclude, self.interval_s = roots, exclude, interval_s
-        self.peak = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def __enter__(self) -> "PeakMemory":
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.peak = max(self.peak, self.sample())
-            self._stop.wait(self.interval_s)
-
-    def sample(self) -> int:
-        """RSS of this process plus its tracked descendants, bytes."""
-        me = psutil.Process()
-        total = me.memory_info().rss
-        for proc in self._tracked(me):
-            try:
-                total += proc.memory_info().rss
-            except psutil.Error:
-                pass  # ended between listing and reading
-        return total
-
-    def _tracked(self, me: psutil.Process) -> list[psutil.Process]:
-        """Descendants under ``roots`` (worker pids), or, when roots is None, all but the ``exclude`` trees."""
-        if self.roots is not None:
-            return [p for pid in self.roots for p in _tree(pid)]
-        excluded = {p.pid for pid in self.exclude for p in _tree(pid)}
-        try:
-            return [p for p in me.children(recursive=True) if p.pid not in excluded]
-        except psutil.Error:
-            return []
-
-
-def _tree(pid: int) -> list[psutil.Process]:
-    """A process and its descendants (empty if it has ended)."""
-    try:
-        proc = psutil.Process(pid)
-        return [proc, *proc.children(recursive=True)]
-    except psutil.Error:
-        return []
 
 
 def worker_pids(backend: Backend) -> list[int]:

@@ -100,8 +100,10 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--wl-min", type=float, default=400.0, help="first wavelength, nm")
     rep.add_argument("--wl-max", type=float, default=2300.0, help="last wavelength, nm")
     rep.add_argument("--scattering", nargs="+", default=["single"],
-                     help="scattering models: single and/or multiple (multiple costs about 1-3 s per evaluation "
-                     "on 2 cores: use few leaves, a coarse step and a coarse --grid-depths/--grid-g)")
+                     help="scattering models: single and/or multiple")
+    rep.add_argument("--multiple-model", choices=("table", "render"), default="table",
+                     help="multiple scattering: table = interpolate 630 rendered slabs (rendered once, then "
+                     "cached: about 20 min on 2 cores); render = every evaluation (1-3 s each on 2 cores)")
     rep.add_argument("--detector", choices=("nadir", "hemispherical"), default="nadir",
                      help="nadir: HyperBlend's cameras; hemispherical: an integrating sphere (multiple scattering only)")
     rep.add_argument("--grid-depths", type=float, nargs="+", default=None, help="optical depths of the start grid")
@@ -327,7 +329,6 @@ def _forward(args, argv) -> int:
 def _reproduce(args, argv) -> int:
     """``reproduce``: fit the leaf set, then write figures, tables, summary and manifest in one run folder."""
     from .forward import ForwardResult
-    from .inversion import make_model
     from .reproduce import ReproduceConfig, figures, reproduce, summary, tables, write_surface_figures
 
     quality = MediaQuality(intervals=args.intervals, samples=args.samples)
@@ -342,16 +343,11 @@ def _reproduce(args, argv) -> int:
             comparison_targets=args.comparison_targets, degeneracy_starts=args.degeneracy_starts,
             grid_depths=tuple(args.grid_depths) if args.grid_depths else None,
             grid_g=tuple(args.grid_g) if args.grid_g else None, detector=args.detector,
+            multiple_model=args.multiple_model, scheduler=args.scheduler,
         )
     except ValueError as err:
         raise InputError(str(err)) from err
-
-    def factory(scattering):
-        detector = args.detector if scattering == "multiple" else "nadir"
-        return make_model(scattering, quality, cache=cache, workers=args.workers,
-                          scheduler=getattr(args, "scheduler", None), detector=detector)
-
-    rep = reproduce(config, model_factory=factory, progress=lambda message: print(message, file=sys.stderr))
+    rep = reproduce(config, progress=lambda message: print(message, file=sys.stderr))
     if not rep.runs:
         raise InputError(f"no scattering model could run: {rep.unavailable}")
     run_id = args.run_id or f"reproduce-{rep.targets.source}"

@@ -54,6 +54,7 @@ from .inversion import (
 )
 from .scene import MediaQuality
 from .spectra import Spectra, read_angers
+from .tabulated import TabulatedModel, held_out_slabs
 
 #: The paper's numbers (Riihiaho et al. 2022): 28 birch leaves, 400-2300 nm at 5 nm.
 PAPER = {
@@ -104,10 +105,15 @@ class ReproduceConfig:
     grid_depths: tuple[float, ...] | None = None  # start grid optical depths (None: inversion.GRID_DEPTHS)
     grid_g: tuple[float, ...] | None = None  # start grid asymmetries (None: inversion.GRID_G)
     detector: str = "nadir"  # multiple scattering's detector: "nadir" (HyperBlend) or "hemispherical"
+    multiple_model: str = "table"  # "table": interpolate rendered nodes (harness.tabulated); "render": every evaluation
+    table_check_slabs: int = 24  # held-out slabs rendered to measure the table's interpolation error
+    scheduler: str | None = None  # Dask scheduler for the renders (None: $POVLEAF_SCHEDULER or in process)
 
     def __post_init__(self):
         if self.targets not in ("auto", "angers", "prospect"):
             raise ValueError(f"targets must be auto, angers or prospect, got {self.targets!r}")
+        if self.multiple_model not in ("table", "render"):
+            raise ValueError(f"multiple_model must be table or render, got {self.multiple_model!r}")
         if self.start not in ("grid", "polynomial"):
             raise ValueError(f"start must be grid or polynomial, got {self.start!r}")
         if self.leaves < 1 or self.step_nm <= 0 or self.wavelength_max < self.wavelength_min:
@@ -192,6 +198,7 @@ class ModelRun:
     surfaces_wall_s: float = 0.0
     degeneracy: object = None  # Degeneracy experiment: see degeneracy_experiment
     transport_renders: int = 0  # multiple-scattering transport renders (not in ``renders``)
+    table_check: object = None  # harness.tabulated.TableCheck when the model was a rendered table
 
     def per_leaf(self, values) -> np.ndarray:
         """(L, W[, ...]) view of a flat per-problem array."""
@@ -254,8 +261,7 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
     say = progress or (lambda message: None)
     targets = targets if targets is not None else load_targets(config)
     start_all = time.perf_counter()
-    factory = model_factory or (lambda s: make_model(s, config.quality, cache=config.cache, workers=config.workers,
-                                                     detector=config.detector if s == "multiple" else "nadir"))
+    factory = model_factory or (lambda s: forward_model(s, config, progress=say))
     runs, unavailable = [], {}
     L, W = targets.shape
     for scattering in config.scattering:
@@ -265,6 +271,12 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
             unavailable[scattering] = str(err)
             say(f"{scattering} scattering: not available ({err})")
             continue
+        table_check = None
+        if isinstance(base, TabulatedModel) and config.table_check_slabs > 0:
+            table_check = base.check(held_out_slabs(config.table_check_slabs), cache=config.cache,
+                                     workers=config.workers, scheduler=config.scheduler)
+            say(f"{scattering}: table against {config.table_check_slabs} held-out renders: max |dR| "
+                f"{table_check.max_error[0]:.2e}, |dT| {table_check.max_error[1]:.2e}")
         for name in config.parameterisations:
             p = get_parameterisation(name)
             model = CountingModel(base)
@@ -303,11 +315,29 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
             if config.surfaces:
                 extra.update(_surfaces(config, p, model, grid, guess, say, f"{scattering}/{p.name}"))
             runs.append(ModelRun(scattering, p, grid, guess, fit, (L, W), t2 - t0, t2 - t1, calls, evaluations,
-                                 tuple(model.renders), transport_renders=model.transport_renders, **extra))
+                                 tuple(model.renders) + tuple(getattr(base, "renders", ())),
+                                 transport_renders=model.transport_renders, table_check=table_check, **extra))
         close = getattr(base, "close", None)
         if callable(close):
             close()
     return Reproduction(config, targets, tuple(runs), unavailable, time.perf_counter() - start_all)
+
+
+def forward_model(scattering: str, config: ReproduceConfig, progress: Callable[[str], None] | None = None):
+    """The forward model of ``scattering`` for ``config``: POV-Ray renders per evaluation, or,
+    for multiple scattering with ``multiple_model="table"``, a :class:`harness.tabulated.TabulatedModel`
+    rendered once (its renders cached) and interpolated."""
+    detector = config.detector if scattering == "multiple" else "nadir"
+    if scattering == "multiple" and config.multiple_model == "table":
+        start = time.perf_counter()
+        model = TabulatedModel.build(scattering, detector, quality=config.quality, cache=config.cache,
+                                     workers=config.workers, scheduler=config.scheduler)
+        if progress is not None:
+            progress(f"{scattering}: table of {model.reflectance.size} rendered slabs, "
+                     f"{time.perf_counter() - start:.1f} s")
+        return model
+    return make_model(scattering, config.quality, cache=config.cache, workers=config.workers,
+                      scheduler=config.scheduler, detector=detector)
 
 
 @dataclass(frozen=True, eq=False)
@@ -448,6 +478,8 @@ def tables(rep: Reproduction) -> dict[str, tuple[list[str], list[list]]]:
         out[f"fits_{run.scattering}_{run.parameterisation.name}.csv"] = fit_rows(run, rep.targets)
     if any(run.degeneracy is not None for run in rep.runs):
         out["degeneracy.csv"] = degeneracy_rows(rep)
+    if any(run.table_check is not None for run in rep.runs):
+        out["table_check.csv"] = table_check_rows(rep)
     if any(run.surface_data is not None for run in rep.runs):
         out["surface_functions.csv"] = surface_function_rows(rep)
         if any(run.comparison is not None for run in rep.runs):
@@ -458,6 +490,23 @@ def tables(rep: Reproduction) -> dict[str, tuple[list[str], list[list]]]:
                 out[f"surface_points_{run.scattering}_{run.parameterisation.name}.csv"] = (
                     ["r", "t", *d.names], [[a, b, *x] for a, b, x in zip(d.r, d.t, d.x)])
     return out
+
+
+def table_check_rows(rep: Reproduction) -> tuple[list[str], list[list]]:
+    """Held-out slabs of each rendered table: rendered against interpolated (R, T)."""
+    header = ["scattering", "tau", "albedo", "g", "rendered_r", "table_r", "rendered_t", "table_t"]
+    rows, seen = [], set()
+    for run in rep.runs:
+        check = run.table_check
+        if check is None or run.scattering in seen:
+            continue
+        seen.add(run.scattering)
+        p = check.params
+        albedo = p.sigma_s / (p.sigma_a + p.sigma_s)
+        for k in range(len(p)):
+            rows.append([run.scattering, p.optical_thickness[k], albedo[k], p.g[k], check.rendered_r[k],
+                         check.interpolated_r[k], check.rendered_t[k], check.interpolated_t[k]])
+    return header, rows
 
 
 def degeneracy_rows(rep: Reproduction) -> tuple[list[str], list[list]]:
@@ -667,6 +716,13 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
             f"{np.nanmedian(fit.distance[out_of_reach]) if out_of_reach.any() else 0:.3g}), {counts['skipped']} "
             f"skipped (no measurement)."
         )
+    checked = {run.scattering: run.table_check for run in rep.runs if run.table_check is not None}
+    for scattering, check in checked.items():
+        lines += ["", f"**{scattering.capitalize()} scattering from a rendered table** (`harness.tabulated`): "
+                  f"{check.params.sigma_a.size} held-out slabs rendered for real differ from the interpolated "
+                  f"table by at most {check.max_error[0]:.4f} in R and {check.max_error[1]:.4f} in T (RMS "
+                  f"{check.rms_error[0]:.4f}, {check.rms_error[1]:.4f}; `table_check.csv`).  The fit's RMSE is "
+                  "against the table; a fitted point's rendered (R, T) differs from it by the table's error."]
     if rep.unavailable:
         lines += ["", "Not run:"] + [f"* {s} scattering: {reason}" for s, reason in rep.unavailable.items()]
     lines += [

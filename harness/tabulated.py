@@ -10,12 +10,24 @@ its lookup table of Blender renders).
 
 Axes: ``ln tau`` (:data:`TABLE_TAU` = 0.02-12: the physical parameterisation's
 reach, tau_a, tau_s <= 6 each), ``u = sqrt(1 - omega)`` (R is close to linear in
-u near omega = 1, as diffusion theory says) and ``g``.  Tabulated values: the
-reflectance factor and the *diffuse* part of the transmittance, T - exp(-tau);
-the unscattered beam is added exactly.  Interpolation: cubic tensor-product
-splines (``scipy.interpolate.RegularGridInterpolator``, method ``"cubic"``).
-Outside the table, tau < 0.02 scales the diffuse values linearly in tau (single
-scattering is first order in tau there), tau > 12 is refused.
+u near omega = 1, as diffusion theory says) and ``x = -ln(1 - g)``.  Tabulated
+values: the reflectance and transmittance factors as :func:`harness.forward.forward`
+returns them (T without the unscattered beam, which neither detector counts).
+
+Interpolation (cubic tensor-product splines, ``scipy.interpolate.RegularGridInterpolator``):
+for the nadir detector, of ``ln(V / V1)``, the rendered value over the
+closed-form first order (:func:`harness.single_scattering.slab_single_scattering`),
+which is multiplied back exactly.  The first order carries the nadir phase
+factors (1 - g) / (1 + g)^2 and (1 + g) / (1 - g)^2, which change 20,000-fold
+from g = 0 to 0.99; in x their logarithms are close to linear, and the ratio
+takes out the half-float rounding of the renders, which is relative (on a
+single-scattering table of 5 x 4 x 4 nodes, interpolating V itself was off by
+up to 0.37 in T where T <= 1; the ratio is off by 1e-3 relative).  Where V1 = 0
+(omega = 0) the ratio is 1.  For the hemispherical detector, of V itself.  At
+the nodes the model returns the rendered values.  Below tau = 0.02 the ratio is
+that of tau = 0.02; up to :data:`EXTRAPOLATION` above the last tau node (an
+optimiser's difference step at the bound) the splines are extrapolated, beyond
+that the model refuses.
 
 The table is built by :meth:`TabulatedModel.build` through :func:`harness.forward.forward`,
 so its renders are cached like any other: the first build renders (about
@@ -34,6 +46,7 @@ from scipy.interpolate import RegularGridInterpolator
 
 from .params import MAX_ABS_ASYMMETRY, LeafParams
 from .result import ReflectanceTransmittance
+from .single_scattering import slab_single_scattering
 
 #: Optical thickness nodes (log-spaced), unitless.
 TABLE_TAU = np.geomspace(0.02, 12.0, 10)
@@ -41,6 +54,8 @@ TABLE_TAU = np.geomspace(0.02, 12.0, 10)
 TABLE_U = np.linspace(0.0, 1.0, 9)
 #: Henyey-Greenstein asymmetry nodes, denser towards HyperBlend's upper limit.
 TABLE_G = np.array([0.0, 0.25, 0.5, 0.7, 0.85, 0.95, MAX_ABS_ASYMMETRY])
+#: Largest relative step beyond the last tau node that is extrapolated.
+EXTRAPOLATION = 0.05
 
 
 @dataclass(frozen=True)
@@ -81,6 +96,13 @@ def slab_coordinates(params: LeafParams) -> tuple[np.ndarray, np.ndarray, np.nda
     return tau, np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0)), np.asarray(params.g, dtype=float)
 
 
+def _log_ratio(values: np.ndarray, first: np.ndarray) -> np.ndarray:
+    """ln(values / first); 0 where the first order vanishes (no scattering)."""
+    positive = first > 0
+    ratio = np.divide(np.maximum(values, 1e-300), first, out=np.ones_like(first), where=positive)
+    return np.log(ratio)
+
+
 @dataclass(frozen=True)
 class TableCheck:
     """Interpolated against rendered (R, T) at held-out slabs: the table's error budget."""
@@ -106,27 +128,30 @@ class TableCheck:
 class TabulatedModel:
     """(R, T) of slabs interpolated from rendered nodes; call it like a forward model.
 
-    ``reflectance`` and ``diffuse_transmittance``: (tau, u, g) arrays of the rendered
-    nodes.  ``scattering``, ``detector``: what was rendered (:func:`harness.forward.forward`).
-    ``render_seconds``: wall time of the build (0 when every render came from the cache
-    is not distinguished: it is the build's wall time).
+    ``reflectance`` and ``transmittance``: (tau, u, g) arrays of the rendered nodes.
+    ``scattering``, ``detector``: what was rendered (:func:`harness.forward.forward`).
+    ``render_seconds``: wall time of the build (short when the renders were cached).
     """
 
     axes: TableAxes
     reflectance: np.ndarray
-    diffuse_transmittance: np.ndarray
+    transmittance: np.ndarray
     scattering: str
     detector: str
     render_seconds: float
     renders: tuple = ()
 
     def __post_init__(self):
-        for name in ("reflectance", "diffuse_transmittance"):
+        for name in ("reflectance", "transmittance"):
             if np.asarray(getattr(self, name)).shape != self.axes.shape:
                 raise ValueError(f"{name} must have the table's shape {self.axes.shape}")
-        points = (np.log(self.axes.tau), self.axes.u, self.axes.g)
-        object.__setattr__(self, "_r", RegularGridInterpolator(points, self.reflectance, method="cubic"))
-        object.__setattr__(self, "_t", RegularGridInterpolator(points, self.diffuse_transmittance, method="cubic"))
+        points = (np.log(self.axes.tau), self.axes.u, -np.log1p(-self.axes.g))
+        first = self._first_order(self.axes.slabs())
+        for name, values, v1 in (("_r", self.reflectance, first[0]), ("_t", self.transmittance, first[1])):
+            if v1 is not None:
+                values = _log_ratio(values, v1.reshape(self.axes.shape))
+            spline = RegularGridInterpolator(points, values, method="cubic", bounds_error=False, fill_value=None)
+            object.__setattr__(self, name, spline)
 
     @classmethod
     def build(cls, scattering: str = "multiple", detector: str = "nadir", axes: TableAxes | None = None,
@@ -139,23 +164,30 @@ class TabulatedModel:
         start = time.perf_counter()
         out = forward(slabs, scattering=scattering, detector=detector, **forward_kwargs)
         seconds = time.perf_counter() - start
-        direct = np.exp(-slabs.optical_thickness)
-        return cls(axes, out.reflectance.reshape(axes.shape), (out.transmittance - direct).reshape(axes.shape),
+        return cls(axes, out.reflectance.reshape(axes.shape), out.transmittance.reshape(axes.shape),
                    scattering, detector, seconds, tuple(out.renders))
 
     def __call__(self, params: LeafParams) -> ReflectanceTransmittance:
         tau, u, g = slab_coordinates(params)
-        if np.any(tau > self.axes.tau[-1] * (1 + 1e-9)):
+        if np.any(tau > self.axes.tau[-1] * (1 + EXTRAPOLATION)):
             raise ValueError(f"optical thickness above the table's {self.axes.tau[-1]:g}: "
                              f"{float(tau.max()):g}; build a table with larger tau nodes")
         if np.any((g < self.axes.g[0]) | (g > self.axes.g[-1])):
             raise ValueError(f"g outside the table's [{self.axes.g[0]:g}, {self.axes.g[-1]:g}]")
-        lo = self.axes.tau[0]
-        x = np.column_stack([np.log(np.maximum(tau, lo)), u, g])
-        scale = np.where(tau < lo, tau / lo, 1.0)  # diffuse parts are first order in tau below the table
-        r = np.clip(self._r(x) * scale, 0.0, 1.0)
-        t = np.clip(self._t(x) * scale, 0.0, 1.0) + np.exp(-tau)
-        return ReflectanceTransmittance(r, np.minimum(t, 1.0))
+        x = np.column_stack([np.log(np.maximum(tau, self.axes.tau[0])), u, -np.log1p(-g)])
+        first = self._first_order(params)
+        values = []
+        for spline, v1 in zip((self._r, self._t), first):
+            v = spline(x)
+            values.append(np.maximum(v, 0.0) if v1 is None else v1 * np.exp(v))
+        return ReflectanceTransmittance(*values)
+
+    def _first_order(self, params: LeafParams) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(R1, T1): the exact first order where it is known in closed form (nadir), else (None, None)."""
+        if self.detector != "nadir":
+            return None, None
+        first = slab_single_scattering(params)
+        return first.reflectance, first.transmittance
 
     def check(self, params: LeafParams, **forward_kwargs) -> TableCheck:
         """Render ``params`` for real (same scattering and detector) and compare."""

@@ -12,10 +12,10 @@ concentrations and a scattering depth, multiple scattering, sphere detection) at
 PROSPECT-D anchor), and of the PROSPECT-D inversion alone.
 
 ``--set``: every leaf of the ANGERS folder (or ``--leaves`` of them, every k-th by
-id) through ``harness.loop_report.run_leaves`` and the report tables, ``--jobs``
-Dask worker processes (the command ``python -m harness loop --angers DIR --leaves N
---jobs 2`` does the same and writes the report).  Printed: wall time, seconds per
-leaf, peak RSS (this process and its workers), median spectral RMSE.
+id) through the command ``python -m harness loop --angers DIR --leaves N --jobs J``
+run in this process (``--jobs`` Dask worker processes), which writes its report
+under ``--results`` (default: a temporary folder).  Printed: wall time, seconds
+per leaf, peak RSS (this process and its workers).
 
 The adding-doubling table is built on first use in each process (about 2 s):
 before the one-leaf timings, inside the set's.  Not a timed test: the target on a 2-core machine is 20 minutes for
@@ -29,6 +29,7 @@ import os
 import platform
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -40,7 +41,7 @@ from peak_memory import PeakMemory  # noqa: E402
 from harness.biochemistry import LeafBiochemistry, slab_from_depths  # noqa: E402
 from harness.closed_loop import fit_leaf  # noqa: E402
 from harness.effects import AddingDoublingTable  # noqa: E402
-from harness.loop_report import BASE_EFFECTS, LeafInput, LoopConfig, analyse_leaf, every_kth, run_leaves, tables  # noqa: E402
+from harness.loop_report import BASE_EFFECTS, LeafInput, LoopConfig, analyse_leaf, select_wavelengths  # noqa: E402
 from harness.prospect_anchor import invert_prospect  # noqa: E402
 from harness.spectra import read_angers  # noqa: E402
 
@@ -56,8 +57,6 @@ def load_leaf(args) -> LeafInput:
 
 def on_grid(leaf: LeafInput, step_nm: float):
     config = LoopConfig(step_nm=step_nm)
-    from harness.loop_report import select_wavelengths
-
     use = select_wavelengths(leaf.wavelength_nm, config) & np.isfinite(leaf.reflectance) & np.isfinite(
         leaf.transmittance)
     return leaf.wavelength_nm[use], leaf.reflectance[use], leaf.transmittance[use]
@@ -109,29 +108,30 @@ def describe(out) -> str:
 
 
 def leaf_set(args) -> None:
+    """The loop command on the leaf set, in this process, under the memory sampler."""
     if not args.angers:
         raise SystemExit("--set needs --angers DIR")
-    folder = Path(args.angers)
-    all_ids = [p.stem for p in (folder / "spectra").glob("*.csvy")]
-    ids = every_kth(all_ids, args.leaves or len(all_ids))
-    leaves = [LeafInput.from_spectra(s) for s in read_angers(folder, ids, wavelength_range_nm=(400.0, 2500.0))]
-    config = LoopConfig()
-    print(f"# closed loop, {len(leaves)} of {len(all_ids)} ANGERS leaves, {config.step_nm:g} nm, {args.jobs} "
-          f"worker(s); {platform.platform()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}", flush=True)
+    from harness.cli import main as cli
+
+    total = len(list((Path(args.angers) / "spectra").glob("*.csvy")))
+    leaves = args.leaves or total
+    command = ["loop", "--angers", str(args.angers), "--leaves", str(leaves), "--jobs", str(args.jobs)]
+    if args.results:
+        command += ["--results", str(args.results), "--run-id", args.run_id]
+    else:
+        command += ["--results", tempfile.mkdtemp(prefix="povleaf-bench-"), "--run-id", "loop"]
+    print(f"# closed loop, {min(leaves, total)} of {total} ANGERS leaves, {args.jobs} worker(s); "
+          f"{platform.platform()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}", flush=True)
+    print("# python -m harness " + " ".join(command), flush=True)
     with PeakMemory(interval_s=0.5) as memory:
         start = time.perf_counter()
-        results = run_leaves(leaves, config, workers=args.jobs,
-                             progress=lambda m: print(m, file=sys.stderr) if "leaves," in m else None)
-        tabs = tables(results, config)
+        code = cli(command)
         wall = time.perf_counter() - start
-    seconds = [r.seconds for r in results]
-    final_r = np.median([r.loop.final.rmse_r for r in results])
-    final_t = np.median([r.loop.final.rmse_t for r in results])
-    print(f"\n| leaves | workers | wall s | wall s per leaf | leaf s (median, max) | peak RSS MiB | "
-          f"median RMSE R, T | tables |")
-    print("|---|---|---|---|---|---|---|---|")
-    print(f"| {len(leaves)} | {args.jobs} | {wall:.0f} | {wall / len(leaves):.2f} | {np.median(seconds):.1f}, "
-          f"{max(seconds):.1f} | {memory.peak_mib:.0f} | {final_r:.4f}, {final_t:.4f} | {len(tabs)} |")
+    if code:
+        raise SystemExit(code)
+    print("\n| leaves | workers | wall s | wall s per leaf | peak RSS MiB (this process + workers) |")
+    print("|---|---|---|---|---|")
+    print(f"| {min(leaves, total)} | {args.jobs} | {wall:.0f} | {wall / min(leaves, total):.2f} | {memory.peak_mib:.0f} |")
 
 
 def main() -> None:
@@ -142,6 +142,9 @@ def main() -> None:
     parser.add_argument("--set", action="store_true", help="the whole leaf set through the loop")
     parser.add_argument("--leaves", type=int, default=0, help="with --set: this many leaves (default: all)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="with --set: Dask worker processes")
+    parser.add_argument("--results", type=Path, default=None, help="with --set: keep the report here "
+                        "(default: a temporary folder)")
+    parser.add_argument("--run-id", default="loop-angers", help="with --set and --results: the report's folder")
     args = parser.parse_args()
     if args.set:
         leaf_set(args)

@@ -5,6 +5,10 @@ Leaf-like slabs (albedo 0.5-0.999, tau 0.5-10, three shared g values) through
 ``forward(params, scattering="multiple")`` with a fresh cache each repeat.  The
 cost is linear in the number of tiles (up to three slabs each), so the time per
 1,000 evaluations is the measured time scaled by 1000 / sets (printed as such).
+``--table``: the multiple-scattering table of :mod:`harness.tabulated` (630 rendered
+slabs) from the render cache (default cache; it renders what is missing, about
+20 minutes on 2 cores from an empty one), and the rate at which it evaluates
+100,000 slabs by interpolation.
 Not a timed test: it prints medians on whatever machine it runs on.
 """
 
@@ -14,14 +18,20 @@ import argparse
 import os
 import platform
 import statistics
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from harness.cache import RenderCache
-from harness.forward import forward
-from harness.params import LeafParams
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from peak_memory import PeakMemory  # noqa: E402
+
+from harness.cache import RenderCache  # noqa: E402
+from harness.forward import forward  # noqa: E402
+from harness.params import LeafParams  # noqa: E402
+from harness.tabulated import TabulatedModel, held_out_slabs  # noqa: E402
 
 
 def leaf_like_sets(n: int, seed: int = 2) -> LeafParams:
@@ -36,16 +46,21 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sets", type=int, default=48)
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--table", action="store_true", help="the rendered table instead (see above)")
     args = parser.parse_args()
+    if args.table:
+        table_rate()
+        return
     params = leaf_like_sets(args.sets)
-    times, renders, orders = [], [], None
+    times, renders, orders, peak = [], [], None, 0.0
     for _ in range(args.repeats):
-        with tempfile.TemporaryDirectory() as cache_dir:
+        with tempfile.TemporaryDirectory() as cache_dir, PeakMemory() as memory:
             start = time.perf_counter()
             result = forward(params, scattering="multiple", cache=RenderCache(cache_dir))
             times.append(time.perf_counter() - start)
             renders.append(len(result.renders) + result.multiple_scattering.renders)
             orders = result.multiple_scattering.orders
+        peak = max(peak, memory.peak_mib)
     wall = statistics.median(times)
     print(f"{platform.node()} ({os.cpu_count()} CPUs), {time.strftime('%Y-%m-%d')}")
     print(f"{args.sets} leaf-like slabs, median of {args.repeats}: {wall:.1f} s wall")
@@ -53,6 +68,21 @@ def main() -> None:
           f"(one render per order serves every slab of the batch)")
     print(f"orders per slab: median {np.median(orders):.0f}, max {orders.max()}")
     print(f"wall time per 1,000 evaluations: {wall * 1000 / args.sets:.0f} s (scaled from {args.sets})")
+    print(f"peak RSS (this process and its POV-Ray children): {peak:.0f} MiB")
+
+
+def table_rate(evaluations: int = 100_000) -> None:
+    with PeakMemory() as memory:
+        start = time.perf_counter()
+        table = TabulatedModel.build()
+        built = time.perf_counter() - start
+        slabs = held_out_slabs(evaluations)
+        start = time.perf_counter()
+        table(slabs)
+        rate = evaluations / (time.perf_counter() - start)
+    print(f"{platform.node()} ({os.cpu_count()} CPUs), {time.strftime('%Y-%m-%d')}")
+    print(f"table of {table.reflectance.size} slabs: {built:.1f} s to build from the render cache")
+    print(f"{evaluations:,} evaluations by interpolation: {rate:,.0f} per second; peak RSS {memory.peak_mib:.0f} MiB")
 
 
 if __name__ == "__main__":

@@ -11,16 +11,20 @@ import argparse
 import os
 import platform
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from harness import povray
-from harness.cache import RenderCache
-from harness.forward import forward
-from harness.params import LeafParams
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from peak_memory import PeakMemory  # noqa: E402
+
+from harness import povray  # noqa: E402
+from harness.cache import RenderCache  # noqa: E402
+from harness.forward import forward  # noqa: E402
+from harness.params import LeafParams  # noqa: E402
 
 
 def random_sets(n: int, distinct_g: int, seed: int = 1) -> LeafParams:
@@ -32,14 +36,16 @@ def random_sets(n: int, distinct_g: int, seed: int = 1) -> LeafParams:
     return LeafParams(tau * (1 - omega), tau * omega, g)
 
 
-def timed_forward(params: LeafParams, repeats: int) -> float:
-    times = []
+def timed_forward(params: LeafParams, repeats: int) -> tuple[float, float]:
+    """(median wall s, peak RSS MiB of this process and its POV-Ray children) over ``repeats``."""
+    times, peak = [], 0.0
     for _ in range(repeats):
-        with tempfile.TemporaryDirectory() as cache_dir:
+        with tempfile.TemporaryDirectory() as cache_dir, PeakMemory() as memory:
             start = time.perf_counter()
             forward(params, cache=RenderCache(cache_dir))
             times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        peak = max(peak, memory.peak_mib)
+    return statistics.median(times), peak
 
 
 def process_overhead(repeats: int) -> float:
@@ -71,9 +77,9 @@ def main() -> None:
         ("every g distinct (1 set per tile)", args.sets),
     ]
     for label, distinct in cases:
-        wall = timed_forward(random_sets(args.sets, distinct), args.repeats)
+        wall, peak = timed_forward(random_sets(args.sets, distinct), args.repeats)
         print(f"{args.sets} sets, {label}: {wall:.2f} s median of {args.repeats}, "
-              f"{args.sets / wall:,.0f} evaluations per second")
+              f"{args.sets / wall:,.0f} evaluations per second, peak RSS {peak:.0f} MiB")
 
 
 if __name__ == "__main__":

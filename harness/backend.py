@@ -54,6 +54,7 @@ import functools
 import os
 import reprlib
 import sys
+import threading
 import uuid
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from typing import Any, Callable, Sequence
@@ -122,6 +123,9 @@ class InProcessBackend(Backend):
 
     def __init__(self, slots: int = 1):
         self.slots = max(1, int(slots))
+        # shared by every map() call: concurrent maps (the successive orders run one per
+        # discretisation class) still run at most ``slots`` tasks at once
+        self._running = threading.BoundedSemaphore(self.slots)
 
     def __repr__(self) -> str:
         return f"InProcessBackend(slots={self.slots})"
@@ -147,8 +151,13 @@ class InProcessBackend(Backend):
 
     def _threaded(self, fn, items, labels, progress) -> list:
         results: list = [None] * len(items)
+
+        def run(item):
+            with self._running:
+                return fn(item)
+
         with ThreadPoolExecutor(max_workers=min(self.slots, len(items))) as pool:
-            futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
+            futures = {pool.submit(run, item): i for i, item in enumerate(items)}
             try:
                 for done, future in enumerate(as_completed(futures), start=1):
                     i = futures[future]

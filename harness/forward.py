@@ -13,6 +13,7 @@ channel.
 from __future__ import annotations
 
 import functools
+import os
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -22,7 +23,7 @@ from typing import Callable
 import numpy as np
 
 from . import povray
-from .backend import Backend, TaskError, get_backend
+from .backend import SCHEDULER_ENV, Backend, TaskError, get_backend
 from .cache import RenderCache, cache_key, default_cache_dir
 from .multiple_scattering import OrdersQuality, SuccessiveOrdersResult, successive_orders
 from .params import LeafParams, ParameterError
@@ -129,26 +130,32 @@ def forward(
     task = functools.partial(_render_tiles, quality=quality, cache=cache, timeout_s=timeout_s)
     items = [tiles[sl] for sl in chunks]
     labels = [f"render {k + 1} of {len(chunks)} (tiles {sl.start}-{sl.stop - 1})" for k, sl in enumerate(chunks)]
+    def run_on(on: Backend) -> ForwardResult:
+        parts = _run(on, task, items, labels, progress)
+        reflectance = np.empty(len(params))
+        transmittance = np.empty(len(params))
+        for chunk, (values, _) in zip(chunks, parts):
+            index = tiles.index[chunk]
+            filled = index >= 0
+            reflectance[index[filled]] = values["reflectance"][filled]
+            transmittance[index[filled]] = values["transmittance"][filled]
+        records = tuple(record for _, record in parts)
+        if scattering == "single":
+            return ForwardResult(reflectance, transmittance, records)
+        higher = successive_orders(params, orders, cache=cache, timeout_s=timeout_s, backend=on)
+        if detector == "hemispherical":
+            return ForwardResult(higher.hemispherical.reflectance, higher.hemispherical.transmittance, records,
+                                 higher)
+        return ForwardResult(reflectance + higher.nadir.reflectance, transmittance + higher.nadir.transmittance,
+                             records, higher)
+
     if backend is not None:
-        parts = _run(backend, task, items, labels, progress)
-    else:
-        with get_backend(scheduler, workers, tasks=len(chunks)) as own:
-            parts = _run(own, task, items, labels, progress)
-    reflectance = np.empty(len(params))
-    transmittance = np.empty(len(params))
-    for chunk, (values, _) in zip(chunks, parts):
-        index = tiles.index[chunk]
-        filled = index >= 0
-        reflectance[index[filled]] = values["reflectance"][filled]
-        transmittance[index[filled]] = values["transmittance"][filled]
-    records = tuple(record for _, record in parts)
-    if scattering == "single":
-        return ForwardResult(reflectance, transmittance, records)
-    higher = successive_orders(params, orders, cache=cache, timeout_s=timeout_s, workers=workers)
-    if detector == "hemispherical":
-        return ForwardResult(higher.hemispherical.reflectance, higher.hemispherical.transmittance, records, higher)
-    return ForwardResult(reflectance + higher.nadir.reflectance, transmittance + higher.nadir.transmittance,
-                         records, higher)
+        return run_on(backend)
+    # multiple scattering is many short rounds of renders: on one machine they run in process
+    # (a LocalCluster would add only its start-up); a scheduler, when named, takes them all
+    scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or ("in-process" if scattering == "multiple" else None)
+    with get_backend(scheduler, workers, tasks=len(chunks)) as own:
+        return run_on(own)
 
 
 def _run(backend: Backend, task, items, labels, progress) -> list:

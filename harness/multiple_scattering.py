@@ -55,9 +55,11 @@ from typing import Callable
 import numpy as np
 from numpy.polynomial import legendre
 
+from .backend import RENDERS_PER_WORKER, Backend, InProcessBackend, TaskError
 from .cache import RenderCache, default_cache_dir
 from .emission_scene import RAY_GAP, TransportBatch, render_transport
 from .params import LeafParams, ParameterError
+from .povray import PovrayError
 from .result import ReflectanceTransmittance
 from .scene import CHANNELS, MediaQuality
 
@@ -230,19 +232,24 @@ def successive_orders(
     timeout_s: float = 600.0,
     workers: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    backend: Backend | None = None,
 ) -> SuccessiveOrdersResult:
     """Multiple scattering of N slabs: one POV-Ray render per order for all of them
-    (one sequence of renders per discretisation class: forward-peaked, thick).
+    (one sequence of renders per discretisation class: forward-peaked, thick; the
+    classes iterate side by side).
 
-    workers : POV-Ray processes at once (default: the CPUs); results and cache
-        keys do not depend on it.
+    workers : with no ``backend``, an in-process backend of
+        ``RENDERS_PER_WORKER * workers`` POV-Ray processes at once (default workers:
+        the CPUs); results and cache keys do not depend on it.
     progress : called as ``progress(order, slabs_still_iterating)``.
+    backend : an open :class:`harness.backend.Backend` (a Dask cluster, say) to render on.
     """
     cache = cache if cache is not None else RenderCache(default_cache_dir())
-    workers = workers or os.cpu_count() or 1
+    if backend is None:
+        backend = InProcessBackend(RENDERS_PER_WORKER * (workers or os.cpu_count() or 1))
     forward = params.g >= quality.forward_g
     thick = params.optical_thickness > quality.thick_optical_depth
-    results = []
+    classes = []
     for is_forward in (False, True):
         for is_thick in (False, True):
             members = np.flatnonzero((forward == is_forward) & (thick == is_thick))
@@ -250,10 +257,15 @@ def successive_orders(
                 streams = quality.forward_streams if is_forward else quality.streams
                 nodes = quality.thick_depth_nodes if is_thick else quality.depth_nodes
                 media = quality.thick_media if is_thick else quality.media
-                results.append(
-                    (members, _successive_orders(params[members], streams, nodes, media, quality, cache, timeout_s,
-                                                 workers, progress))
-                )
+                classes.append((members, streams, nodes, media))
+
+    def iterate(spec):
+        members, streams, nodes, media = spec
+        return members, _successive_orders(params[members], streams, nodes, media, quality, cache, timeout_s,
+                                           backend, progress)
+
+    with ThreadPoolExecutor(max_workers=max(1, len(classes))) as pool:
+        results = list(pool.map(iterate, classes))
     return _merge(len(params), results)
 
 
@@ -297,7 +309,7 @@ def _successive_orders(
     quality: OrdersQuality,
     cache: RenderCache,
     timeout_s: float,
-    workers: int,
+    backend: Backend,
     progress: Callable[[int, int], None] | None,
 ) -> SuccessiveOrdersResult:
     """The successive orders of N slabs: ``streams`` per hemisphere, ``depth_nodes`` heights,
@@ -346,7 +358,7 @@ def _successive_orders(
     for order in range(1, quality.max_orders + 1):
         sources.append(source[:, : 2 * m].reshape(tiles, -1, CHANNELS) * node_weight[None, :, None])
         radiance = _render_order(source, t_ext, out_mu, heights, active, media, quality.path_limit, cache, timeout_s,
-                                 workers)
+                                 backend)
         renders += 1
         orders[active] = order
         exits = np.stack(
@@ -440,7 +452,7 @@ def _render_order(
     path_limit: float,
     cache: RenderCache,
     timeout_s: float,
-    workers: int,
+    backend: Backend,
 ) -> np.ndarray:
     """Radiance (tiles, dirs, nodes, 3) of one order; zero where no light can arrive.
 
@@ -493,7 +505,12 @@ def _render_order(
         )
         return render_transport(batch, media, cache, timeout_s).reshape(count, ray_dir.size, 3)
 
-    with ThreadPoolExecutor(max_workers=min(workers, len(chunks))) as pool:
-        seen = np.concatenate(list(pool.map(render, chunks)))
+    labels = [f"transport render of tiles {c.start}-{min(c.stop, live.size) - 1} of {live.size}" for c in chunks]
+    try:
+        seen = np.concatenate(backend.map(render, chunks, labels=labels))
+    except TaskError as err:
+        if isinstance(err.error, PovrayError):
+            raise PovrayError(str(err)) from err
+        raise
     radiance[live[:, None], ray_dir[None, :], ray_node[None, :]] = seen * scale[:, ray_dir, 0]
     return radiance

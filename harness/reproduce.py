@@ -276,7 +276,8 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
             table_check = base.check(held_out_slabs(config.table_check_slabs), cache=config.cache,
                                      workers=config.workers, scheduler=config.scheduler)
             say(f"{scattering}: table against {config.table_check_slabs} held-out renders: max |dR| "
-                f"{table_check.max_error[0]:.2e}, |dT| {table_check.max_error[1]:.2e}")
+                f"{table_check.max_error_leaf_range[0]:.2e}, |dT| {table_check.max_error_leaf_range[1]:.2e} "
+                "where R, T <= 1")
         for name in config.parameterisations:
             p = get_parameterisation(name)
             model = CountingModel(base)
@@ -718,11 +719,14 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
         )
     checked = {run.scattering: run.table_check for run in rep.runs if run.table_check is not None}
     for scattering, check in checked.items():
+        leaf_r, leaf_t = check.max_error_leaf_range
+        rel_r, rel_t = check.max_relative_error
         lines += ["", f"**{scattering.capitalize()} scattering from a rendered table** (`harness.tabulated`): "
-                  f"{check.params.sigma_a.size} held-out slabs rendered for real differ from the interpolated "
-                  f"table by at most {check.max_error[0]:.4f} in R and {check.max_error[1]:.4f} in T (RMS "
-                  f"{check.rms_error[0]:.4f}, {check.rms_error[1]:.4f}; `table_check.csv`).  The fit's RMSE is "
-                  "against the table; a fitted point's rendered (R, T) differs from it by the table's error."]
+                  f"{check.params.sigma_a.size} held-out slabs (random in ln tau, sqrt(1 - albedo), g), rendered "
+                  f"for real, differ from the interpolated table by at most {leaf_r:.4f} in R and {leaf_t:.4f} in T "
+                  f"where R, T <= 1 (all slabs: {check.max_error[0]:.4f}, {check.max_error[1]:.4f}, relative "
+                  f"{rel_r:.2%}, {rel_t:.2%}; `table_check.csv`).  The fit's RMSE is against the table; a fitted "
+                  "point's rendered (R, T) differs from it by up to the table's error."]
     if rep.unavailable:
         lines += ["", "Not run:"] + [f"* {s} scattering: {reason}" for s, reason in rep.unavailable.items()]
     lines += [

@@ -119,6 +119,22 @@ class TableCheck:
                 float(np.abs(self.interpolated_t - self.rendered_t).max()))
 
     @property
+    def max_error_leaf_range(self) -> tuple[float, float]:
+        """Largest |error| where the rendered R and T are both <= 1 (a leaf's targets; nadir
+        factors of strongly forward-scattering slabs exceed 1)."""
+        inside = (self.rendered_r <= 1.0) & (self.rendered_t <= 1.0)
+        if not inside.any():
+            return float("nan"), float("nan")
+        return (float(np.abs(self.interpolated_r - self.rendered_r)[inside].max()),
+                float(np.abs(self.interpolated_t - self.rendered_t)[inside].max()))
+
+    @property
+    def max_relative_error(self) -> tuple[float, float]:
+        def worst(a, b):
+            return float((np.abs(a - b) / np.abs(b).clip(1e-12))[np.abs(b) > 1e-6].max())
+        return worst(self.interpolated_r, self.rendered_r), worst(self.interpolated_t, self.rendered_t)
+
+    @property
     def rms_error(self) -> tuple[float, float]:
         return (float(np.sqrt(np.mean((self.interpolated_r - self.rendered_r) ** 2))),
                 float(np.sqrt(np.mean((self.interpolated_t - self.rendered_t) ** 2))))

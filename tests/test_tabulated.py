@@ -71,3 +71,10 @@ def test_outside_the_table_is_refused(table):
 def test_bad_axes_are_refused(axes):
     with pytest.raises(ValueError):
         TableAxes(**axes)
+
+
+def test_check_renders_held_out_slabs(table, tmp_path):
+    check = table.check(held_out_slabs(6, AXES, seed=11), cache=RenderCache(tmp_path))
+    assert check.rendered_r.shape == (6,)
+    assert max(check.max_relative_error) < 2e-3  # two renders of the same slab, one interpolated
+    assert check.max_error_leaf_range[0] <= check.max_error[0]

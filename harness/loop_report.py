@@ -12,7 +12,8 @@ For each leaf (no per-dataset tuning: the same settings for every leaf):
    same points, where the wavelengths are whole nm in 400-2500.
 
 The evidence for the declared ``multiple_scattering`` step is its delta-BIC
-against the baseline (both with the baseline's effective number of points); it
+against the baseline (both with the effective number of points of the
+larger model's, the base's, residuals, as in the loop); it
 has no CV score because it is declared, not selected.
 
 Everything here is pure: :func:`analyse_leaf` and :func:`run_leaves` compute,
@@ -137,7 +138,7 @@ class LeafLoop:
         return out
 
     def multiple_scattering_delta_bic(self) -> float:
-        n_eff = effective_points(self.baseline)
+        n_eff = effective_points(self.base)
         return float(self.base.bic(n_eff) - self.baseline.bic(n_eff))
 
 
@@ -472,20 +473,16 @@ def nothing_added_sentences(results: Sequence[LeafLoop], config: LoopConfig) -> 
     idle = [r for r in results if not r.loop.added and r.loop.steps]
     if not idle:
         return []
-    floor = [r for r in idle if effective_points(r.base) <= r.base.n_params + 2 + 1e-9]
     best = [min(r.loop.steps[0].scores, key=lambda s: s.delta_bic) for r in idle]
+    bic_ok = sum(b.delta_bic < -config.bic_threshold for b in best)
     cv_ok = sum(b.cv_gain > config.cv_min_gain for b in best)
-    rho = np.median([lag1_autocorrelation(r.base) for r in idle])
+    n_eff = np.median([effective_points(b.fit) for b in best])
     return [
-        f"On {len(idle)} of {len(results)} leaves the loop added nothing.  The base fit's residuals there "
-        f"have a median lag-1 autocorrelation of {rho:.3f}; on {len(floor)} of them the effective number of "
-        "points n (1 - rho) / (1 + rho) is at its floor (free parameters + 2), where a one-parameter effect "
-        f"lowers the BIC by more than {config.bic_threshold:g} only if it cuts the RSS by a factor "
-        f"{np.exp((config.bic_threshold + np.log(10.0)) / 10.0):.1f} or more.  The best candidate of each "
-        f"such leaf had median delta-BIC {np.median([b.delta_bic for b in best]):.1f} and median CV gain "
-        f"{np.median([b.cv_gain for b in best]):.2f} ({cv_ok} of {len(idle)} above the CV threshold): the "
-        "BIC correction, not the cross-validation, stopped the loop (columns base_lag1, base_n_effective of "
-        "`leaves.csv`; every score in `steps.csv`).",
+        f"On {len(idle)} of {len(results)} leaves the loop added nothing.  The best candidate of each such leaf "
+        f"(lowest BIC) had median delta-BIC {np.median([b.delta_bic for b in best]):.1f} ({bic_ok} of {len(idle)} "
+        f"below -{config.bic_threshold:g}), with a median effective number of points of {n_eff:.0f} from its "
+        f"residuals' lag-1 autocorrelation, and median CV gain {np.median([b.cv_gain for b in best]):.2f} "
+        f"({cv_ok} of {len(idle)} above {config.cv_min_gain:g}); every score is in `steps.csv`.",
         "",
     ]
 
@@ -510,7 +507,7 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
         "Same settings for every leaf (no per-dataset tuning): baseline = single-scattering slab seen by an "
         "integrating sphere; the loop starts from the declared base `multiple_scattering + sphere_detection` "
         f"and may add {', '.join(config.candidates)}; an effect is accepted when it lowers the BIC (with the "
-        f"lag-1-autocorrelation effective n) by more than {config.bic_threshold:g} and lowers the blocked-CV "
+        f"effective n from the lag-1 autocorrelation of the candidate's residuals) by more than {config.bic_threshold:g} and lowers the blocked-CV "
         f"RMSE ({config.cv_blocks} folds of 25 nm blocks) by more than {config.cv_min_gain:.0%}; the lowest "
         f"BIC among those wins; at most {config.max_steps} steps.  Biochemistry free in every fit: Cab, Car, "
         "Anth, Cbrown, EWT, LMA, scattering depth and its exponent; g = 0.5 and thickness fixed.",

@@ -64,3 +64,16 @@ def test_loop_without_leaves_is_a_clear_error(tmp_path, capsys):
     assert main(["loop", "--angers", str(tmp_path / "nowhere"), "--results", str(results)]) == 2
     assert "metadata.csvy" in capsys.readouterr().err
     assert not results.exists()
+
+
+def test_leaves_fitted_as_dask_tasks_give_the_same_tables(tmp_path):
+    """--jobs 2: one task per leaf on a LocalCluster of 2 worker processes; tables identical to --jobs 1."""
+    leaves = [str(_leaf_csv(tmp_path / f"leaf{k}.csv")) for k in (1, 2)]
+    tables = {}
+    for jobs in ("1", "2"):
+        results = tmp_path / f"results{jobs}"
+        argv = ["loop", *leaves, "--step", "20", "--cv-blocks", "3", "--candidates", "surface", "--no-anchor",
+                "--jobs", jobs, "--results", str(results), "--run-id", "r"]
+        assert main(argv) == 0
+        tables[jobs] = {name: (results / "r" / name).read_text() for name in ("steps.csv", "before_after.csv")}
+    assert tables["1"] == tables["2"]

@@ -148,6 +148,11 @@ def _parser() -> argparse.ArgumentParser:
     loop.add_argument("--candidates", nargs="+", default=None, help="effects the loop may add "
                       "(default surface bandpass two_layer)")
     loop.add_argument("--no-anchor", action="store_true", help="skip the PROSPECT-D inversion")
+    loop.add_argument("--engine", choices=("povray", "adding-doubling"), default="povray",
+                      help="multiple-scattering slab engine: povray = a table of POV-Ray renders (cached), "
+                      "adding-doubling = iadpython's exact solution (default povray)")
+    loop.add_argument("--cache", type=Path, default=None, help="render cache folder (default: $POVLEAF_CACHE "
+                      "or ~/.cache/povleaf)")
     loop.add_argument("--jobs", type=int, default=1, help="leaves at once: Dask worker processes on this machine "
                       "(default 1: in this process)")
     loop.add_argument("--scheduler", metavar="ADDRESS", default=None,
@@ -187,13 +192,13 @@ def _loop(args, argv) -> int:
     from dataclasses import asdict
 
     from .biochemistry import leaf_params
-    from .loop_report import LeafInput, LoopConfig, every_kth, figures, markdown, run_leaves, tables
+    from .loop_report import LeafInput, LoopConfig, every_kth, figures, loop_engine, markdown, run_leaves, tables
     from .prospect_coefficients import read_prospect_d
     from .spectra import SpectraError, read_angers, read_spectra
 
     try:
         config = LoopConfig(step_nm=args.step, wl_min=args.wl_min, wl_max=args.wl_max, cv_blocks=args.cv_blocks,
-                            anchor=not args.no_anchor,
+                            anchor=not args.no_anchor, engine=args.engine,
                             **({"candidates": tuple(args.candidates)} if args.candidates else {}))
         if args.angers is not None and args.spectra:
             raise InputError("give spectra files or --angers DIR, not both")
@@ -211,7 +216,13 @@ def _loop(args, argv) -> int:
         leaves = [LeafInput.from_spectra(s) for s in spectra]
         run_id = args.run_id or ("loop-angers" if args.angers is not None else f"loop-{args.spectra[0].stem}")
         start = time.perf_counter()
-        results = run_leaves(leaves, config, workers=args.jobs, scheduler=args.scheduler, progress=lambda m: print(m, file=sys.stderr))
+        if config.engine == "povray":
+            print("POV-Ray slab table (multiple scattering, integrating sphere, g 0.5): rendering what the render "
+                  "cache lacks (about 10 min on 2 cores the first time)...", file=sys.stderr)
+        engine = loop_engine(config.engine, cache=RenderCache(args.cache) if args.cache else None,
+                             scheduler=args.scheduler)
+        results = run_leaves(leaves, config, workers=args.jobs, scheduler=args.scheduler, engine=engine,
+                             progress=lambda m: print(m, file=sys.stderr))
     except (SpectraError, ValueError) as err:
         raise InputError(str(err)) from err
     wall = time.perf_counter() - start
@@ -238,9 +249,12 @@ def _loop(args, argv) -> int:
         slabs = [leaf_params(r.loop.final.leaf, table.at(r.wavelength_nm)) for r in results]
         params = LeafParams(*(np.concatenate([getattr(p, k) for p in slabs]) for k in PARAM_COLUMNS))
         manifest = build_manifest(argv, params, MediaQuality(), ForwardResult(np.zeros(0), np.zeros(0)), outputs)
+        engine_note = (f"multiple scattering from {engine!r}: POV-Ray renders (forward(..., scattering='multiple', "
+                       "detector='hemispherical')) tabulated, diffuse-incidence fluxes by adding-doubling"
+                       if engine is not None else "multiple scattering from the tabulated adding-doubling")
         manifest.update(
-            note="no POV-Ray renders: the fits use the tabulated adding-doubling and the closed-form single "
-            "scattering; parameter hash = the final fitted slabs",
+            note=f"{engine_note}; single scattering (the baseline) in closed form; parameter hash = the final "
+            "fitted slabs",
             loop_config=asdict(config), source=source, leaves=[r.leaf.sample_id for r in results],
             inputs=[str(p) for p in args.spectra] or [str(args.angers)], wall_seconds=round(wall, 1), jobs=args.jobs,
             packages_loop=package_versions(("prosail", "iadpython")),

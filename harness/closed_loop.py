@@ -82,6 +82,7 @@ class FitResult:
     evaluations: int
     success: bool
     message: str
+    engine: object = None  # the multiple-scattering slab engine used (None: the default)
 
     @property
     def residuals(self) -> np.ndarray:
@@ -186,7 +187,7 @@ def fit_leaf(
         rmse_r=float(np.sqrt(np.nanmean(res_r**2))), rmse_t=float(np.sqrt(np.nanmean(res_t**2))),
         rss=rss, n_points=int(2 * use.sum()), n_params=len(problem.names),
         seconds=time.perf_counter() - start_time, evaluations=counter[0],
-        success=bool(solution.success), message=str(solution.message),
+        success=bool(solution.success), message=str(solution.message), engine=engine,
     )
 
 
@@ -212,7 +213,7 @@ def verify_fit(fit: FitResult, engine: Callable, wavelength_nm=None) -> Verifica
     """
     wl = np.asarray(wavelength_nm if wavelength_nm is not None
                     else np.arange(fit.wavelength_nm.min(), fit.wavelength_nm.max() + 1, 50.0), dtype=float)
-    fitted = simulate(fit.leaf, wl, fit.effects, fit.effect_params)
+    fitted = simulate(fit.leaf, wl, fit.effects, fit.effect_params, engine=fit.engine)
     start = time.perf_counter()
     other = simulate(fit.leaf, wl, fit.effects, fit.effect_params, engine=engine)
     seconds = time.perf_counter() - start
@@ -268,7 +269,7 @@ def _signature(fit: FitResult, effect: str, mask) -> np.ndarray:
     params.update(EFFECTS[effect].defaults and {f"{effect}.{p}": v for p, v in EFFECTS[effect].defaults.items()})
 
     def model(leaf, ep):
-        s = simulate(leaf, wl_fit, effects, ep)
+        s = simulate(leaf, wl_fit, effects, ep, engine=fit.engine)
         return np.concatenate([s.reflectance, s.transmittance])
 
     base_now = np.concatenate([fit.model_r[use], fit.model_t[use]])
@@ -294,7 +295,7 @@ def _fit_jacobian(fit: FitResult) -> np.ndarray:
         step = 0.01 * SCALES[name]
         value = getattr(fit.leaf, name)
         new = value + step if value + step <= hi else value - step
-        s = simulate(fit.leaf.replace(**{name: new}), wl_fit, fit.effects, fit.effect_params)
+        s = simulate(fit.leaf.replace(**{name: new}), wl_fit, fit.effects, fit.effect_params, engine=fit.engine)
         cols.append((np.concatenate([s.reflectance, s.transmittance]) - base) / (new - value))
     return np.column_stack(cols)
 
@@ -362,7 +363,7 @@ def cv_folds(wavelength_nm, use, folds: int, block_nm: float = 25.0) -> list[np.
 
 def blocked_cv_rmse(wavelength_nm, reflectance, transmittance, effects, *, blocks: int = 5,
                     block_nm: float = 25.0, start: LeafBiochemistry | None = None, effect_start=None,
-                    free=DEFAULT_FREE, mask=None, max_nfev: int = 200) -> float:
+                    free=DEFAULT_FREE, mask=None, max_nfev: int = 200, engine=None) -> float:
     """RMSE of R and T predicted in each of ``blocks`` folds left out in turn (:func:`cv_folds`)."""
     wl, r, t, use = _measurement(wavelength_nm, reflectance, transmittance, mask)
     sq, count = 0.0, 0
@@ -372,8 +373,8 @@ def blocked_cv_rmse(wavelength_nm, reflectance, transmittance, effects, *, block
         train = use.copy()
         train[part] = False
         fit = fit_leaf(wl, r, t, effects, free=free, start=start, effect_start=effect_start,
-                       mask=train, max_nfev=max_nfev)
-        sim = simulate(fit.leaf, wl[part], fit.effects, fit.effect_params)
+                       mask=train, max_nfev=max_nfev, engine=engine)
+        sim = simulate(fit.leaf, wl[part], fit.effects, fit.effect_params, engine=engine)
         sq += float(np.sum((sim.reflectance - r[part]) ** 2) + np.sum((sim.transmittance - t[part]) ** 2))
         count += 2 * part.size
     return float(np.sqrt(sq / count))
@@ -398,7 +399,7 @@ def score_candidate(current: FitResult, effect: str, wavelength_nm, reflectance,
     # two starts: the current fit (nested models) and the default leaf (an effect such as the
     # surface shifts every concentration, and from the current fit the optimiser can stall)
     fits = [fit_leaf(wavelength_nm, reflectance, transmittance, effects, free=current.free,
-                     start=leaf, effect_start=current.effect_params, mask=mask)
+                     start=leaf, effect_start=current.effect_params, mask=mask, engine=current.engine)
             for leaf in (current.leaf, LeafBiochemistry(g=current.leaf.g, thickness=current.leaf.thickness))]
     fit = min(fits, key=lambda f: f.rss)
     n_eff = effective_points(fit) if n_effective is None else n_effective
@@ -407,7 +408,7 @@ def score_candidate(current: FitResult, effect: str, wavelength_nm, reflectance,
         if current_cv is None:
             current_cv = blocked_cv_rmse(wavelength_nm, reflectance, transmittance, current.effects,
                                          blocks=cv_blocks, start=current.leaf, effect_start=current.effect_params,
-                                         free=current.free, mask=mask)
+                                         free=current.free, mask=mask, engine=current.engine)
         score = with_cv(score, wavelength_nm, reflectance, transmittance, current_cv, blocks=cv_blocks, mask=mask)
     return score
 
@@ -417,7 +418,8 @@ def with_cv(score: CandidateScore, wavelength_nm, reflectance, transmittance,
     """``score`` with its blocked-CV RMSE, and its gain over ``current_cv`` (a value or a callable)."""
     fit = score.fit
     cv = blocked_cv_rmse(wavelength_nm, reflectance, transmittance, score.effects, blocks=blocks,
-                         start=fit.leaf, effect_start=fit.effect_params, free=fit.free, mask=mask)
+                         start=fit.leaf, effect_start=fit.effect_params, free=fit.free, mask=mask,
+                         engine=fit.engine)
     base = current_cv() if callable(current_cv) else current_cv
     return dataclasses.replace(score, cv_rmse=float(cv), cv_gain=float(1.0 - cv / base if base > 0 else 0.0))
 
@@ -465,15 +467,19 @@ def closed_loop(
     cv_min_gain: float = 0.02,
     max_steps: int = 5,
     mask=None,
+    engine=None,
 ) -> LoopResult:
     """Greedy forward selection of effects (module docstring).
+
+    ``engine``: the multiple-scattering slab engine of every fit (default: the
+    adding-doubling table; :class:`harness.effects.RenderedSlabTable` for POV-Ray).
 
     A candidate is accepted when ``delta_bic < -bic_threshold`` and (with
     ``cv_blocks`` > 0) ``cv_gain > cv_min_gain``; among those the lowest BIC wins.
     """
     t0 = time.perf_counter()
     current = fit_leaf(wavelength_nm, reflectance, transmittance, base_effects, free=free,
-                       start=start, mask=mask)
+                       start=start, mask=mask, engine=engine)
     initial = current
     cv_of: dict[tuple[str, ...], float] = {}  # blocked-CV RMSE by effect set, computed when first needed
 
@@ -481,7 +487,7 @@ def closed_loop(
         if current.effects not in cv_of:
             cv_of[current.effects] = blocked_cv_rmse(
                 wavelength_nm, reflectance, transmittance, current.effects, blocks=cv_blocks,
-                start=current.leaf, effect_start=current.effect_params, free=free, mask=mask)
+                start=current.leaf, effect_start=current.effect_params, free=free, mask=mask, engine=engine)
         return cv_of[current.effects]
 
     steps, added = [], []

@@ -137,17 +137,44 @@ def _table(g: float, n_tau: int, n_albedo: int, quad_pts: int):
     """(fine, seconds): the bicubic splines through the adding-doubling nodes, sampled on a
     FINE_NODES^2 grid of (ln tau, u) for bilinear lookup (adds at most 7e-6 to the
     spline's error, and is 5x faster to evaluate in a fit than the splines); (4, F, F)."""
-    log_tau = np.linspace(np.log(TABLE_TAU_MIN), np.log(MAX_OPTICAL_THICKNESS), n_tau)
-    u = np.linspace(0.0, 1.0, n_albedo)  # u = sqrt(1 - albedo)
+    log_tau, u = _table_nodes(n_tau, n_albedo)
     tt, uu = np.meshgrid(np.exp(log_tau), u, indexing="ij")
     start = time.perf_counter()
     values = _iad_fluxes(g, tt.ravel(), 1.0 - uu.ravel() ** 2, quad_pts).reshape(n_tau, n_albedo, 4)
     seconds = time.perf_counter() - start
     values[..., 1] -= np.exp(-tt)  # tabulate the diffuse part; the beam is added exactly
+    return _sample_fine(log_tau, u, values), seconds
+
+
+def _table_nodes(n_tau: int, n_albedo: int) -> tuple[np.ndarray, np.ndarray]:
+    """ln(tau) and u = sqrt(1 - albedo) nodes of a slab table."""
+    return (np.linspace(np.log(TABLE_TAU_MIN), np.log(MAX_OPTICAL_THICKNESS), n_tau),
+            np.linspace(0.0, 1.0, n_albedo))
+
+
+def _sample_fine(log_tau: np.ndarray, u: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """(4, F, F): bicubic splines through ``values`` (n_tau, n_albedo, 4) on the FINE_NODES grid."""
     fine_x = np.linspace(log_tau[0], log_tau[-1], FINE_NODES)
     fine_u = np.linspace(0.0, 1.0, FINE_NODES)
-    fine = np.stack([RectBivariateSpline(log_tau, u, values[..., k])(fine_x, fine_u) for k in range(4)])
-    return fine, seconds
+    return np.stack([RectBivariateSpline(log_tau, u, values[..., k])(fine_x, fine_u) for k in range(4)])
+
+
+def _lookup(fine_of: Callable[[float], np.ndarray], params: LeafParams) -> SlabOptics:
+    """Slab fluxes read bilinearly from the fine grids ``fine_of(g)`` (diffuse collimated T + beam)."""
+    tau = params.optical_thickness
+    sigma_t = params.sigma_a + params.sigma_s
+    albedo = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
+    x0, x1 = np.log(TABLE_TAU_MIN), np.log(MAX_OPTICAL_THICKNESS)
+    fx = (np.log(np.clip(tau, TABLE_TAU_MIN, MAX_OPTICAL_THICKNESS)) - x0) * ((FINE_NODES - 1) / (x1 - x0))
+    fu = np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0)) * (FINE_NODES - 1)
+    out = np.empty((4, tau.size))
+    for g in np.unique(params.g):
+        sel = params.g == g
+        out[:, sel] = _bilinear(fine_of(float(g)), fx[sel], fu[sel])
+    direct = np.exp(-tau)
+    out[:, tau <= 0] = np.array([[0.0], [0.0], [0.0], [1.0]])
+    out = np.clip(out, 0.0, 1.0)
+    return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3])
 
 
 def _bilinear(fine: np.ndarray, fx: np.ndarray, fu: np.ndarray) -> np.ndarray:
@@ -177,22 +204,7 @@ class AddingDoublingTable:
         return _table(round(float(g), 6), self.n_tau, self.n_albedo, self.quad_pts)[1]
 
     def __call__(self, params: LeafParams) -> SlabOptics:
-        tau = params.optical_thickness
-        sigma_t = params.sigma_a + params.sigma_s
-        albedo = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
-        x0, x1 = np.log(TABLE_TAU_MIN), np.log(MAX_OPTICAL_THICKNESS)
-        fx = (np.log(np.clip(tau, TABLE_TAU_MIN, MAX_OPTICAL_THICKNESS)) - x0) * ((FINE_NODES - 1) / (x1 - x0))
-        fu = np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0)) * (FINE_NODES - 1)
-        out = np.empty((4, tau.size))
-        for g in np.unique(params.g):
-            sel = params.g == g
-            fine, _ = _table(round(float(g), 6), self.n_tau, self.n_albedo, self.quad_pts)
-            out[:, sel] = _bilinear(fine, fx[sel], fu[sel])
-        direct = np.exp(-tau)
-        zero = tau <= 0
-        out[:, zero] = np.array([[0.0], [0.0], [0.0], [1.0]])
-        out = np.clip(out, 0.0, 1.0)
-        return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3])
+        return _lookup(lambda g: _table(round(g, 6), self.n_tau, self.n_albedo, self.quad_pts)[0], params)
 
 
 def adding_doubling_optics(params: LeafParams, quad_pts: int = 32) -> SlabOptics:
@@ -312,6 +324,58 @@ class PovraySlabModel:
         direct = np.exp(-params.optical_thickness)
         return SlabOptics(result.reflectance, result.transmittance + direct, direct,
                           diffuse.diffuse_reflectance, diffuse.diffuse_transmittance)
+
+
+class RenderedSlabTable:
+    """POV-Ray multiple scattering at one g, tabulated: the closed loop's POV-Ray engine.
+
+    The collimated fluxes (R, diffuse T: an integrating sphere's, ``forward(...,
+    scattering="multiple", detector="hemispherical")``) of ``n_tau`` x ``n_albedo``
+    slabs on the grid of :class:`AddingDoublingTable` (ln tau 0.01-20 x sqrt(1 -
+    albedo)) are rendered once; bicubic splines through them, sampled on the
+    1024 x 1024 grid and read bilinearly, give any slab at that g in microseconds.
+    The diffuse-incidence fluxes, which the interfaces and the two-layer adding
+    formulas need and POV-Ray's scene (a normal sun only) does not render, are
+    adding-doubling's at the same nodes.  The renders are cached like any other;
+    the object pickles with its node values only (for Dask workers) and samples
+    the fine grid again where it is used.
+    """
+
+    def __init__(self, g: float, log_tau: np.ndarray, u: np.ndarray, nodes: np.ndarray, seconds: float = 0.0):
+        self.g = float(g)
+        self.log_tau, self.u, self.nodes = np.asarray(log_tau), np.asarray(u), np.asarray(nodes)
+        self.seconds = seconds  # wall time of the build (renders, or cache reads)
+        self._fine = None
+
+    @classmethod
+    def build(cls, g: float = 0.5, n_tau: int = 16, n_albedo: int = 12, quad_pts: int = 32,
+              **forward_kwargs) -> "RenderedSlabTable":
+        """Render the nodes (kwargs to :func:`harness.forward.forward`: cache, workers, scheduler)."""
+        from .forward import forward
+
+        log_tau, u = _table_nodes(n_tau, n_albedo)
+        tt, uu = (a.ravel() for a in np.meshgrid(np.exp(log_tau), u, indexing="ij"))
+        albedo = 1.0 - uu**2
+        start = time.perf_counter()
+        rendered = forward(LeafParams(tt * (1.0 - albedo), tt * albedo, g), scattering="multiple",
+                           detector="hemispherical", **forward_kwargs)
+        seconds = time.perf_counter() - start
+        diffuse = _iad_fluxes(float(g), tt, albedo, quad_pts)
+        nodes = np.stack([rendered.reflectance, rendered.transmittance, diffuse[:, 2], diffuse[:, 3]], axis=-1)
+        return cls(g, log_tau, u, nodes.reshape(n_tau, n_albedo, 4), seconds)
+
+    def __getstate__(self):
+        return {**self.__dict__, "_fine": None}
+
+    def __call__(self, params: LeafParams) -> SlabOptics:
+        if np.any(params.g != self.g):
+            raise ValueError(f"this rendered table is for g = {self.g:g}; got g in {np.unique(params.g)}")
+        if self._fine is None:
+            self._fine = _sample_fine(self.log_tau, self.u, self.nodes)
+        return _lookup(lambda g: self._fine, params)
+
+    def __repr__(self) -> str:
+        return f"RenderedSlabTable(g={self.g:g}, nodes={self.nodes.shape[0]}x{self.nodes.shape[1]})"
 
 
 # --------------------------------------------------------------------------- adding formulas
@@ -504,9 +568,9 @@ def simulate(
     """R and T of ``leaf`` at ``wavelength_nm`` with the switched-on ``effects``.
 
     ``effect_params``: ``{"effect.parameter": value}``, defaults from :data:`EFFECTS`.
-    ``engine``: the slab model; default :class:`AddingDoublingTable` when
-    ``multiple_scattering`` is on, :func:`single_scattering_optics` when not.
-    Passing an engine (e.g. :class:`PovraySlabModel`) overrides the switch.
+    ``engine``: the multiple-scattering slab model, used when ``multiple_scattering``
+    is on (default :class:`AddingDoublingTable`; or :class:`RenderedSlabTable`,
+    :class:`PovraySlabModel`); with it off the slab is :func:`single_scattering_optics`.
     """
     effects = tuple(effects)
     values = effect_parameters(effects)
@@ -524,8 +588,10 @@ def simulate(
         sub = table.at(wl)
     grid = sub.wavelength_nm
     tau_a, tau_s = optical_depths(leaf, sub)
-    if engine is None:
-        engine = _default_engine() if "multiple_scattering" in effects else single_scattering_optics
+    if "multiple_scattering" not in effects:
+        engine = single_scattering_optics
+    elif engine is None:
+        engine = _default_engine()
     if "two_layer" in effects:
         fa, fs = values["two_layer.absorption_share"], values["two_layer.scattering_share"]
         top = slab_from_depths(fa * tau_a, fs * tau_s, leaf.g, leaf.thickness)

@@ -49,6 +49,10 @@ BASELINE_EFFECTS = ("sphere_detection",)
 BASE_EFFECTS = ("multiple_scattering", "sphere_detection")
 
 
+#: Slab engines of the loop (``--engine``): POV-Ray's rendered table, or the adding-doubling table.
+ENGINES = ("povray", "adding-doubling")
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     """Settings shared by every leaf (no per-leaf or per-dataset tuning)."""
@@ -62,12 +66,15 @@ class LoopConfig:
     cv_min_gain: float = 0.02
     max_steps: int = 5
     anchor: bool = True
+    engine: str = "povray"  # multiple-scattering slab engine: "povray" (rendered table) or "adding-doubling"
 
     def __post_init__(self):
         if not self.step_nm > 0:
             raise ValueError(f"step must be > 0 nm, got {self.step_nm}")
         if not 400.0 <= self.wl_min < self.wl_max <= 2500.0:
             raise ValueError(f"need 400 <= wl-min < wl-max <= 2500 nm, got {self.wl_min}, {self.wl_max}")
+        if self.engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {self.engine!r}")
         bad = [e for e in self.candidates if e not in CANDIDATE_EFFECTS]
         if bad:
             raise ValueError(f"unknown candidate effects {bad}; known: {list(CANDIDATE_EFFECTS)}")
@@ -142,8 +149,9 @@ class LeafLoop:
         return float(self.base.bic(n_eff) - self.baseline.bic(n_eff))
 
 
-def analyse_leaf(leaf: LeafInput, config: LoopConfig) -> LeafLoop:
-    """Baseline, loop and anchor of one leaf (module docstring)."""
+def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
+    """Baseline, loop and anchor of one leaf (module docstring); ``engine``: the
+    multiple-scattering slab engine (default adding-doubling; see :func:`loop_engine`)."""
     t0 = time.perf_counter()
     use = select_wavelengths(leaf.wavelength_nm, config) & np.isfinite(leaf.reflectance) & np.isfinite(
         leaf.transmittance)
@@ -154,7 +162,7 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig) -> LeafLoop:
     baseline = fit_leaf(wl, r, t, BASELINE_EFFECTS)
     loop = closed_loop(wl, r, t, base_effects=BASE_EFFECTS, candidates=config.candidates,
                        bic_threshold=config.bic_threshold, cv_blocks=config.cv_blocks,
-                       cv_min_gain=config.cv_min_gain, max_steps=config.max_steps)
+                       cv_min_gain=config.cv_min_gain, max_steps=config.max_steps, engine=engine)
     anchor, note = None, "not run"
     if config.anchor:
         if np.all(np.abs(wl - np.rint(wl)) < 1e-9):
@@ -166,8 +174,21 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig) -> LeafLoop:
     return LeafLoop(leaf, wl, r, t, baseline, loop, anchor, note, time.perf_counter() - t0)
 
 
+def loop_engine(name: str, g: float = 0.5, **forward_kwargs):
+    """The multiple-scattering slab engine called ``name``: "povray" renders (or reads from
+    the render cache) a :class:`harness.effects.RenderedSlabTable` at the loop's g;
+    "adding-doubling" is None (the default :class:`harness.effects.AddingDoublingTable`)."""
+    if name not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {name!r}")
+    if name == "adding-doubling":
+        return None
+    from .effects import RenderedSlabTable
+
+    return RenderedSlabTable.build(g, **forward_kwargs)
+
+
 def run_leaves(leaves: Sequence[LeafInput], config: LoopConfig, *, workers: int = 1, scheduler: str | None = None,
-               progress: Callable[[str], None] | None = None) -> list[LeafLoop]:
+               engine=None, progress: Callable[[str], None] | None = None) -> list[LeafLoop]:
     """:func:`analyse_leaf` for each leaf, in input order, one Dask task per leaf.
 
     ``workers`` <= 1 and no ``scheduler`` (nor ``$POVLEAF_SCHEDULER``): in this process,
@@ -188,7 +209,7 @@ def run_leaves(leaves: Sequence[LeafInput], config: LoopConfig, *, workers: int 
         scheduler = "in-process"
         workers = 1
     with get_backend(scheduler, workers, threads=1) as backend:
-        results = backend.map(functools.partial(analyse_leaf, config=config), list(leaves),
+        results = backend.map(functools.partial(analyse_leaf, config=config, engine=engine), list(leaves),
                               labels=[leaf.sample_id for leaf in leaves], progress=tick)
     for result in results:
         say(f"{result.leaf.sample_id}: added {', '.join(result.loop.added) or 'nothing'}; RMSE R "

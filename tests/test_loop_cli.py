@@ -30,7 +30,7 @@ def test_loop_on_a_csv_leaf_writes_the_report(tmp_path):
     spectra = _leaf_csv(tmp_path / "leaf.csv")
     results = tmp_path / "results"
     argv = ["loop", str(spectra), "--step", "20", "--cv-blocks", "3", "--candidates", "surface", "two_layer",
-            "--results", str(results)]
+            "--engine", "adding-doubling", "--results", str(results)]
     assert main(argv) == 0
     folder = results / "loop-leaf"
     assert {p.name for p in folder.iterdir()} == EXPECTED
@@ -73,7 +73,7 @@ def test_leaves_fitted_as_dask_tasks_give_the_same_tables(tmp_path):
     for jobs in ("1", "2"):
         results = tmp_path / f"results{jobs}"
         argv = ["loop", *leaves, "--step", "20", "--cv-blocks", "3", "--candidates", "surface", "--no-anchor",
-                "--jobs", jobs, "--results", str(results), "--run-id", "r"]
+                "--engine", "adding-doubling", "--jobs", jobs, "--results", str(results), "--run-id", "r"]
         assert main(argv) == 0
         tables[jobs] = {name: (results / "r" / name).read_text() for name in ("steps.csv", "before_after.csv")}
     assert tables["1"] == tables["2"]

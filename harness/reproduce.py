@@ -54,6 +54,7 @@ from .inversion import (
 )
 from .scene import MediaQuality
 from .spectra import Spectra, read_angers
+from .hyperblend_profile import PROFILE_SLABS, effect_rows as profile_effect_rows, setting_effects
 from .tabulated import TabulatedModel, held_out_slabs
 
 #: The paper's numbers (Riihiaho et al. 2022): 28 birch leaves, 400-2300 nm at 5 nm.
@@ -108,6 +109,7 @@ class ReproduceConfig:
     multiple_model: str = "table"  # "table": interpolate rendered nodes (harness.tabulated); "render": every evaluation
     table_check_slabs: int = 24  # held-out slabs rendered to measure the table's interpolation error
     scheduler: str | None = None  # Dask scheduler for the renders (None: $POVLEAF_SCHEDULER or in process)
+    profile_effects: bool = True  # render harness.hyperblend_profile's settings one by one on PROFILE_SLABS
 
     def __post_init__(self):
         if self.targets not in ("auto", "angers", "prospect"):
@@ -230,6 +232,7 @@ class Reproduction:
     runs: tuple[ModelRun, ...]
     unavailable: dict  # scattering -> reason
     wall_s: float
+    profile: tuple = ()  # harness.hyperblend_profile.SettingEffect per settings mix
 
     def run(self, scattering: str, parameterisation: str) -> ModelRun | None:
         for r in self.runs:
@@ -321,7 +324,12 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
         close = getattr(base, "close", None)
         if callable(close):
             close()
-    return Reproduction(config, targets, tuple(runs), unavailable, time.perf_counter() - start_all)
+    profile = ()
+    if config.profile_effects:
+        profile = tuple(setting_effects(PROFILE_SLABS, quality=config.quality, cache=config.cache,
+                                        workers=config.workers, scheduler=config.scheduler))
+        say(f"hyperblend scene profile: {len(profile)} settings mixes on {len(PROFILE_SLABS)} slabs")
+    return Reproduction(config, targets, tuple(runs), unavailable, time.perf_counter() - start_all, profile)
 
 
 def forward_model(scattering: str, config: ReproduceConfig, progress: Callable[[str], None] | None = None):
@@ -481,6 +489,8 @@ def tables(rep: Reproduction) -> dict[str, tuple[list[str], list[list]]]:
         out["degeneracy.csv"] = degeneracy_rows(rep)
     if any(run.table_check is not None for run in rep.runs):
         out["table_check.csv"] = table_check_rows(rep)
+    if rep.profile:
+        out["profile_effects.csv"] = profile_effect_rows(PROFILE_SLABS, list(rep.profile))
     if any(run.surface_data is not None for run in rep.runs):
         out["surface_functions.csv"] = surface_function_rows(rep)
         if any(run.comparison is not None for run in rep.runs):
@@ -491,6 +501,25 @@ def tables(rep: Reproduction) -> dict[str, tuple[list[str], list[list]]]:
                 out[f"surface_points_{run.scattering}_{run.parameterisation.name}.csv"] = (
                     ["r", "t", *d.names], [[a, b, *x] for a, b, x in zip(d.r, d.t, d.x)])
     return out
+
+
+def profile_lines(profile) -> list[str]:
+    """Markdown: how much each HyperBlend scene setting changes R and T (``profile_effects.csv``)."""
+    lines = ["", "## HyperBlend's scene as a POV-Ray profile", "",
+             f"`povscenes/hyperblend/profile.pov` (`harness.hyperblend_profile`): the same leaf under HyperBlend's "
+             f"settings one at a time, single scattering, {len(PROFILE_SLABS)} leaf-like slabs "
+             "(`PROFILE_SLABS`; per slab in `profile_effects.csv`).  Change against the clean physical profile "
+             "(nadir rays, point sun, no world light, ideal whites):", "",
+             "| settings | median dR / R | range | median dT / T | range |", "|---|---|---|---|---|"]
+    for e in profile[1:]:
+        rr, rt = e.relative_r, e.relative_t
+        lines.append(f"| {e.label} | {np.nanmedian(rr):+.1%} | {np.nanmin(rr):+.1%} to {np.nanmax(rr):+.1%} | "
+                     f"{np.nanmedian(rt):+.1%} | {np.nanmin(rt):+.1%} to {np.nanmax(rt):+.1%} |")
+    lines += ["", "What differs from Blender: the world is a dome of 48 parallel lights and the sun a disc of 19 "
+              "(POV-Ray media see light sources only, never a background or radiosity); the Oren-Nayar white is a "
+              "Lambertian of albedo 0.78; media scatter once; each image is 8 x 8 rays.  The world radiance is "
+              "Blender's default grey per unit sun strength, which assumes HyperBlend's sun of strength 1."]
+    return lines
 
 
 def table_check_rows(rep: Reproduction) -> tuple[list[str], list[list]]:
@@ -729,6 +758,8 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
                   "point's rendered (R, T) differs from it by up to the table's error."]
     if rep.unavailable:
         lines += ["", "Not run:"] + [f"* {s} scattering: {reason}" for s, reason in rep.unavailable.items()]
+    if rep.profile:
+        lines += profile_lines(rep.profile)
     lines += [
         "",
         "## What single scattering can reach",

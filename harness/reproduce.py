@@ -52,6 +52,7 @@ from .inversion import (
     polynomials_from_fit,
     starting_guess_targets,
 )
+from .params import LeafParams
 from .scene import MediaQuality
 from .spectra import Spectra, read_angers
 from .hyperblend_profile import PROFILE_SLABS, effect_rows as profile_effect_rows, setting_effects
@@ -108,6 +109,7 @@ class ReproduceConfig:
     detector: str = "nadir"  # multiple scattering's detector: "nadir" (HyperBlend) or "hemispherical"
     multiple_model: str = "table"  # "table": interpolate rendered nodes (harness.tabulated); "render": every evaluation
     table_check_slabs: int = 24  # held-out slabs rendered to measure the table's interpolation error
+    fit_check_points: int = 32  # fitted (leaf, wavelength) points per table run rendered for real
     scheduler: str | None = None  # Dask scheduler for the renders (None: $POVLEAF_SCHEDULER or in process)
     profile_effects: bool = True  # render harness.hyperblend_profile's settings one by one on PROFILE_SLABS
 
@@ -201,6 +203,8 @@ class ModelRun:
     degeneracy: object = None  # Degeneracy experiment: see degeneracy_experiment
     transport_renders: int = 0  # multiple-scattering transport renders (not in ``renders``)
     table_check: object = None  # harness.tabulated.TableCheck when the model was a rendered table
+    table_seconds: float = 0.0  # wall time of building that table (renders, or reading them from the cache)
+    fit_check: object = None  # harness.tabulated.TableCheck of fitted points rendered for real
 
     def per_leaf(self, values) -> np.ndarray:
         """(L, W[, ...]) view of a flat per-problem array."""
@@ -318,6 +322,11 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
                 say(f"{scattering}/{p.name}: degeneracy experiment, {time.perf_counter() - t2:.1f} s")
             if config.surfaces:
                 extra.update(_surfaces(config, p, model, grid, guess, say, f"{scattering}/{p.name}"))
+            if isinstance(base, TabulatedModel) and config.fit_check_points > 0:
+                extra["table_seconds"] = base.render_seconds
+                extra["fit_check"] = _render_fitted(base, fit, config)
+                say(f"{scattering}/{p.name}: {config.fit_check_points} fitted points rendered for real: max "
+                    f"|dR| {extra['fit_check'].max_error[0]:.2e}, |dT| {extra['fit_check'].max_error[1]:.2e}")
             runs.append(ModelRun(scattering, p, grid, guess, fit, (L, W), t2 - t0, t2 - t1, calls, evaluations,
                                  tuple(model.renders) + tuple(getattr(base, "renders", ())),
                                  transport_renders=model.transport_renders, table_check=table_check, **extra))
@@ -330,6 +339,16 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
                                         workers=config.workers, scheduler=config.scheduler))
         say(f"hyperblend scene profile: {len(profile)} settings mixes on {len(PROFILE_SLABS)} slabs")
     return Reproduction(config, targets, tuple(runs), unavailable, time.perf_counter() - start_all, profile)
+
+
+def _render_fitted(table: TabulatedModel, fit: InversionResult, config: ReproduceConfig):
+    """A seeded sample of converged fitted points, rendered for real and compared with the table."""
+    converged = np.flatnonzero(fit.status == CONVERGED)
+    pick = np.sort(np.random.default_rng(11).choice(converged, min(config.fit_check_points, converged.size),
+                                                    replace=False))
+    q = fit.physical[pick]
+    return table.check(LeafParams(sigma_a=q[:, 0], sigma_s=q[:, 1], g=q[:, 2]), quality=config.quality,
+                       cache=config.cache, workers=config.workers, scheduler=config.scheduler)
 
 
 def forward_model(scattering: str, config: ReproduceConfig, progress: Callable[[str], None] | None = None):
@@ -746,6 +765,16 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
             f"{np.nanmedian(fit.distance[out_of_reach]) if out_of_reach.any() else 0:.3g}), {counts['skipped']} "
             f"skipped (no measurement)."
         )
+    for run in rep.runs:
+        if run.fit_check is None:
+            continue
+        c = run.fit_check
+        lines += ["", f"**{run.label}, fitted points rendered for real**: {c.params.sigma_a.size} converged "
+                  f"(leaf, wavelength) fits, rendered with POV-Ray's successive orders, against the table the fit "
+                  f"used: RMSE {c.rms_error[0]:.4f} in R, {c.rms_error[1]:.4f} in T (max {c.max_error[0]:.4f}, "
+                  f"{c.max_error[1]:.4f}).  The table ({run.table_seconds:.0f} s to build here, shared by all "
+                  "leaves and both parameterisations; about 20 min on 2 cores from an empty render cache) is not in "
+                  "the wall time per leaf above."]
     checked = {run.scattering: run.table_check for run in rep.runs if run.table_check is not None}
     for scattering, check in checked.items():
         leaf_r, leaf_t = check.max_error_leaf_range

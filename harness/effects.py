@@ -351,14 +351,14 @@ class RenderedSlabTable:
     def build(cls, g: float = 0.5, n_tau: int = 16, n_albedo: int = 12, quad_pts: int = 32,
               **forward_kwargs) -> "RenderedSlabTable":
         """Render the nodes (kwargs to :func:`harness.forward.forward`: cache, workers, scheduler)."""
-        from .forward import forward
+        from .tabulated import rendered_values
 
         log_tau, u = _table_nodes(n_tau, n_albedo)
         tt, uu = (a.ravel() for a in np.meshgrid(np.exp(log_tau), u, indexing="ij"))
         albedo = 1.0 - uu**2
         start = time.perf_counter()
-        rendered = forward(LeafParams(tt * (1.0 - albedo), tt * albedo, g), scattering="multiple",
-                           detector="hemispherical", **forward_kwargs)
+        rendered = rendered_values(LeafParams(tt * (1.0 - albedo), tt * albedo, g), "multiple", "hemispherical",
+                                   **forward_kwargs)
         seconds = time.perf_counter() - start
         diffuse = _iad_fluxes(float(g), tt, albedo, quad_pts)
         nodes = np.stack([rendered.reflectance, rendered.transmittance, diffuse[:, 2], diffuse[:, 3]], axis=-1)

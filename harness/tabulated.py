@@ -39,11 +39,12 @@ error (``results/reproduce-*/table_check.csv``).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 from scipy.interpolate import RegularGridInterpolator
 
+from .cache import RenderCache, cache_key, default_cache_dir
 from .params import MAX_ABS_ASYMMETRY, LeafParams
 from .result import ReflectanceTransmittance
 from .single_scattering import slab_single_scattering
@@ -94,6 +95,37 @@ def slab_coordinates(params: LeafParams) -> tuple[np.ndarray, np.ndarray, np.nda
     sigma_t = params.sigma_a + params.sigma_s
     albedo = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
     return tau, np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0)), np.asarray(params.g, dtype=float)
+
+
+def rendered_values(params: LeafParams, scattering: str, detector: str, **forward_kwargs) -> ReflectanceTransmittance:
+    """:func:`harness.forward.forward` of a whole table, itself cached as one entry.
+
+    The renders of a multiple-scattering table are cached one by one anyway, but
+    reading some 600 of them back and redoing the orders' arithmetic takes minutes;
+    the entry keyed by the slabs, the settings, the scene files and the POV-Ray
+    version makes a rebuild instant.  A cache hit returns no render records.
+    """
+    from . import povray
+    from .forward import forward
+    from .multiple_scattering import OrdersQuality
+    from .scene import SCENE_DIR, MediaQuality, scene_files_digest
+
+    if forward_kwargs.get("cache") is None:
+        forward_kwargs["cache"] = RenderCache(default_cache_dir())
+    cache = forward_kwargs["cache"]
+    key = cache_key({
+        "table_of": [params.sigma_a.tolist(), params.sigma_s.tolist(), params.g.tolist(), params.thickness.tolist()],
+        "scattering": scattering, "detector": detector,
+        "quality": asdict(forward_kwargs.get("quality") or MediaQuality()),
+        "orders": asdict(forward_kwargs.get("orders") or OrdersQuality()),
+        "scene_files": scene_files_digest(SCENE_DIR), "povray": povray.povray_version(),
+    })
+    stored = cache.get(key)
+    if stored is not None:
+        return ReflectanceTransmittance(stored["reflectance"], stored["transmittance"])
+    out = forward(params, scattering=scattering, detector=detector, **forward_kwargs)
+    cache.put(key, {"reflectance": out.reflectance, "transmittance": out.transmittance})
+    return out
 
 
 def _log_ratio(values: np.ndarray, first: np.ndarray) -> np.ndarray:
@@ -173,15 +205,12 @@ class TabulatedModel:
     def build(cls, scattering: str = "multiple", detector: str = "nadir", axes: TableAxes | None = None,
               **forward_kwargs) -> "TabulatedModel":
         """Render every node with :func:`harness.forward.forward` (kwargs: cache, workers, ...)."""
-        from .forward import forward
-
         axes = axes or TableAxes()
-        slabs = axes.slabs()
         start = time.perf_counter()
-        out = forward(slabs, scattering=scattering, detector=detector, **forward_kwargs)
+        out = rendered_values(axes.slabs(), scattering, detector, **forward_kwargs)
         seconds = time.perf_counter() - start
         return cls(axes, out.reflectance.reshape(axes.shape), out.transmittance.reshape(axes.shape),
-                   scattering, detector, seconds, tuple(out.renders))
+                   scattering, detector, seconds, tuple(getattr(out, "renders", ())))
 
     def __call__(self, params: LeafParams) -> ReflectanceTransmittance:
         tau, u, g = slab_coordinates(params)

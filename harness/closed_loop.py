@@ -503,7 +503,8 @@ def closed_loop(
                             cv_blocks=cv_blocks, mask=mask, cv_if_bic_below=-bic_threshold)
             for e in remaining
         ]
-        if cv_blocks:  # ... and for the lowest BIC, as evidence in the report when it fails
+        if cv_blocks and not steps:  # ... and, at the first step, for the lowest BIC: the report's
+            # evidence on leaves where the loop adds nothing
             k = min(range(len(scores)), key=lambda i: scores[i].delta_bic)
             if not np.isfinite(scores[k].cv_rmse):
                 scores[k] = with_cv(scores[k], wavelength_nm, reflectance, transmittance, current_cv,

@@ -327,7 +327,7 @@ def step_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
 def effect_rows(results: Sequence[LeafLoop], candidates: Sequence[str]) -> tuple[list[str], list[list]]:
     """Per effect: leaves that added it, and median evidence and RMSE change when it was added."""
     header = ["effect", "leaves_added", "leaves_scored", "median_step", "median_delta_bic_accepted",
-              "median_cv_gain_accepted", "median_delta_bic_all", "median_cv_gain_all",
+              "median_cv_gain_accepted", "median_delta_bic_all", "median_cv_gain_cross_validated",
               "median_rmse_R_before", "median_rmse_R_after", "median_rmse_T_before", "median_rmse_T_after"]
     rows = []
     ms = [r.multiple_scattering_delta_bic() for r in results]
@@ -349,7 +349,7 @@ def effect_rows(results: Sequence[LeafLoop], candidates: Sequence[str]) -> tuple
                         steps.append(k)
                         before.append(stages[k][1])
                         after.append(s.fit)
-        med = lambda xs: float(np.median(xs)) if len(xs) else float("nan")  # noqa: E731
+        med = lambda xs: float(np.nanmedian(xs)) if np.isfinite(xs).any() else float("nan")  # noqa: E731
         scored = sum(any(s.effects[-1] == e for st in r.loop.steps for s in st.scores) for r in results)
         rows.append([e, len(acc), scored, med(steps), med([a[0] for a in acc]), med([a[1] for a in acc]),
                      med([a[0] for a in every]), med([a[1] for a in every]),

@@ -522,6 +522,18 @@ def tables(rep: Reproduction) -> dict[str, tuple[list[str], list[list]]]:
     return out
 
 
+def cache_sentence(rep: Reproduction) -> str:
+    """How many of the run's renders came from the render cache: wall times mean rendering only when none did."""
+    records = [r for r in rep.all_renders() if hasattr(r, "cached")]
+    cached = sum(r.cached for r in records)
+    if not records:
+        return "No render records (the forward model rendered nothing itself)."
+    if cached == 0:
+        return f"All {len(records)} batch renders were rendered in this run (none from the render cache)."
+    return (f"{cached} of {len(records)} batch renders came from the render cache, so these wall times are not "
+            "rendering times (`python benchmarks/inversion_speed.py` times renders from an empty cache).")
+
+
 def profile_lines(profile) -> list[str]:
     """Markdown: how much each HyperBlend scene setting changes R and T (``profile_effects.csv``)."""
     lines = ["", "## HyperBlend's scene as a POV-Ray profile", "",
@@ -750,7 +762,8 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
         "",
         "RMSE is over all leaves and wavelengths.  Evaluations per wavelength count everything spent on the leaf set "
         "(grid and starting-guess fits included); all wavelengths of all leaves share each forward call, so the "
-        "wall time per leaf is the run's wall time divided by the number of leaves.",
+        "wall time per leaf is the run's wall time divided by the number of leaves.  "
+        + cache_sentence(rep),
         "",
     ]
     for run in rep.runs:

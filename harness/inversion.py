@@ -54,7 +54,6 @@ renders), for optimiser logic and evaluation counts only.
 
 from __future__ import annotations
 
-import inspect
 import os
 import time
 from dataclasses import dataclass, field, replace
@@ -119,20 +118,8 @@ class RenderModel:
         self.scheduler = scheduler
         self.backend = backend
         self._opened = None
-        accepted = inspect.signature(forward_module.forward).parameters
-        self._kwargs = {}
-        if "scattering" in accepted:
-            self._kwargs["scattering"] = scattering
-        elif scattering != "single":
-            raise NotImplementedError(
-                f"harness.forward.forward has no scattering= argument yet: {scattering!r} scattering is not available"
-            )
-        self._has_backend = "backend" in accepted
         self.detector = detector
-        if detector != "nadir":
-            if "detector" not in accepted:
-                raise NotImplementedError(f"harness.forward.forward has no detector= argument: {detector!r} unavailable")
-            self._kwargs["detector"] = detector
+        self._kwargs = {"scattering": scattering, "detector": detector}
 
     def _backend(self):
         if self.backend is not None:
@@ -145,9 +132,7 @@ class RenderModel:
         return self._opened
 
     def __call__(self, params: LeafParams) -> ReflectanceTransmittance:
-        kwargs = dict(self._kwargs)
-        if self._has_backend:
-            kwargs["backend"] = self._backend()
+        kwargs = dict(self._kwargs, backend=self._backend())
         return forward_module.forward(
             params, self.quality, cache=self.cache, workers=self.workers, timeout_s=self.timeout_s, **kwargs
         )
@@ -177,15 +162,6 @@ class RenderModel:
 def make_model(scattering: str = "single", quality: MediaQuality | None = None, **kwargs) -> RenderModel:
     """The POV-Ray forward model of ``scattering`` ("single" or "multiple"); kwargs go to forward."""
     return RenderModel(scattering, quality, **kwargs)
-
-
-def scattering_available(scattering: str) -> bool:
-    """Whether :func:`make_model` can build ``scattering`` with this harness.forward."""
-    try:
-        RenderModel(scattering)
-    except NotImplementedError:
-        return False
-    return True
 
 
 def closed_form_model(params: LeafParams) -> ReflectanceTransmittance:

@@ -15,7 +15,6 @@ from harness.inversion import (
     fit_starting_guess,
     invert,
     make_model,
-    scattering_available,
 )
 from harness.params import LeafParams
 
@@ -130,7 +129,7 @@ def test_scattering_model_is_one_argument(monkeypatch):
     seen = []
 
     def fake_forward(params, quality=None, *, cache=None, workers=None, timeout_s=600.0, backend=None,
-                     scattering="single"):
+                     scattering="single", detector="nadir"):
         seen.append((scattering, backend, len(params)))
         return closed_form_model(params)
 
@@ -138,7 +137,6 @@ def test_scattering_model_is_one_argument(monkeypatch):
     assert make_model("single").scattering == "single"
     with pytest.raises(ValueError, match="unknown scattering model"):
         make_model("double")
-    assert scattering_available("multiple")
     fit = invert([0.05, 0.03], [0.02, 0.04], scattering="multiple", start=[0.3, 0.4, 0.6, 0.3])
     assert fit.scattering == "multiple" and (fit.status == CONVERGED).all()
     assert {s for s, _, _ in seen} == {"multiple"} and len(seen) == fit.forward_calls

@@ -72,6 +72,7 @@ All R and T are unitless fractions of the incident flux.
 from __future__ import annotations
 
 import functools
+import hashlib
 import time
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -326,6 +327,18 @@ class PovraySlabModel:
                           diffuse.diffuse_reflectance, diffuse.diffuse_transmittance)
 
 
+_FINE_GRIDS: dict[str, np.ndarray] = {}
+
+
+def _fine_grid_of(digest: str, log_tau, u, nodes) -> np.ndarray:
+    """The fine grid of these nodes, sampled once per process (32 MiB each; a few kept)."""
+    if digest not in _FINE_GRIDS:
+        if len(_FINE_GRIDS) >= 4:
+            _FINE_GRIDS.pop(next(iter(_FINE_GRIDS)))
+        _FINE_GRIDS[digest] = _sample_fine(log_tau, u, nodes)
+    return _FINE_GRIDS[digest]
+
+
 class RenderedSlabTable:
     """POV-Ray multiple scattering at one g, tabulated: the closed loop's POV-Ray engine.
 
@@ -371,7 +384,10 @@ class RenderedSlabTable:
         if np.any(params.g != self.g):
             raise ValueError(f"this rendered table is for g = {self.g:g}; got g in {np.unique(params.g)}")
         if self._fine is None:
-            self._fine = _sample_fine(self.log_tau, self.u, self.nodes)
+            # one fine grid per process for equal nodes: every unpickled copy (one per task) shares it
+            digest = hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes()
+                                             for a in (self.log_tau, self.u, self.nodes))).hexdigest()
+            self._fine = _fine_grid_of(digest, self.log_tau, self.u, self.nodes)
         return _lookup(lambda g: self._fine, params)
 
     def __repr__(self) -> str:

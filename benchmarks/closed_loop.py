@@ -6,7 +6,8 @@ Run: python benchmarks/closed_loop.py [--angers DIR] [--leaf ID] [--repeats 3]  
 One leaf (default: the embedded PROSPECT-D leaf; ``--angers`` and ``--leaf`` pick an
 ANGERS one), 400-2450 nm: medians over repeats of the wall time and model
 evaluations of the constrained fit (``harness.closed_loop.fit_leaf``: six
-concentrations and a scattering depth, multiple scattering, sphere detection) at
+concentrations and a scattering depth, multiple scattering from ``--engine``
+(POV-Ray's rendered slab table by default), sphere detection) at
 1 nm and at 5 nm, of the whole loop on that leaf at 5 nm
 (``harness.loop_report.analyse_leaf``: baseline, loop with cross-validation,
 PROSPECT-D anchor), and of the PROSPECT-D inversion alone.
@@ -17,8 +18,8 @@ run in this process (``--jobs`` Dask worker processes), which writes its report
 under ``--results`` (default: a temporary folder).  Printed: wall time, seconds
 per leaf, peak RSS (this process and its workers).
 
-The adding-doubling table is built on first use in each process (about 2 s):
-before the one-leaf timings, inside the set's.  Not a timed test: the target on a 2-core machine is 20 minutes for
+The slab table is built (or read from the render cache) on first use in each
+process: before the one-leaf timings, inside the set's.  Not a timed test: the target on a 2-core machine is 20 minutes for
 the whole ANGERS set.
 """
 
@@ -41,7 +42,7 @@ from peak_memory import PeakMemory  # noqa: E402
 from harness.biochemistry import LeafBiochemistry, slab_from_depths  # noqa: E402
 from harness.closed_loop import fit_leaf  # noqa: E402
 from harness.effects import AddingDoublingTable  # noqa: E402
-from harness.loop_report import BASE_EFFECTS, LeafInput, LoopConfig, analyse_leaf, select_wavelengths  # noqa: E402
+from harness.loop_report import BASE_EFFECTS, LeafInput, LoopConfig, analyse_leaf, loop_engine, select_wavelengths  # noqa: E402
 from harness.prospect_anchor import invert_prospect  # noqa: E402
 from harness.spectra import read_angers  # noqa: E402
 
@@ -83,15 +84,18 @@ def one_leaf(args) -> None:
         print(f"{label}: {statistics.median(walls):.2f} s", flush=True)
 
     start = time.perf_counter()
-    AddingDoublingTable()(slab_from_depths([1.0], [1.0], LeafBiochemistry().g))  # the table, built once
-    print(f"adding-doubling table (g {LeafBiochemistry().g:g}, once per process): "
+    engine = loop_engine(args.engine)
+    probe = slab_from_depths([1.0], [1.0], LeafBiochemistry().g)
+    (engine or AddingDoublingTable())(probe)  # the slab table: rendered or read from the cache, sampled once
+    print(f"{args.engine} slab table (g {LeafBiochemistry().g:g}, once per process): "
           f"{time.perf_counter() - start:.2f} s, not in the timings below", flush=True)
     for step in (1.0, 5.0):
         wl, r, t = on_grid(leaf, step)
-        timed(f"constrained fit, {wl.size} wavelengths ({step:g} nm)", lambda: fit_leaf(wl, r, t, BASE_EFFECTS))
+        timed(f"constrained fit, {wl.size} wavelengths ({step:g} nm)",
+              lambda: fit_leaf(wl, r, t, BASE_EFFECTS, engine=engine))
     wl, r, t = on_grid(leaf, 5.0)
     timed(f"PROSPECT-D inversion, {wl.size} wavelengths (5 nm)", lambda: invert_prospect(wl, r, t, leaf.sample_id))
-    timed("closed loop (baseline, loop, CV, anchor), 5 nm", lambda: analyse_leaf(leaf, LoopConfig()))
+    timed("closed loop (baseline, loop, CV, anchor), 5 nm", lambda: analyse_leaf(leaf, LoopConfig(), engine=engine))
     print("\n| task | wall s (median) | min | max | model evaluations | peak RSS MiB | result |")
     print("|---|---|---|---|---|---|---|")
     for label, med, lo, hi, ev, peak, detail in rows:
@@ -139,6 +143,8 @@ def main() -> None:
     parser.add_argument("--angers", default=None, help="ANGERS folder")
     parser.add_argument("--leaf", default=None, help="ANGERS id for the one-leaf figures (default: the first)")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--engine", choices=("povray", "adding-doubling"), default="povray",
+                        help="multiple-scattering slab engine of the one-leaf fits (the loop command's default)")
     parser.add_argument("--set", action="store_true", help="the whole leaf set through the loop")
     parser.add_argument("--leaves", type=int, default=0, help="with --set: this many leaves (default: all)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="with --set: Dask worker processes")

@@ -27,14 +27,19 @@ import argparse
 import os
 import platform
 import statistics
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from harness.cache import RenderCache
-from harness.hyperblend import parameterisation as get_parameterisation
-from harness.inversion import CONVERGED, CountingModel, RenderedGrid, closed_form_model, invert, make_model
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from peak_memory import PeakMemory  # noqa: E402
+
+from harness.cache import RenderCache  # noqa: E402
+from harness.hyperblend import parameterisation as get_parameterisation  # noqa: E402
+from harness.inversion import CONVERGED, CountingModel, RenderedGrid, closed_form_model, invert, make_model  # noqa: E402
 
 
 def load_leaf(args):
@@ -54,7 +59,7 @@ def load_leaf(args):
 
 def one_run(args, r, t) -> dict:
     p = get_parameterisation(args.parameterisation)
-    with tempfile.TemporaryDirectory(prefix="povleaf-bench-") as cache_dir:
+    with tempfile.TemporaryDirectory(prefix="povleaf-bench-") as cache_dir, PeakMemory() as memory:
         with make_model(args.scattering, cache=RenderCache(cache_dir), workers=args.workers) as base:
             model = CountingModel(base)
             start = time.perf_counter()
@@ -78,6 +83,7 @@ def one_run(args, r, t) -> dict:
         "rmse_r": fit.rmse()[0],
         "rmse_t": fit.rmse()[1],
         "forward_wall_share": model.wall_s / wall,
+        "peak_rss_mib": memory.peak_mib,
     }
 
 

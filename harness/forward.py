@@ -47,6 +47,12 @@ from .scene import (
 #: within 10% of the former one-render-per-CPU split.  Changing it changes every
 #: cache key.
 TILES_PER_RENDER = 2000
+#: A mid-size batch is still cut into this many renders (of at least SPLIT_MIN_TILES
+#: tiles): an optimiser's call of 1,000-2,000 tiles would otherwise be one render on
+#: one core (one leaf's inversion at 1 nm, benchmarks/inversion_speed.py, 2 cores:
+#: 37.2 s -> 32.0 s; 6 renders of at least 150 tiles were no faster).
+SPLIT_RENDERS = 4
+SPLIT_MIN_TILES = 250
 SCATTERING_MODELS = ("single", "multiple")
 #: Largest departure of a white reference from 1.0: one half-float step.
 WHITE_TOLERANCE = 2.0**-11
@@ -169,11 +175,14 @@ def _run(backend: Backend, task, items, labels, progress) -> list:
 
 
 def _chunks(tile_count: int, per_chunk: int | None = None) -> list[slice]:
-    """The fewest contiguous tile ranges of at most ``per_chunk`` (default TILES_PER_RENDER)
-    tiles, of sizes differing by at most one: 2,001 tiles are two renders of about
-    1,000 that run side by side, not one of 2,000 and one of a tile."""
+    """Contiguous tile ranges of sizes differing by at most one: the fewest of at most
+    ``per_chunk`` (default TILES_PER_RENDER) tiles, but at least SPLIT_RENDERS of at
+    least SPLIT_MIN_TILES where the batch allows.  2,001 tiles are two renders of
+    about 1,000, not one of 2,000 and one of a tile; 1,000 tiles are four of 250
+    that run side by side instead of one render on one core.  The split depends on
+    the tile count only, so cache keys stay the same on any machine."""
     per_chunk = per_chunk or TILES_PER_RENDER
-    count = -(-tile_count // per_chunk)
+    count = max(-(-tile_count // per_chunk), min(SPLIT_RENDERS, tile_count // SPLIT_MIN_TILES))
     bounds = [round(k * tile_count / count) for k in range(count + 1)] if count else [0]
     return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
 

@@ -25,7 +25,7 @@ from harness.backend import (
 )
 from harness.cache import RenderCache
 from harness.cli import main
-from harness.forward import TILES_PER_RENDER, forward
+from harness.forward import TILES_PER_RENDER, _chunks, forward
 from harness.params import LeafParams
 from harness.povray import INSTALL_HINT, PovrayError
 
@@ -34,8 +34,9 @@ pytestmark = pytest.mark.skipif(
     reason="POV-Ray 3.7 binary not installed (apt-get install povray)",
 )
 
-#: Every g distinct: one set per tile, so 2,100 sets make two renders (2000 and 100 tiles).
+#: Every g distinct: one set per tile, so 2,100 sets make several renders (harness.forward._chunks).
 SETS = TILES_PER_RENDER + 100
+RENDERS = len(_chunks(SETS))
 
 
 def _params(n: int = SETS) -> LeafParams:
@@ -66,7 +67,7 @@ def cluster():
 def reference(tmp_path_factory):
     """The 2,100 sets rendered in this process."""
     result = forward(_params(), cache=RenderCache(tmp_path_factory.mktemp("ref")), backend=InProcessBackend(4))
-    assert len(result.renders) == 2
+    assert len(result.renders) == RENDERS > 1
     return result
 
 
@@ -87,7 +88,7 @@ def test_cluster_forward_equals_in_process_to_the_bit(cluster, reference, tmp_pa
     assert not any(r.cached for r in result.renders)
     # The renders really ran on the cluster's workers, one task each.
     ran_on = [task["worker"] for task in stream.data if task["key"].startswith("_render_tiles-")]
-    assert len(ran_on) == 2 and set(ran_on) <= set(cluster.workers())
+    assert len(ran_on) == RENDERS and set(ran_on) <= set(cluster.workers())
     # The workers wrote the cache this process reads: a second call is served from it.
     again = forward(_params(), cache=RenderCache(tmp_path), backend=InProcessBackend(2))
     assert all(r.cached for r in again.renders)

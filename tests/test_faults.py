@@ -30,7 +30,7 @@ import pytest
 from harness import povray
 from harness.cache import RenderCache
 from harness.cli import main
-from harness.forward import TILES_PER_RENDER, forward
+from harness.forward import TILES_PER_RENDER, _chunks, forward
 from harness.params import LeafParams
 from harness.povray import PovrayError, RenderJob
 
@@ -351,7 +351,7 @@ def forward_cli(params: Path, results: Path, cache: Path, **kw) -> subprocess.Po
 
 
 def write_params_csv(path: Path) -> Path:
-    """TILES_PER_RENDER + 1 leaves of distinct g: one per tile, so two renders (a full one and one of a tile)."""
+    """TILES_PER_RENDER + 1 leaves of distinct g: one per tile, so several renders (harness.forward._chunks)."""
     n = TILES_PER_RENDER + 1
     rows = [f"{0.1 + 0.3 * (i % 7):.2f},{0.05 + 0.4 * (i % 5):.2f},{-0.9 + 1.8 * i / (n - 1):.7f}" for i in range(n)]
     path.write_text("sigma_a,sigma_s,g\n" + "\n".join(rows) + "\n")
@@ -395,7 +395,7 @@ def test_two_runs_at_once_on_one_cache(tmp_path, params_csv, reference_table):
     got = two_runs_at_once(tmp_path, params_csv)
     assert got["exits"] == [0, 0], got["errors"]
     assert got["tables"] == [reference_table, reference_table]
-    assert got["entries"] == got["sound_entries"] == 2 and got["temporaries"] == 0
+    assert got["entries"] == got["sound_entries"] == len(_chunks(TILES_PER_RENDER + 1)) and got["temporaries"] == 0
 
 
 # --- interrupted runs resume from the cache -------------------------------------------------------
@@ -446,7 +446,8 @@ def test_interrupted_run_resumes_to_the_same_table(tmp_path, params_csv, referen
     assert got["results_after_kill"] == []
     assert got["resumed_exit"] == 0, got["resumed_stderr"]
     assert got["table"] == reference_table
-    assert got["cached"] == [False, True]  # the render done before the signal was not redone
+    renders = len(_chunks(TILES_PER_RENDER + 1))
+    assert got["cached"] == [False] * (renders - 1) + [True]  # the render done before the signal was not redone
 
 
 # --- what a scene may read and write -----------------------------------------------------------

@@ -81,3 +81,17 @@ def test_many_parameter_sets_are_recorded_by_hash_only():
     assert manifest._listed_parameters(many[:3]) == {
         "sigma_a": [0.1] * 3, "sigma_s": [0.2] * 3, "g": [0.0] * 3, "thickness": [1.0] * 3
     }
+
+
+def test_render_chunks_depend_on_the_tile_count_only():
+    """Even, contiguous, covering; mid-size batches split for the cores, large ones capped at TILES_PER_RENDER."""
+    from harness.forward import SPLIT_MIN_TILES, SPLIT_RENDERS, TILES_PER_RENDER, _chunks
+
+    for n in (0, 1, SPLIT_MIN_TILES - 1, 2 * SPLIT_MIN_TILES, 1000, TILES_PER_RENDER + 1, 10_000, 12_345):
+        chunks = _chunks(n)
+        sizes = [c.stop - c.start for c in chunks]
+        assert sum(sizes) == n and all(a.stop == b.start for a, b in zip(chunks, chunks[1:]))
+        assert not sizes or (max(sizes) - min(sizes) <= 1 and max(sizes) <= TILES_PER_RENDER)
+        if n >= SPLIT_RENDERS * SPLIT_MIN_TILES:
+            assert len(chunks) >= SPLIT_RENDERS
+    assert [c.stop - c.start for c in _chunks(SPLIT_MIN_TILES - 1)] == [SPLIT_MIN_TILES - 1]

@@ -4,12 +4,14 @@
    (:mod:`harness.biochemistry`: six PROSPECT-D concentrations, a scattering
    depth with an optional power law, fixed g and thickness) with a chosen set of
    effects (:mod:`harness.effects`) to one leaf's R and T at all wavelengths at
-   once.  The slab engine is pluggable: the tabulated adding-doubling
-   (:class:`harness.effects.AddingDoublingTable`, about 2 ms per spectrum) in fits;
+   once.  The multiple-scattering slab engine is pluggable (``engine=``, kept in
+   each :class:`FitResult`): POV-Ray's rendered slab table
+   (:class:`harness.effects.RenderedSlabTable`, what ``python -m harness loop``
+   uses) or the tabulated adding-doubling (:class:`harness.effects.AddingDoublingTable`,
+   the default here), each about a millisecond per spectrum;
    :func:`verify_fit` evaluates a fitted leaf again with any other engine -- the
-   exact adding-doubling solver, or POV-Ray renders
-   (:class:`harness.effects.PovraySlabModel`, at a few wavelengths: 0.5-3 s a slab
-   makes POV-Ray impossible inside a fit of thousands of wavelengths).
+   exact adding-doubling solver, or POV-Ray renders per slab
+   (:class:`harness.effects.PovraySlabModel`, 0.5-3 s a slab: a few wavelengths).
 2. :func:`diagnose` -- where the residuals are (spectral regions, R vs T, sum vs
    difference) and how much of them each effect's signature explains (the
    residual projected on the Jacobian columns of the effect's parameters, or on

@@ -16,7 +16,8 @@ against the baseline (both with the effective number of points of the
 larger model's, the base's, residuals, as in the loop); it
 has no CV score because it is declared, not selected.
 
-Everything here is pure: :func:`analyse_leaf` and :func:`run_leaves` compute,
+Everything here but :func:`loop_engine` (which renders, or reads the render cache)
+is pure: :func:`analyse_leaf` and :func:`run_leaves` compute,
 :func:`tables`, :func:`markdown` and :func:`figures` assemble (rows, text,
 matplotlib figures); :mod:`harness.cli` writes the files.
 """
@@ -531,7 +532,11 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
         f"effective n from the lag-1 autocorrelation of the candidate's residuals) by more than {config.bic_threshold:g} and lowers the blocked-CV "
         f"RMSE ({config.cv_blocks} folds of 25 nm blocks) by more than {config.cv_min_gain:.0%}; the lowest "
         f"BIC among those wins; at most {config.max_steps} steps.  Biochemistry free in every fit: Cab, Car, "
-        "Anth, Cbrown, EWT, LMA, scattering depth and its exponent; g = 0.5 and thickness fixed.",
+        "Anth, Cbrown, EWT, LMA, scattering depth and its exponent; g = 0.5 and thickness fixed.  Multiple "
+        + ("scattering of the slabs: POV-Ray's successive orders with an integrating sphere's detector, rendered "
+           "once on 16 x 12 slabs and interpolated (`harness.effects.RenderedSlabTable`; diffuse-incidence fluxes "
+           "for the interfaces and the two layers by adding-doubling)." if config.engine == "povray" else
+           "scattering of the slabs: adding-doubling (iadpython), tabulated."),
         "",
         f"Rerun: `{command}`",
         "",

@@ -22,8 +22,13 @@ is one forward call for the whole leaf set.  Per pair the steps are
 
 Cost: single scattering renders about 5,000 evaluations a second, so a
 28-leaf, 5 nm reproduction takes minutes.  Multiple scattering
-(``scattering=("single", "multiple")``) costs about 1-5 s per evaluation on 2
-cores: use it with few leaves, a coarse step and a coarse grid.
+(``scattering=("single", "multiple")``) costs about 1 s per evaluation on 2
+cores, so by default (``multiple_model="table"``) it is fitted on a
+:class:`harness.tabulated.TabulatedModel` of 630 rendered slabs (about 20 minutes
+once, then cached), checked against held-out renders and against fitted points
+rendered for real; ``multiple_model="render"`` renders every evaluation.
+HyperBlend's own scene settings are rendered one by one on a few slabs
+(:mod:`harness.hyperblend_profile`).
 
 Targets: the ANGERS leaves (:func:`harness.spectra.read_angers`) when a folder is
 given or found, else the embedded PROSPECT-D set

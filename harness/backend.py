@@ -236,6 +236,17 @@ class DaskBackend(Backend):
             self.cluster.close()
 
 
+def map_renders(backend: Backend, fn, items, *, labels=None, progress=None) -> list:
+    """``backend.map`` of renders: a failed POV-Ray render stays a
+    :class:`harness.povray.PovrayError` (naming the render), other failures a TaskError."""
+    try:
+        return backend.map(fn, items, labels=labels, progress=progress)
+    except TaskError as err:
+        if isinstance(err.error, povray.PovrayError):
+            raise povray.PovrayError(str(err)) from err
+        raise
+
+
 def get_backend(
     scheduler: str | None = None,
     workers: int | None = None,

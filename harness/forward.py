@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 
 from . import povray
-from .backend import SCHEDULER_ENV, Backend, TaskError, get_backend
+from .backend import SCHEDULER_ENV, Backend, get_backend, map_renders
 from .cache import RenderCache, cache_key, default_cache_dir
 from .multiple_scattering import OrdersQuality, SuccessiveOrdersResult, successive_orders
 from .params import LeafParams, ParameterError
@@ -137,7 +137,7 @@ def forward(
     items = [tiles[sl] for sl in chunks]
     labels = [f"render {k + 1} of {len(chunks)} (tiles {sl.start}-{sl.stop - 1})" for k, sl in enumerate(chunks)]
     def run_on(on: Backend) -> ForwardResult:
-        parts = _run(on, task, items, labels, progress)
+        parts = map_renders(on, task, items, labels=labels, progress=progress)
         reflectance = np.empty(len(params))
         transmittance = np.empty(len(params))
         for chunk, (values, _) in zip(chunks, parts):
@@ -162,16 +162,6 @@ def forward(
     scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or ("in-process" if scattering == "multiple" else None)
     with get_backend(scheduler, workers, tasks=len(chunks)) as own:
         return run_on(own)
-
-
-def _run(backend: Backend, task, items, labels, progress) -> list:
-    """``backend.map`` of the renders; a failed POV-Ray render stays a PovrayError, naming the render."""
-    try:
-        return backend.map(task, items, labels=labels, progress=progress)
-    except TaskError as err:
-        if isinstance(err.error, povray.PovrayError):
-            raise povray.PovrayError(str(err)) from err
-        raise
 
 
 def _chunks(tile_count: int, per_chunk: int | None = None) -> list[slice]:

@@ -55,11 +55,10 @@ from typing import Callable
 import numpy as np
 from numpy.polynomial import legendre
 
-from .backend import RENDERS_PER_WORKER, Backend, InProcessBackend, TaskError
+from .backend import RENDERS_PER_WORKER, Backend, InProcessBackend, map_renders
 from .cache import RenderCache, default_cache_dir
 from .emission_scene import RAY_GAP, TransportBatch, render_transport
 from .params import LeafParams, ParameterError
-from .povray import PovrayError
 from .result import ReflectanceTransmittance
 from .scene import CHANNELS, MediaQuality
 
@@ -506,11 +505,6 @@ def _render_order(
         return render_transport(batch, media, cache, timeout_s).reshape(count, ray_dir.size, 3)
 
     labels = [f"transport render of tiles {c.start}-{min(c.stop, live.size) - 1} of {live.size}" for c in chunks]
-    try:
-        seen = np.concatenate(backend.map(render, chunks, labels=labels))
-    except TaskError as err:
-        if isinstance(err.error, PovrayError):
-            raise PovrayError(str(err)) from err
-        raise
+    seen = np.concatenate(map_renders(backend, render, chunks, labels=labels))
     radiance[live[:, None], ray_dir[None, :], ray_node[None, :]] = seen * scale[:, ray_dir, 0]
     return radiance

@@ -14,7 +14,11 @@ sphere sees; ``unscattered_transmittance`` = exp(-tau)) and for diffuse
 ``diffuse_transmittance``), which the adding formulas of the interfaces and of
 two layers need.  The slabs are index matched (no reflection at their faces).
 
-* :class:`AddingDoublingTable` -- the fitting engine.  Exact multiple scattering
+* :class:`RenderedSlabTable` -- POV-Ray's engine (``python -m harness loop``'s
+  default): the collimated fluxes of 16 x 12 slabs at one g rendered once with
+  the successive orders and an integrating sphere's detector, then read like
+  the table below; diffuse-incidence fluxes by adding-doubling.
+* :class:`AddingDoublingTable` -- the default engine here.  Exact multiple scattering
   by adding-doubling (iadpython, with the quadrature and delta-M corrections of
   :mod:`harness.adding_doubling`), tabulated once per ``g`` on a grid of
   ln(tau) x sqrt(1 - albedo), interpolated by bicubic splines, which are sampled
@@ -39,8 +43,8 @@ two layers need.  The slabs are index matched (no reflection at their faces).
 
 Effects (each off unless switched on)
 -------------------------------------
-``multiple_scattering``  (no parameters) -- all orders (adding-doubling) instead
-    of the first.
+``multiple_scattering``  (no parameters) -- all orders (the engine: POV-Ray's
+    rendered table or adding-doubling) instead of the first.
 ``sphere_detection``  (no parameters) -- the detector counts the unscattered
     beam in T, as an integrating sphere does (ANGERS); off, T is the diffuse part
     only, as POV-Ray's invisible light source makes it.

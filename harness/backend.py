@@ -254,6 +254,7 @@ def get_backend(
     tasks: int | None = None,
     env: dict[str, str] | None = None,
     threads: int = RENDERS_PER_WORKER,
+    cluster: bool = True,
 ) -> Backend:
     """The backend for a job; see the module docstring for the rules.
 
@@ -268,6 +269,9 @@ def get_backend(
     threads : tasks at once per worker (and in-process slots per worker): the default
         suits renders, which wait on POV-Ray; CPU-bound Python tasks (a per-leaf
         fit) want 1.
+    cluster : with no scheduler named (argument or ``$POVLEAF_SCHEDULER``), whether a
+        job too big for the in-process slots starts a LocalCluster; False keeps every
+        such job in this process (many short rounds of renders, a few small images).
     """
     scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
     workers = workers or os.cpu_count() or 1
@@ -276,7 +280,7 @@ def get_backend(
     slots = threads * workers
     if _inside_worker():
         return InProcessBackend(1)  # a task of a Dask job: its worker's threads are the parallelism
-    if scheduler == "in-process" or (scheduler is None and tasks is not None and tasks <= slots):
+    if scheduler == "in-process" or (scheduler is None and (not cluster or (tasks is not None and tasks <= slots))):
         return InProcessBackend(slots)
     if scheduler in (None, "local"):
         return local_cluster(workers, threads=threads, env=env)

@@ -13,7 +13,6 @@ channel.
 from __future__ import annotations
 
 import functools
-import os
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -23,7 +22,7 @@ from typing import Callable
 import numpy as np
 
 from . import povray
-from .backend import SCHEDULER_ENV, Backend, get_backend, map_renders
+from .backend import Backend, get_backend, map_renders
 from .cache import RenderCache, cache_key, default_cache_dir
 from .multiple_scattering import OrdersQuality, SuccessiveOrdersResult, successive_orders
 from .params import LeafParams, ParameterError
@@ -159,8 +158,7 @@ def forward(
         return run_on(backend)
     # multiple scattering is many short rounds of renders: on one machine they run in process
     # (a LocalCluster would add only its start-up); a scheduler, when named, takes them all
-    scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or ("in-process" if scattering == "multiple" else None)
-    with get_backend(scheduler, workers, tasks=len(chunks)) as own:
+    with get_backend(scheduler, workers, tasks=len(chunks), cluster=scattering == "single") as own:
         return run_on(own)
 
 

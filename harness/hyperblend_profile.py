@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import os
 import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -39,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from . import povray
-from .backend import SCHEDULER_ENV, get_backend
+from .backend import get_backend
 from .cache import RenderCache, cache_key, default_cache_dir
 from .params import LeafParams
 from .result import ReflectanceTransmittance
@@ -151,8 +150,7 @@ def render_profile(params: LeafParams, settings: ProfileSettings = HYPERBLEND, *
     includes += [profile_include(0, side, settings, slab, quality) for slab in slabs for side in (1, -1)]
     task = functools.partial(_render_mean, cache=cache, timeout_s=timeout_s)
     # a few dozen small images: in this process unless a scheduler is named
-    scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or "in-process"
-    with get_backend(scheduler, workers, tasks=len(includes)) as backend:
+    with get_backend(scheduler, workers, tasks=len(includes), cluster=False) as backend:
         means = np.array(backend.map(task, includes, labels=[f"profile image {k}" for k in range(len(includes))]))
     white_r, white_t = means[0], means[1]
     leaf = means[2:].reshape(-1, 2)

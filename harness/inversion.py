@@ -54,7 +54,6 @@ renders), for optimiser logic and evaluation counts only.
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -127,8 +126,7 @@ class RenderModel:
         if self._opened is None:
             from . import backend as backends
 
-            scheduler = self.scheduler or os.environ.get(backends.SCHEDULER_ENV) or "in-process"
-            self._opened = backends.get_backend(scheduler, self.workers)
+            self._opened = backends.get_backend(self.scheduler, self.workers, cluster=False)
         return self._opened
 
     def __call__(self, params: LeafParams) -> ReflectanceTransmittance:

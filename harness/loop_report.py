@@ -25,7 +25,6 @@ matplotlib figures); :mod:`harness.cli` writes the files.
 from __future__ import annotations
 
 import functools
-import os
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -197,7 +196,7 @@ def run_leaves(leaves: Sequence[LeafInput], config: LoopConfig, *, workers: int 
     task per worker process at a time (a fit is CPU-bound Python): a LocalCluster of
     ``workers`` processes, or the cluster at ``scheduler``.
     """
-    from .backend import SCHEDULER_ENV, get_backend
+    from .backend import get_backend
 
     say = progress or (lambda message: None)
     start = time.perf_counter()
@@ -205,11 +204,8 @@ def run_leaves(leaves: Sequence[LeafInput], config: LoopConfig, *, workers: int 
     def tick(done, total):
         say(f"{done}/{total} leaves, {time.perf_counter() - start:.0f} s")
 
-    scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
-    if scheduler is None and (workers <= 1 or len(leaves) == 1):
-        scheduler = "in-process"
-        workers = 1
-    with get_backend(scheduler, workers, threads=1) as backend:
+    workers = max(workers, 1)
+    with get_backend(scheduler, workers, threads=1, cluster=workers > 1 and len(leaves) > 1) as backend:
         results = backend.map(functools.partial(analyse_leaf, config=config, engine=engine), list(leaves),
                               labels=[leaf.sample_id for leaf in leaves], progress=tick)
     for result in results:

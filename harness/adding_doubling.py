@@ -306,12 +306,6 @@ def _check_quad_pts(quad_pts) -> int:
     return int(quad_pts)
 
 
-def _albedo(params: LeafParams) -> np.ndarray:
-    """sigma_s / (sigma_a + sigma_s), 0 where both are 0 (unitless)."""
-    sigma_t = params.sigma_a + params.sigma_s
-    return np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
-
-
 def _openblas_thread_controls() -> list[tuple]:
     """(get, set) thread-count functions of every OpenBLAS loaded in this process.
 
@@ -365,7 +359,7 @@ def single_threaded_blas():
 def _evaluate(params: LeafParams, quad_pts: int) -> np.ndarray:
     """(N, 4) array of [R, T_diffuse, R_nadir, T_nadir], slabs grouped by g."""
     slab = _IndexMatchedSlab(_check_quad_pts(quad_pts))
-    albedo, tau = _albedo(params), params.optical_thickness
+    albedo, tau = params.albedo, params.optical_thickness
     out = np.empty((len(params), 4))
     with single_threaded_blas():
         for i in np.argsort(params.g, kind="stable"):
@@ -428,7 +422,7 @@ def truncated_first_order_nadir(params: LeafParams, n_terms: int) -> Reflectance
     ``(1 - omega f) tau``.  Compared with the exact first order it measures the
     error that the truncation makes in the nadir radiance (unitless).
     """
-    albedo, tau = _albedo(params), params.optical_thickness
+    albedo, tau = params.albedo, params.optical_thickness
     r = np.empty(len(params))
     t = np.empty(len(params))
     for i, g in enumerate(params.g):

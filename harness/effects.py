@@ -166,9 +166,7 @@ def _sample_fine(log_tau: np.ndarray, u: np.ndarray, values: np.ndarray) -> np.n
 
 def _lookup(fine_of: Callable[[float], np.ndarray], params: LeafParams) -> SlabOptics:
     """Slab fluxes read bilinearly from the fine grids ``fine_of(g)`` (diffuse collimated T + beam)."""
-    tau = params.optical_thickness
-    sigma_t = params.sigma_a + params.sigma_s
-    albedo = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
+    tau, albedo = params.optical_thickness, params.albedo
     x0, x1 = np.log(TABLE_TAU_MIN), np.log(MAX_OPTICAL_THICKNESS)
     fx = (np.log(np.clip(tau, TABLE_TAU_MIN, MAX_OPTICAL_THICKNESS)) - x0) * ((FINE_NODES - 1) / (x1 - x0))
     fu = np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0)) * (FINE_NODES - 1)
@@ -214,9 +212,7 @@ class AddingDoublingTable:
 
 def adding_doubling_optics(params: LeafParams, quad_pts: int = 32) -> SlabOptics:
     """Exact adding-doubling, slab by slab (1-4 ms each): for checking fitted leaves."""
-    tau = params.optical_thickness
-    sigma_t = params.sigma_a + params.sigma_s
-    albedo = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
+    tau, albedo = params.optical_thickness, params.albedo
     out = np.empty((tau.size, 4))
     for g in np.unique(params.g):
         sel = params.g == g
@@ -267,9 +263,7 @@ def single_scattering_optics(params: LeafParams, n_mu: int = 32) -> SlabOptics:
     unscattered beam exp(-tau) added.  Diffuse incidence: ``2 int R(mu0) mu0 dmu0``.
     ``n_mu`` Gauss-Legendre nodes.
     """
-    tau = params.optical_thickness
-    sigma_t = params.sigma_a + params.sigma_s
-    omega = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
+    tau, omega = params.optical_thickness, params.albedo
     out = np.zeros((4, tau.size))
     for g in np.unique(params.g):
         sel = np.flatnonzero(params.g == g)

@@ -108,6 +108,12 @@ class LeafParams:
         return (self.sigma_a + self.sigma_s) * self.thickness
 
     @property
+    def albedo(self) -> np.ndarray:
+        """Single-scattering albedo sigma_s / (sigma_a + sigma_s), 0 where both are 0, unitless."""
+        sigma_t = self.sigma_a + self.sigma_s
+        return np.divide(self.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
+
+    @property
     def absorption_depth(self) -> np.ndarray:
         """Absorption optical thickness sigma_a * thickness, unitless."""
         return self.sigma_a * self.thickness

@@ -568,9 +568,8 @@ def table_check_rows(rep: Reproduction) -> tuple[list[str], list[list]]:
             continue
         seen.add(run.scattering)
         p = check.params
-        albedo = p.sigma_s / (p.sigma_a + p.sigma_s)
         for k in range(len(p)):
-            rows.append([run.scattering, p.optical_thickness[k], albedo[k], p.g[k], check.rendered_r[k],
+            rows.append([run.scattering, p.optical_thickness[k], p.albedo[k], p.g[k], check.rendered_r[k],
                          check.interpolated_r[k], check.rendered_t[k], check.interpolated_t[k]])
     return header, rows
 

@@ -91,10 +91,7 @@ class TableAxes:
 
 def slab_coordinates(params: LeafParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(tau, u, g) of each slab: optical thickness, sqrt(1 - albedo), asymmetry."""
-    tau = params.optical_thickness
-    sigma_t = params.sigma_a + params.sigma_s
-    albedo = np.divide(params.sigma_s, sigma_t, out=np.zeros_like(sigma_t), where=sigma_t > 0)
-    return tau, np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0)), np.asarray(params.g, dtype=float)
+    return params.optical_thickness, np.sqrt(np.clip(1.0 - params.albedo, 0.0, 1.0)), np.asarray(params.g, dtype=float)
 
 
 def rendered_values(params: LeafParams, scattering: str, detector: str, **forward_kwargs) -> ReflectanceTransmittance:

@@ -315,3 +315,10 @@ def test_params_csv_round_trips_every_valid_float_to_the_bit(tmp_path, leaves):
     expected = np.array(leaves, dtype=np.float64)
     got = np.column_stack([p.sigma_a, p.sigma_s, p.g, p.thickness])
     assert np.array_equal(got.view(np.int64), expected.view(np.int64))
+
+
+def test_albedo_is_zero_for_an_empty_slab():
+    from harness.params import LeafParams
+
+    p = LeafParams(sigma_a=[0.0, 1.0, 0.0], sigma_s=[0.0, 3.0, 2.0], g=0.0)
+    assert p.albedo.tolist() == [0.0, 0.75, 1.0]

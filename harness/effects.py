@@ -76,7 +76,6 @@ All R and T are unitless fractions of the incident flux.
 from __future__ import annotations
 
 import functools
-import hashlib
 import time
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -325,16 +324,12 @@ class PovraySlabModel:
                           diffuse.diffuse_reflectance, diffuse.diffuse_transmittance)
 
 
-_FINE_GRIDS: dict[str, np.ndarray] = {}
-
-
-def _fine_grid_of(digest: str, log_tau, u, nodes) -> np.ndarray:
-    """The fine grid of these nodes, sampled once per process (32 MiB each; a few kept)."""
-    if digest not in _FINE_GRIDS:
-        if len(_FINE_GRIDS) >= 4:
-            _FINE_GRIDS.pop(next(iter(_FINE_GRIDS)))
-        _FINE_GRIDS[digest] = _sample_fine(log_tau, u, nodes)
-    return _FINE_GRIDS[digest]
+@functools.lru_cache(maxsize=4)
+def _rendered_fine(shape: tuple[int, int], nodes: bytes) -> np.ndarray:
+    """The fine grid of a rendered table's node values (float64 bytes of ``shape`` + (4,)),
+    sampled once per process however many pickled copies of the table a process gets."""
+    log_tau, u = _table_nodes(*shape)
+    return _sample_fine(log_tau, u, np.frombuffer(nodes).reshape(*shape, 4))
 
 
 class RenderedSlabTable:
@@ -347,16 +342,17 @@ class RenderedSlabTable:
     1024 x 1024 grid and read bilinearly, give any slab at that g in microseconds.
     The diffuse-incidence fluxes, which the interfaces and the two-layer adding
     formulas need and POV-Ray's scene (a normal sun only) does not render, are
-    adding-doubling's at the same nodes.  The renders are cached like any other;
-    the object pickles with its node values only (for Dask workers) and samples
-    the fine grid again where it is used.
+    adding-doubling's at the same nodes.  ``nodes``: (n_tau, n_albedo, 4) values on
+    :func:`_table_nodes`' grid.  The renders are cached like any other; the object
+    pickles with its node values only (for Dask workers).
     """
 
-    def __init__(self, g: float, log_tau: np.ndarray, u: np.ndarray, nodes: np.ndarray, seconds: float = 0.0):
+    def __init__(self, g: float, nodes: np.ndarray, seconds: float = 0.0):
         self.g = float(g)
-        self.log_tau, self.u, self.nodes = np.asarray(log_tau), np.asarray(u), np.asarray(nodes)
+        self.nodes = np.ascontiguousarray(nodes, dtype=float)
+        if self.nodes.ndim != 3 or self.nodes.shape[2] != 4:
+            raise ValueError(f"nodes must be (n_tau, n_albedo, 4), got {self.nodes.shape}")
         self.seconds = seconds  # wall time of the build (renders, or cache reads)
-        self._fine = None
 
     @classmethod
     def build(cls, g: float = 0.5, n_tau: int = 16, n_albedo: int = 12, quad_pts: int = 32,
@@ -373,20 +369,13 @@ class RenderedSlabTable:
         seconds = time.perf_counter() - start
         diffuse = _iad_fluxes(float(g), tt, albedo, quad_pts)
         nodes = np.stack([rendered.reflectance, rendered.transmittance, diffuse[:, 2], diffuse[:, 3]], axis=-1)
-        return cls(g, log_tau, u, nodes.reshape(n_tau, n_albedo, 4), seconds)
-
-    def __getstate__(self):
-        return {**self.__dict__, "_fine": None}
+        return cls(g, nodes.reshape(n_tau, n_albedo, 4), seconds)
 
     def __call__(self, params: LeafParams) -> SlabOptics:
         if np.any(params.g != self.g):
             raise ValueError(f"this rendered table is for g = {self.g:g}; got g in {np.unique(params.g)}")
-        if self._fine is None:
-            # one fine grid per process for equal nodes: every unpickled copy (one per task) shares it
-            digest = hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes()
-                                             for a in (self.log_tau, self.u, self.nodes))).hexdigest()
-            self._fine = _fine_grid_of(digest, self.log_tau, self.u, self.nodes)
-        return _lookup(lambda g: self._fine, params)
+        fine = _rendered_fine(self.nodes.shape[:2], self.nodes.tobytes())
+        return _lookup(lambda g: fine, params)
 
     def __repr__(self) -> str:
         return f"RenderedSlabTable(g={self.g:g}, nodes={self.nodes.shape[0]}x{self.nodes.shape[1]})"

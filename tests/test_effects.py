@@ -161,7 +161,7 @@ def test_povray_engine_agrees_with_adding_doubling(tmp_path):
 
 def test_rendered_table_reads_its_nodes_like_the_adding_doubling_table():
     """RenderedSlabTable's lookup, fed adding-doubling values at its nodes (no renders), is the
-    adding-doubling table's; pickling drops the fine grid; another g is refused."""
+    adding-doubling table's; it pickles with its node values only; another g is refused."""
     import pickle
 
     from harness.effects import RenderedSlabTable, _iad_fluxes, _table_nodes
@@ -170,11 +170,11 @@ def test_rendered_table_reads_its_nodes_like_the_adding_doubling_table():
     tt, uu = (a.ravel() for a in np.meshgrid(np.exp(log_tau), u, indexing="ij"))
     nodes = _iad_fluxes(0.5, tt, 1.0 - uu**2, 32)
     nodes[:, 1] -= np.exp(-tt)  # collimated T: the diffuse part, as forward() renders it
-    table = RenderedSlabTable(0.5, log_tau, u, nodes.reshape(48, 48, 4))
+    table = RenderedSlabTable(0.5, nodes.reshape(48, 48, 4))
     got, want = table(RANDOM), AddingDoublingTable()(RANDOM)
     for name in ("reflectance", "transmittance", "diffuse_reflectance", "diffuse_transmittance"):
         np.testing.assert_allclose(getattr(got, name), getattr(want, name), atol=1e-12)
     copy = pickle.loads(pickle.dumps(table))
-    assert copy._fine is None and np.array_equal(copy(RANDOM).reflectance, got.reflectance)
+    assert set(vars(copy)) == {"g", "nodes", "seconds"} and np.array_equal(copy(RANDOM).reflectance, got.reflectance)
     with pytest.raises(ValueError, match="g = 0.5"):
         table(LeafParams(sigma_a=1.0, sigma_s=1.0, g=0.3))

@@ -118,10 +118,9 @@ def _profile_files_digest() -> dict[str, str]:
             for p in sorted(PROFILE_DIR.glob("*")) if p.suffix in (".pov", ".inc")}
 
 
-def _render_mean(include: str, cache: RenderCache, timeout_s: float) -> float:
-    """Mean of the first channel of one profile image (cached)."""
-    key = cache_key({"scene": PROFILE_SCENE, "scene_files": {**scene_files_digest(SCENE_DIR),
-                     **_profile_files_digest()}, "profile_include": include,
+def _render_mean(include: str, scene_files: dict[str, str], cache: RenderCache, timeout_s: float) -> float:
+    """Mean of the first channel of one profile image (cached); ``scene_files``: their digests."""
+    key = cache_key({"scene": PROFILE_SCENE, "scene_files": scene_files, "profile_include": include,
                      "image": [IMAGE_PIXELS, IMAGE_PIXELS], "povray": povray.povray_version()})
     values = cache.get(key)
     if values is None:
@@ -148,7 +147,8 @@ def render_profile(params: LeafParams, settings: ProfileSettings = HYPERBLEND, *
     slabs = [(float(a), float(s), float(g)) for a, s, g in zip(params.sigma_a, params.sigma_s, params.g)]
     includes = [profile_include(1, 1, settings, quality=quality), profile_include(2, -1, settings, quality=quality)]
     includes += [profile_include(0, side, settings, slab, quality) for slab in slabs for side in (1, -1)]
-    task = functools.partial(_render_mean, cache=cache, timeout_s=timeout_s)
+    scene_files = {**scene_files_digest(SCENE_DIR), **_profile_files_digest()}  # once, not per image
+    task = functools.partial(_render_mean, scene_files=scene_files, cache=cache, timeout_s=timeout_s)
     # a few dozen small images: in this process unless a scheduler is named
     with get_backend(scheduler, workers, tasks=len(includes), cluster=False) as backend:
         means = np.array(backend.map(task, includes, labels=[f"profile image {k}" for k in range(len(includes))]))

@@ -5,11 +5,11 @@ Run: python benchmarks/closed_loop.py [--angers DIR] [--leaf ID] [--repeats 3]  
 
 One leaf (default: the embedded PROSPECT-D leaf; ``--angers`` and ``--leaf`` pick an
 ANGERS one), 400-2450 nm: medians over repeats of the wall time and model
-evaluations of the constrained fit (``harness.closed_loop.fit_leaf``: six
+evaluations of the constrained fit (``harness.loop.closed_loop.fit_leaf``: six
 concentrations and a scattering depth, multiple scattering from ``--engine``
 (POV-Ray's rendered slab table by default), sphere detection) at
 1 nm and at 5 nm, of the whole loop on that leaf at 5 nm
-(``harness.loop_report.analyse_leaf``: baseline, loop with cross-validation,
+(``harness.loop.runner.analyse_leaf``: baseline, loop with cross-validation,
 PROSPECT-D anchor), and of the PROSPECT-D inversion alone.
 
 ``--set``: every leaf of the ANGERS folder (or ``--leaves`` of them, every k-th by
@@ -39,19 +39,19 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from peak_memory import PeakMemory  # noqa: E402
 
-from harness.biochemistry import LeafBiochemistry, slab_from_depths  # noqa: E402
-from harness.closed_loop import fit_leaf  # noqa: E402
-from harness.effects import AddingDoublingTable  # noqa: E402
-from harness.loop_report import BASE_EFFECTS, LeafInput, LoopConfig, analyse_leaf, loop_engine, select_wavelengths  # noqa: E402
-from harness.prospect_anchor import invert_prospect  # noqa: E402
-from harness.spectra import read_angers  # noqa: E402
+from harness.model.biochemistry import LeafBiochemistry, slab_from_depths  # noqa: E402
+from harness.loop.closed_loop import fit_leaf  # noqa: E402
+from harness.loop.effects import AddingDoublingTable  # noqa: E402
+from harness.loop.runner import BASE_EFFECTS, LeafInput, LoopConfig, analyse_leaf, loop_engine, select_wavelengths  # noqa: E402
+from harness.fit.prospect_anchor import invert_prospect  # noqa: E402
+from harness.io.spectra import read_angers  # noqa: E402
 
 
 def load_leaf(args) -> LeafInput:
     if args.angers:
         ids = [args.leaf] if args.leaf else None
         return LeafInput.from_spectra(read_angers(args.angers, ids, wavelength_range_nm=(400.0, 2500.0))[0])
-    from harness.prospect_default import prospect_leaf
+    from harness.io.prospect_targets import prospect_leaf
 
     return LeafInput.from_spectra(prospect_leaf())
 

@@ -12,8 +12,8 @@ Not a timed test: it prints medians over repeats on whatever machine it runs on.
   seed (the same paths until one reaches an edge), multiple scattering at albedo
   0.99 and g 0.5 and 0.9.
 * ``--spp-bias``: the mean over seeds of single-scattering R and T rendered with
-  several Cycles samples per pixel (not what harness.cycles does), against the
-  closed form: the reason harness.cycles renders one sample per pixel.
+  several Cycles samples per pixel (not what harness.render.cycles does), against the
+  closed form: the reason harness.render.cycles renders one sample per pixel.
 """
 
 from __future__ import annotations
@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from harness import cycles
-from harness.params import LeafParams
-from harness.single_scattering import slab_single_scattering
+from harness.render import cycles
+from harness.model.params import LeafParams
+from harness.physics.single_scattering import slab_single_scattering
 
 
 def slabs(rows) -> LeafParams:

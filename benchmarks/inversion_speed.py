@@ -37,18 +37,18 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from peak_memory import PeakMemory  # noqa: E402
 
-from harness.cache import RenderCache  # noqa: E402
-from harness.hyperblend import parameterisation as get_parameterisation  # noqa: E402
-from harness.inversion import CONVERGED, CountingModel, RenderedGrid, closed_form_model, invert, make_model  # noqa: E402
+from harness.render.cache import RenderCache  # noqa: E402
+from harness.model.hyperblend import parameterisation as get_parameterisation  # noqa: E402
+from harness.fit.inversion import CONVERGED, CountingModel, RenderedGrid, closed_form_model, invert, make_model  # noqa: E402
 
 
 def load_leaf(args):
     if args.angers:
-        from harness.spectra import read_angers
+        from harness.io.spectra import read_angers
 
         leaf = read_angers(args.angers, [args.leaf])[0] if args.leaf else read_angers(args.angers)[0]
     else:
-        from harness.prospect_default import prospect_leaf
+        from harness.io.prospect_targets import prospect_leaf
 
         leaf = prospect_leaf()
     sel = (leaf.wavelength_nm >= args.wl_min) & (leaf.wavelength_nm <= args.wl_max)

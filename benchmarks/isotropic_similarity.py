@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.adding_doubling import slab_adding_doubling
-from harness.multiple_scattering import successive_orders
-from harness.params import LeafParams
+from harness.physics.adding_doubling import slab_adding_doubling
+from harness.render.multiple_scattering import successive_orders
+from harness.model.params import LeafParams
 
 
 def main() -> None:

@@ -16,11 +16,11 @@ import time
 
 import numpy as np
 
-from harness.cache import RenderCache
-from harness.forward import forward
-from harness.scene import MediaQuality
-from harness.single_scattering import slab_single_scattering
-from harness.validation import validation_grid
+from harness.render.cache import RenderCache
+from harness.render.forward import forward
+from harness.scene.batch import MediaQuality
+from harness.physics.single_scattering import slab_single_scattering
+from harness.validate.validation import validation_grid
 
 SETTINGS = [
     MediaQuality(method=1, intervals=100, samples=1),

@@ -5,7 +5,7 @@ Leaf-like slabs (albedo 0.5-0.999, tau 0.5-10, three shared g values) through
 ``forward(params, scattering="multiple")`` with a fresh cache each repeat.  The
 cost is linear in the number of tiles (up to three slabs each), so the time per
 1,000 evaluations is the measured time scaled by 1000 / sets (printed as such).
-``--table``: the multiple-scattering table of :mod:`harness.tabulated` (630 rendered
+``--table``: the multiple-scattering table of :mod:`harness.render.tabulated` (630 rendered
 slabs) from the render cache (default cache; it renders what is missing, about
 20 minutes on 2 cores from an empty one), and the rate at which it evaluates
 100,000 slabs by interpolation.
@@ -28,10 +28,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from peak_memory import PeakMemory  # noqa: E402
 
-from harness.cache import RenderCache  # noqa: E402
-from harness.forward import forward  # noqa: E402
-from harness.params import LeafParams  # noqa: E402
-from harness.tabulated import TabulatedModel, held_out_slabs  # noqa: E402
+from harness.render.cache import RenderCache  # noqa: E402
+from harness.render.forward import forward  # noqa: E402
+from harness.model.params import LeafParams  # noqa: E402
+from harness.render.tabulated import TabulatedModel, held_out_slabs  # noqa: E402
 
 
 def leaf_like_sets(n: int, seed: int = 2) -> LeafParams:

@@ -11,7 +11,7 @@ Peak memory is the largest sum of resident set sizes of this process, the
 backend's worker processes and their POV-Ray children, sampled every 20 ms.
 
 The second form measures throughput against tiles per render
-(``harness.forward.TILES_PER_RENDER``) and threads per worker on 2-worker
+(``harness.render.forward.TILES_PER_RENDER``) and threads per worker on 2-worker
 LocalClusters, and the chunking before issue 6 (one render per CPU, in
 process), all configurations in turn within each repeat.
 Not a timed test: medians over repeats, on whatever machine it runs on.
@@ -34,11 +34,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from peak_memory import PeakMemory  # noqa: E402
 from throughput import random_sets  # noqa: E402
 
-import harness.forward as fwd  # noqa: E402
-from harness import povray  # noqa: E402
-from harness.backend import RENDERS_PER_WORKER, Backend, InProcessBackend, local_cluster  # noqa: E402
-from harness.cache import RenderCache  # noqa: E402
-from harness.scene import pack_tiles  # noqa: E402
+import harness.render.forward as fwd  # noqa: E402
+from harness.render import povray  # noqa: E402
+from harness.render.backend import RENDERS_PER_WORKER, Backend, InProcessBackend, local_cluster  # noqa: E402
+from harness.render.cache import RenderCache  # noqa: E402
+from harness.scene.batch import pack_tiles  # noqa: E402
 
 CASES = (("one shared g (3 sets per tile)", 1), ("every g distinct (1 set per tile)", None))
 

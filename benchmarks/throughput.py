@@ -21,10 +21,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from peak_memory import PeakMemory  # noqa: E402
 
-from harness import povray  # noqa: E402
-from harness.cache import RenderCache  # noqa: E402
-from harness.forward import forward  # noqa: E402
-from harness.params import LeafParams  # noqa: E402
+from harness.render import povray  # noqa: E402
+from harness.render.cache import RenderCache  # noqa: E402
+from harness.render.forward import forward  # noqa: E402
+from harness.model.params import LeafParams  # noqa: E402
 
 
 def random_sets(n: int, distinct_g: int, seed: int = 1) -> LeafParams:

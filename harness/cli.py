@@ -19,15 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .backend import TaskError
-from .cache import RenderCache, default_cache_dir
-from .forward import ForwardResult, forward
-from .manifest import build_manifest, package_versions, write_manifest
-from .params import PARAM_COLUMNS, LeafParams, ParameterError, read_params_csv
-from .povray import PovrayError
-from .scene import MediaQuality
-from .single_scattering import slab_single_scattering
-from .validation import ABS_TOL, REL_TOL, Comparison, validation_grid
+from harness.render.backend import TaskError
+from harness.render.cache import RenderCache, default_cache_dir
+from harness.render.forward import ForwardResult, forward
+from harness.report.manifest import build_manifest, package_versions, write_manifest
+from harness.model.params import PARAM_COLUMNS, LeafParams, ParameterError, read_params_csv
+from harness.render.povray import PovrayError
+from harness.scene.batch import MediaQuality
+from harness.physics.single_scattering import slab_single_scattering
+from harness.validate.validation import ABS_TOL, REL_TOL, Comparison, validation_grid
 
 
 
@@ -134,7 +134,7 @@ def _parser() -> argparse.ArgumentParser:
         "loop",
         help="closed loop on measured leaves: fit, diagnose, add effects; report against PROSPECT-D",
         description="For each leaf (spectra files, or --angers DIR --leaves N): fit the single-scattering "
-        "baseline, run the closed loop from multiple scattering + sphere detection (harness.closed_loop), invert "
+        "baseline, run the closed loop from multiple scattering + sphere detection (harness.loop.closed_loop), invert "
         "PROSPECT-D on the same points; writes results/<run-id>/ (report.md, CSV tables, PNG figures, manifest.json).",
     )
     loop.add_argument("spectra", nargs="*", type=Path, help="spectra files (.csvy, .csv wavelength_nm,reflectance,"
@@ -164,8 +164,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _crossval(args, argv) -> int:
-    from .cross_validation import COLUMNS, cross_validate, crossval_grid, summary_markdown
-    from .multiple_scattering import OrdersQuality
+    from harness.validate.cross_validation import COLUMNS, cross_validate, crossval_grid, summary_markdown
+    from harness.render.multiple_scattering import OrdersQuality
 
     params = crossval_grid(fast=args.fast)
     quality = OrdersQuality(media=MediaQuality(intervals=args.intervals, samples=args.samples))
@@ -191,10 +191,10 @@ def _loop(args, argv) -> int:
     """``loop``: the closed loop per leaf, then report.md, tables, figures and manifest in one run folder."""
     from dataclasses import asdict
 
-    from .biochemistry import leaf_params
-    from .loop_report import LeafInput, LoopConfig, every_kth, figures, loop_engine, markdown, run_leaves, tables
-    from .prospect_coefficients import read_prospect_d
-    from .spectra import SpectraError, read_angers, read_spectra
+    from harness.model.biochemistry import leaf_params
+    from harness.loop.runner import LeafInput, LoopConfig, every_kth, figures, loop_engine, markdown, run_leaves, tables
+    from harness.model.prospect_coefficients import read_prospect_d
+    from harness.io.spectra import SpectraError, read_angers, read_spectra
 
     try:
         config = LoopConfig(step_nm=args.step, wl_min=args.wl_min, wl_max=args.wl_max, cv_blocks=args.cv_blocks,
@@ -342,8 +342,8 @@ def _forward(args, argv) -> int:
 
 def _reproduce(args, argv) -> int:
     """``reproduce``: fit the leaf set, then write figures, tables, summary and manifest in one run folder."""
-    from .forward import ForwardResult
-    from .reproduce import ReproduceConfig, figures, reproduce, summary, tables, write_surface_figures
+    from harness.render.forward import ForwardResult
+    from harness.fit.reproduce import ReproduceConfig, figures, reproduce, summary, tables, write_surface_figures
 
     quality = MediaQuality(intervals=args.intervals, samples=args.samples)
     cache = RenderCache(args.cache) if args.cache else None

@@ -34,12 +34,13 @@ import test_bad_input as bad_input  # noqa: E402
 import test_faults as faults  # noqa: E402
 import test_reproducibility as repro  # noqa: E402
 import test_spectra as spectra_tests  # noqa: E402
-from harness import povray, spectra  # noqa: E402
-from harness.cache import RenderCache  # noqa: E402
+from harness.render import povray  # noqa: E402
+from harness.io import spectra  # noqa: E402
+from harness.render.cache import RenderCache  # noqa: E402
 from harness.cli import main  # noqa: E402
-from harness.forward import forward  # noqa: E402
-from harness.params import LeafParams, ParameterError, read_params_csv  # noqa: E402
-from harness.spectra import SpectraError, read_spectra  # noqa: E402
+from harness.render.forward import forward  # noqa: E402
+from harness.model.params import LeafParams, ParameterError, read_params_csv  # noqa: E402
+from harness.io.spectra import SpectraError, read_spectra  # noqa: E402
 from test_single_scattering_render import NEGATIVE, NOT_FINITE_REAL_NUMBERS  # noqa: E402
 
 OUT = REPO / "results" / "robustness.md"
@@ -128,7 +129,7 @@ def outcome_of(message: str) -> str:
 
 
 def parameter_files(r: Report, tmp: Path) -> None:
-    r.text("## Bad parameter files", "Each file is given to `harness.params.read_params_csv` and to "
+    r.text("## Bad parameter files", "Each file is given to `harness.model.params.read_params_csv` and to "
            "`python -m harness forward FILE` (in process, `harness.cli.main`, which reads it with the "
            "same function); the last column shows what it left in `--results` and `--cache` (must be "
            "nothing).")
@@ -149,7 +150,7 @@ def parameter_files(r: Report, tmp: Path) -> None:
 
 
 def spectra_files(r: Report, tmp: Path) -> None:
-    r.text("## Bad spectra files", "`harness.spectra.read_spectra` on each file of "
+    r.text("## Bad spectra files", "`harness.io.spectra.read_spectra` on each file of "
            "`tests/test_spectra.py::BAD_FILES`, then the value checks (one bad row added to a good "
            "CSV; `wavelength_range_nm=(400, 2450)` stands for a coefficient table).  No CLI command "
            "reads spectra yet, so there is no exit status to record.")
@@ -201,7 +202,7 @@ def parameter_values(r: Report, tmp: Path) -> None:
 
 def render_faults(r: Report, tmp: Path) -> None:
     r.text("## POV-Ray faults", "A shell script stands in for POV-Ray (`$POVRAY`) and counts its calls; "
-           "`harness.povray.render(job, attempts=2)`.")
+           "`harness.render.povray.render(job, attempts=2)`.")
     rows = []
     cases = [(f, body, 2) for f, (body, _) in faults.RENDER_FAULTS.items()]
     cases += [("hang (timeout 0.5 s)", "exec sleep 30\n", 2), ("transient: fails once", faults.TRANSIENT, 2)]
@@ -234,11 +235,11 @@ def render_faults(r: Report, tmp: Path) -> None:
     folder = tmp / "faults" / "cancel_running"
     folder.mkdir(parents=True)
     got = faults.cancel_a_render(folder)
-    r.text(f"`harness.povray.cancel_running()` while a real render runs in another thread: signalled "
+    r.text(f"`harness.render.povray.cancel_running()` while a real render runs in another thread: signalled "
            f"{got['signalled']} process(es); the render stopped {got['stop_s']:.1f} s later with: "
            f"{r.cell(outcome_of(got['error'] or 'no error'))}")
 
-    r.text("Through `harness.forward.forward` (the cache must hold nothing wrong):")
+    r.text("Through `harness.render.forward.forward` (the cache must hold nothing wrong):")
     rows = []
     black = faults.GOOD.replace("<0.25, 0.5, 1>", "0")
     cases = [
@@ -304,7 +305,7 @@ def interruptions_and_concurrency(r: Report, tmp: Path) -> None:
            f"render followed by an 8 s hang: exit {got['exit']} after {got['exit_s']:.1f} s, "
            f"{got['entries']} render(s) cached (each complete), last stderr line: `{got['last']}`.  "
            "The in-process backend waits for its in-flight renders before the KeyboardInterrupt "
-           "ends the run; `harness.povray.cancel_running()` (above) is there for harness/backend.py to "
+           "ends the run; `harness.render.povray.cancel_running()` (above) is there for harness/backend.py to "
            "call on KeyboardInterrupt, which would stop them at once.")
     got = faults.two_runs_at_once(tmp / "twice", params)
     r.text(f"Two runs at once on one cache: exits {got['exits']}; tables identical to the reference: "

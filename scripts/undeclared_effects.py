@@ -2,7 +2,7 @@
 
 Each case of ``tests/test_closed_loop.py::CASES`` simulates a leaf with effects
 the fit is not told about, adds white + correlated noise, runs
-:func:`harness.closed_loop.closed_loop` from the declared base model and checks
+:func:`harness.loop.closed_loop.closed_loop` from the declared base model and checks
 which effects it adds.  Prints one line per case and the detection, false-claim
 and unexplained rates.  ``GAP_CASES`` (an undeclared effect left out of the loop's
 library) are run too and reported apart: there the right answer is 'unexplained
@@ -111,7 +111,7 @@ def report_markdown(rows, gap_rows, summary, outcomes, args, argv, wall) -> str:
         "",
         f"{len(outcomes)} synthetic leaves (`tests/test_closed_loop.py::CASES`): each simulated with effects the "
         "fit is not told about, plus white (0.003) and AR(1)-correlated (0.002, 0.95 per nm) noise, "
-        f"400-2450 nm every {args.step_nm:g} nm; the loop (`harness.closed_loop.closed_loop`, default "
+        f"400-2450 nm every {args.step_nm:g} nm; the loop (`harness.loop.closed_loop.closed_loop`, default "
         f"thresholds: delta-BIC < -10 and CV gain > 2 %, {args.cv_blocks} blocked-CV folds) runs from the "
         "declared base and may add any effect of the library.",
         "",

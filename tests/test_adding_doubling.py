@@ -1,9 +1,9 @@
-"""The adding-doubling oracle (harness.adding_doubling) against exact results.
+"""The adding-doubling oracle (harness.physics.adding_doubling) against exact results.
 
 References that no part of the code under test computes:
 
 * single scattering, in closed form (hemispherical fluxes derived below; nadir
-  factors from harness.single_scattering), exact in the limit omega -> 0;
+  factors from harness.physics.single_scattering), exact in the limit omega -> 0;
 * S. Chandrasekhar (1960), Radiative Transfer, Dover: the semi-infinite
   isotropic slab reflects ``1 - H(1) sqrt(1 - omega)`` of a normal beam and has
   the nadir reflectance factor ``omega H(1)**2 / 8`` (from his
@@ -17,7 +17,7 @@ References that no part of the code under test computes:
 * energy conservation and the omega = 0 limit.
 
 Tolerances are the measured accuracy with margin (module docstring of
-harness.adding_doubling), never the code's own output.
+harness.physics.adding_doubling), never the code's own output.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import pytest
 from numpy.polynomial import legendre
 from scipy.integrate import quad
 
-from harness.adding_doubling import (
+from harness.physics.adding_doubling import (
     MAX_QUAD_PTS,
     AddingDoublingResult,
     _openblas_thread_controls,
@@ -41,9 +41,9 @@ from harness.adding_doubling import (
     single_threaded_blas,
     slab_nadir_adding_doubling,
 )
-from harness.params import LeafParams
-from harness.result import ReflectanceTransmittance
-from harness.single_scattering import henyey_greenstein, slab_single_scattering
+from harness.model.params import LeafParams
+from harness.model.result import ReflectanceTransmittance
+from harness.physics.single_scattering import henyey_greenstein, slab_single_scattering
 
 #: Chandrasekhar (1960), Table XI: H(1) for conservative isotropic scattering.
 H1_CONSERVATIVE = 2.90781
@@ -390,8 +390,8 @@ def test_nadir_is_refused_where_the_truncated_phase_function_is_wrong(g):
 
 
 def test_index_matched_fluxes_agree_with_the_oracle():
-    from harness.adding_doubling import index_matched_fluxes, slab_adding_doubling
-    from harness.params import LeafParams
+    from harness.physics.adding_doubling import index_matched_fluxes, slab_adding_doubling
+    from harness.model.params import LeafParams
 
     tau = np.array([0.3, 2.0, 8.0])
     albedo = np.array([0.5, 0.9, 0.99])

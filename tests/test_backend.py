@@ -1,4 +1,4 @@
-"""harness.backend on a real 2-worker Dask LocalCluster, with real POV-Ray renders.
+"""harness.render.backend on a real 2-worker Dask LocalCluster, with real POV-Ray renders.
 
 Same results, cache keys and tables as in process; a worker killed in the middle
 of a render is replaced and the job completes unchanged; a worker without
@@ -15,7 +15,7 @@ import numpy as np
 import psutil
 import pytest
 
-from harness.backend import (
+from harness.render.backend import (
     InProcessBackend,
     connect,
     TaskError,
@@ -23,18 +23,18 @@ from harness.backend import (
     get_backend,
     local_cluster,
 )
-from harness.cache import RenderCache
+from harness.render.cache import RenderCache
 from harness.cli import main
-from harness.forward import TILES_PER_RENDER, _chunks, forward
-from harness.params import LeafParams
-from harness.povray import INSTALL_HINT, PovrayError
+from harness.render.forward import TILES_PER_RENDER, _chunks, forward
+from harness.model.params import LeafParams
+from harness.render.povray import INSTALL_HINT, PovrayError
 
 pytestmark = pytest.mark.skipif(
     shutil.which(os.environ.get("POVRAY", "povray")) is None,
     reason="POV-Ray 3.7 binary not installed (apt-get install povray)",
 )
 
-#: Every g distinct: one set per tile, so 2,100 sets make several renders (harness.forward._chunks).
+#: Every g distinct: one set per tile, so 2,100 sets make several renders (harness.render.forward._chunks).
 SETS = TILES_PER_RENDER + 100
 RENDERS = len(_chunks(SETS))
 

@@ -16,11 +16,11 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from harness import params as params_module
+from harness.model import params as params_module
 from harness.cli import main
-from harness.params import MAX_ABS_ASYMMETRY, LeafParams, ParameterError, read_params_csv
-from harness.scene import MediaQuality, batch_include, pack_tiles
-from harness.spectra import R_PLUS_T_TOLERANCE, SpectraError, read_spectra
+from harness.model.params import MAX_ABS_ASYMMETRY, LeafParams, ParameterError, read_params_csv
+from harness.scene.batch import MediaQuality, batch_include, pack_tiles
+from harness.io.spectra import R_PLUS_T_TOLERANCE, SpectraError, read_spectra
 
 HEADER = "sigma_a,sigma_s,g\n"
 
@@ -318,7 +318,7 @@ def test_params_csv_round_trips_every_valid_float_to_the_bit(tmp_path, leaves):
 
 
 def test_albedo_is_zero_for_an_empty_slab():
-    from harness.params import LeafParams
+    from harness.model.params import LeafParams
 
     p = LeafParams(sigma_a=[0.0, 1.0, 0.0], sigma_s=[0.0, 3.0, 2.0], g=0.0)
     assert p.albedo.tolist() == [0.0, 0.75, 1.0]

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.biochemistry import (
+from harness.model.biochemistry import (
     BOUNDS,
     LeafBiochemistry,
     absorption_depth,
@@ -17,8 +17,8 @@ from harness.biochemistry import (
     scattering_depth,
     slab_from_depths,
 )
-from harness.params import MAX_OPTICAL_THICKNESS
-from harness.prospect_coefficients import CONSTITUENTS, parse_table, read_prospect_d, table_path
+from harness.model.params import MAX_OPTICAL_THICKNESS
+from harness.model.prospect_coefficients import CONSTITUENTS, parse_table, read_prospect_d, table_path
 
 ANGERS = Path(os.environ.get("ANGERS_DIR", Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "angers"))
 
@@ -106,8 +106,8 @@ def test_thick_slabs_are_capped_keeping_albedo():
 
 def test_fit_recovers_a_synthetic_leaf():
     """Self-consistency: a leaf simulated with the fitting engine is found again."""
-    from harness.closed_loop import fit_leaf
-    from harness.effects import simulate
+    from harness.loop.closed_loop import fit_leaf
+    from harness.loop.effects import simulate
 
     truth = LeafBiochemistry(chlorophyll=45, carotenoids=9, anthocyanins=1.0, water=0.015,
                              dry_matter=0.006, scattering=2.5, scattering_exponent=0.3)
@@ -123,8 +123,8 @@ def test_fit_recovers_a_synthetic_leaf():
 
 @pytest.mark.skipif(not (ANGERS / "metadata.csvy").exists(), reason=f"ANGERS data not found at {ANGERS}")
 def test_fit_of_one_angers_leaf():
-    from harness.closed_loop import fit_leaf
-    from harness.spectra import read_angers
+    from harness.loop.closed_loop import fit_leaf
+    from harness.io.spectra import read_angers
 
     (leaf,) = read_angers(ANGERS, ["an03r0001"])
     truth = angers_truth(leaf.metadata)

@@ -25,12 +25,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import povray
-from harness.cache import RenderCache
-from harness.forward import calibrate, forward, render_batch_image
-from harness.params import LeafParams
-from harness.scene import SCENE_DIR, MediaQuality, batch_include, pack_tiles
-from harness.single_scattering import slab_single_scattering
+from harness.render import povray
+from harness.render.cache import RenderCache
+from harness.render.forward import calibrate, forward, render_batch_image
+from harness.model.params import LeafParams
+from harness.scene.batch import SCENE_DIR, MediaQuality, batch_include, pack_tiles
+from harness.physics.single_scattering import slab_single_scattering
 
 pytestmark = pytest.mark.skipif(
     shutil.which(os.environ.get("POVRAY", "povray")) is None,

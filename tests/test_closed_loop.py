@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.biochemistry import LeafBiochemistry, angers_truth
-from harness.closed_loop import (
+from harness.model.biochemistry import LeafBiochemistry, angers_truth
+from harness.loop.closed_loop import (
     blocked_cv_rmse,
     closed_loop,
     diagnose,
@@ -26,7 +26,7 @@ from harness.closed_loop import (
     retrieval_summary,
     score_candidate,
 )
-from harness.effects import simulate
+from harness.loop.effects import simulate
 
 ANGERS = Path(os.environ.get("ANGERS_DIR", Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "angers"))
 BASE = ("multiple_scattering", "sphere_detection")
@@ -259,7 +259,7 @@ def test_retrieval_summary():
 
 @pytest.mark.skipif(not (ANGERS / "metadata.csvy").exists(), reason=f"ANGERS data not found at {ANGERS}")
 def test_loop_on_one_angers_leaf_adds_the_surface():
-    from harness.spectra import read_angers
+    from harness.io.spectra import read_angers
 
     (leaf,) = read_angers(ANGERS, ["an03r0002"])
     wl = leaf.wavelength_nm

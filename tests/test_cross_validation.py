@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harness.cache import RenderCache
-from harness.cross_validation import AD_TOLERANCE, cross_validate, crossval_grid
-from harness.cycles import bpy_available
+from harness.render.cache import RenderCache
+from harness.validate.cross_validation import AD_TOLERANCE, cross_validate, crossval_grid
+from harness.render.cycles import bpy_available
 
 pytestmark = pytest.mark.slow
 

@@ -1,4 +1,4 @@
-"""Blender Cycles renders of the leaf slab (harness.cycles) against exact values.
+"""Blender Cycles renders of the leaf slab (harness.render.cycles) against exact values.
 
 Every render here is real Cycles (``bpy`` 5.0.x); the tests are skipped, with
 the reason, where ``bpy`` cannot be imported.
@@ -16,7 +16,7 @@ Error budget (Blender 5.0.1, measured on a 2-core x86_64 VM):
 * Bias: none measured at one sample per pixel.  Single scattering with 2**20
   paths per value agreed with the closed form within 1.2 SE on 8 values
   (relative SE 3e-5 to 6e-4), so any bias is below about 1e-4 relative.  (Several
-  samples per pixel are biased in Cycles 5.0.1; see harness.cycles.)  Float32
+  samples per pixel are biased in Cycles 5.0.1; see harness.render.cycles.)  Float32
   pixels add at most 2**-24 relative each (6e-8), summed in float64.
 * So single scattering is asserted within 4 SE + 1e-6 x exact: 4 SE because
   eight comparisons at 3 SE would fail by chance with probability 2%, at 4 SE
@@ -34,7 +34,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from harness.cycles import (
+from harness.render.cycles import (
     IDEAL_WHITE,
     MULTIPLE_SCATTERING,
     SINGLE_SCATTERING,
@@ -43,8 +43,8 @@ from harness.cycles import (
     bpy_available,
     render_cycles,
 )
-from harness.params import LeafParams
-from harness.single_scattering import slab_single_scattering
+from harness.model.params import LeafParams
+from harness.physics.single_scattering import slab_single_scattering
 
 BPY_OK, BPY_WHY = bpy_available()
 needs_bpy = pytest.mark.skipif(not BPY_OK, reason=BPY_WHY)
@@ -98,7 +98,7 @@ def test_arguments_are_checked_before_rendering():
 
 
 def test_missing_bpy_is_a_clear_error(monkeypatch):
-    import harness.cycles as cycles
+    import harness.render.cycles as cycles
 
     monkeypatch.setattr(cycles, "bpy_available", lambda: (False, "bpy cannot be imported: test"))
     with pytest.raises(cycles.CyclesError, match="bpy cannot be imported"):

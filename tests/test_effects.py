@@ -7,8 +7,8 @@ import os
 import numpy as np
 import pytest
 
-from harness.biochemistry import LeafBiochemistry
-from harness.effects import (
+from harness.model.biochemistry import LeafBiochemistry
+from harness.loop.effects import (
     EFFECTS,
     AddingDoublingTable,
     Body,
@@ -22,7 +22,7 @@ from harness.effects import (
     simulate,
     single_scattering_optics,
 )
-from harness.params import LeafParams
+from harness.model.params import LeafParams
 
 RNG = np.random.default_rng(5)
 TAU = np.exp(RNG.uniform(np.log(0.3), np.log(20.0), 40))
@@ -148,7 +148,7 @@ def test_custom_engine_is_used():
 @pytest.mark.skipif(os.environ.get("POVLEAF_VERIFY_POVRAY") != "1",
                     reason="POV-Ray verification takes ~20 s per pair of slabs; set POVLEAF_VERIFY_POVRAY=1")
 def test_povray_engine_agrees_with_adding_doubling(tmp_path):
-    from harness.cache import RenderCache
+    from harness.render.cache import RenderCache
 
     p = LeafParams(sigma_a=[0.05, 2.0], sigma_s=[3.0, 3.0], g=0.5)
     pov = PovraySlabModel(forward_kwargs={"cache": RenderCache(tmp_path)})(p)
@@ -164,7 +164,7 @@ def test_rendered_table_reads_its_nodes_like_the_adding_doubling_table():
     adding-doubling table's; it pickles with its node values only; another g is refused."""
     import pickle
 
-    from harness.effects import RenderedSlabTable, _iad_fluxes, _table_nodes
+    from harness.loop.effects import RenderedSlabTable, _iad_fluxes, _table_nodes
 
     log_tau, u = _table_nodes(48, 48)
     tt, uu = (a.ravel() for a in np.meshgrid(np.exp(log_tau), u, indexing="ij"))

@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import povray
-from harness.cache import RenderCache
+from harness.render import povray
+from harness.render.cache import RenderCache
 from harness.cli import main
-from harness.forward import TILES_PER_RENDER, _chunks, forward
-from harness.params import LeafParams
-from harness.povray import PovrayError, RenderJob
+from harness.render.forward import TILES_PER_RENDER, _chunks, forward
+from harness.model.params import LeafParams
+from harness.render.povray import PovrayError, RenderJob
 
 REPO = Path(__file__).resolve().parents[1]
 _FOUND = shutil.which(os.environ.get("POVRAY", "povray"))
@@ -137,7 +137,7 @@ def test_interrupted_render_is_not_retried(tmp_path, monkeypatch, interruption):
 
 
 def cancel_a_render(folder: Path) -> dict:
-    """Start a slow real render in a thread, then :func:`harness.povray.cancel_running`."""
+    """Start a slow real render in a thread, then :func:`harness.render.povray.cancel_running`."""
     outcome = {}
 
     def target():
@@ -290,7 +290,7 @@ def test_killed_writer_leaves_no_entry_and_its_temporary_is_cleaned(tmp_path):
 
 _HAMMER = """
 import sys, numpy as np
-from harness.cache import RenderCache
+from harness.render.cache import RenderCache
 import os, time
 role, root, key, n = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 cache = RenderCache(root)
@@ -351,7 +351,7 @@ def forward_cli(params: Path, results: Path, cache: Path, **kw) -> subprocess.Po
 
 
 def write_params_csv(path: Path) -> Path:
-    """TILES_PER_RENDER + 1 leaves of distinct g: one per tile, so several renders (harness.forward._chunks)."""
+    """TILES_PER_RENDER + 1 leaves of distinct g: one per tile, so several renders (harness.render.forward._chunks)."""
     n = TILES_PER_RENDER + 1
     rows = [f"{0.1 + 0.3 * (i % 7):.2f},{0.05 + 0.4 * (i % 5):.2f},{-0.9 + 1.8 * i / (n - 1):.7f}" for i in range(n)]
     path.write_text("sigma_a,sigma_s,g\n" + "\n".join(rows) + "\n")

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from harness.hyperblend import (
+from harness.model.hyperblend import (
     DENSITY_SCALE,
     HYPERBLEND,
     LEAF_THICKNESS,

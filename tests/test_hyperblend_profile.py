@@ -1,12 +1,12 @@
-"""HyperBlend's scene profile (harness.hyperblend_profile, povscenes/hyperblend/) with real renders."""
+"""HyperBlend's scene profile (harness.render.hyperblend_profile, povscenes/hyperblend/) with real renders."""
 
 import numpy as np
 import pytest
 
-from harness.cache import RenderCache
-from harness.hyperblend_profile import HYPERBLEND, PHYSICAL, ProfileSettings, profile_include, render_profile
-from harness.params import LeafParams, ParameterError
-from harness.single_scattering import slab_single_scattering
+from harness.render.cache import RenderCache
+from harness.render.hyperblend_profile import HYPERBLEND, PHYSICAL, ProfileSettings, profile_include, render_profile
+from harness.model.params import LeafParams, ParameterError
+from harness.physics.single_scattering import slab_single_scattering
 
 SLABS = LeafParams(sigma_a=[0.8, 0.05], sigma_s=[2.0, 3.0], g=[0.3, 0.8])
 

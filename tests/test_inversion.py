@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from harness.cache import RenderCache
-from harness.hyperblend import HYPERBLEND, PHYSICAL
-from harness.inversion import (
+from harness.render.cache import RenderCache
+from harness.model.hyperblend import HYPERBLEND, PHYSICAL
+from harness.fit.inversion import (
     CONVERGED,
     SKIPPED,
     CountingModel,
@@ -16,7 +16,7 @@ from harness.inversion import (
     invert,
     make_model,
 )
-from harness.params import LeafParams
+from harness.model.params import LeafParams
 
 
 @pytest.fixture(scope="module")
@@ -124,7 +124,7 @@ def test_degenerate_starts_give_different_parameters_of_equal_fit():
 
 def test_scattering_model_is_one_argument(monkeypatch):
     """make_model / invert(scattering=...) reach forward(..., scattering=...) with one open backend."""
-    import harness.forward as forward_module
+    import harness.render.forward as forward_module
 
     seen = []
 
@@ -177,7 +177,7 @@ def test_reproduce_command_writes_every_artefact(tmp_path):
 
 def test_reproduce_pipeline_values_on_the_closed_form():
     """The pipeline's numbers without renders: degeneracy spread, tables and figures for every run."""
-    from harness.reproduce import ReproduceConfig, figures, reproduce, summary, tables
+    from harness.fit.reproduce import ReproduceConfig, figures, reproduce, summary, tables
 
     config = ReproduceConfig(targets="prospect", leaves=2, step_nm=20, scattering=("single",), comparison_targets=20,
                              lattice_step=(0.02, 0.1))

@@ -4,9 +4,9 @@ import json
 
 import numpy as np
 
-from harness.biochemistry import LeafBiochemistry
+from harness.model.biochemistry import LeafBiochemistry
 from harness.cli import main
-from harness.effects import simulate
+from harness.loop.effects import simulate
 
 EXPECTED = {"report.md", "manifest.json", "before_after.csv", "effects.csv", "steps.csv", "leaves.csv",
             "residuals.png"}

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from numpy.polynomial import legendre
 
-from harness.cache import RenderCache
-from harness.emission_scene import RAY_GAP, TransportBatch, render_transport
-from harness.multiple_scattering import (
+from harness.render.cache import RenderCache
+from harness.scene.transport import RAY_GAP, TransportBatch, render_transport
+from harness.render.multiple_scattering import (
     OrdersQuality,
     delta_m_moments,
     hemisphere_quadrature,
@@ -17,8 +17,8 @@ from harness.multiple_scattering import (
     pack_orders_tiles,
     phase_matrix,
 )
-from harness.params import ParameterError
-from harness.scene import MediaQuality
+from harness.model.params import ParameterError
+from harness.scene.batch import MediaQuality
 
 
 def henyey_greenstein(cos_angle, g):
@@ -159,8 +159,8 @@ def test_transport_render_matches_exact_line_integrals(tmp_path, extinction):
 
 
 def test_forward_refuses_unknown_scattering_and_detector():
-    from harness.forward import forward
-    from harness.params import LeafParams
+    from harness.render.forward import forward
+    from harness.model.params import LeafParams
 
     leaf = LeafParams(sigma_a=0.1, sigma_s=1.0)
     with pytest.raises(ParameterError, match="scattering must be one of"):

@@ -5,9 +5,9 @@ import stat
 import numpy as np
 import pytest
 
-from harness import povray
-from harness.cache import RenderCache, cache_key
-from harness.povray import PovrayError, RenderJob
+from harness.render import povray
+from harness.render.cache import RenderCache, cache_key
+from harness.render.povray import PovrayError, RenderJob
 
 
 def _job(tmp_path, text, **kw):

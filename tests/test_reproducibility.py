@@ -14,9 +14,10 @@ import shutil
 
 import pytest
 
-from harness import manifest, povray
+from harness.report import manifest
+from harness.render import povray
 from harness.cli import main
-from harness.scene import SCENE_DIR
+from harness.scene.batch import SCENE_DIR
 
 pytestmark = pytest.mark.skipif(
     shutil.which(os.environ.get("POVRAY", "povray")) is None,
@@ -74,7 +75,7 @@ def test_seeds_name_scene_files_that_draw_random_numbers(tmp_path):
 
 
 def test_many_parameter_sets_are_recorded_by_hash_only():
-    from harness.params import LeafParams
+    from harness.model.params import LeafParams
 
     many = LeafParams(sigma_a=[0.1] * (manifest.MAX_LISTED_PARAMETER_SETS + 1), sigma_s=0.2)
     assert manifest._listed_parameters(many) is None
@@ -85,7 +86,7 @@ def test_many_parameter_sets_are_recorded_by_hash_only():
 
 def test_render_chunks_depend_on_the_tile_count_only():
     """Even, contiguous, covering; mid-size batches split for the cores, large ones capped at TILES_PER_RENDER."""
-    from harness.forward import SPLIT_MIN_TILES, SPLIT_RENDERS, TILES_PER_RENDER, _chunks
+    from harness.render.forward import SPLIT_MIN_TILES, SPLIT_RENDERS, TILES_PER_RENDER, _chunks
 
     for n in (0, 1, SPLIT_MIN_TILES - 1, 2 * SPLIT_MIN_TILES, 1000, TILES_PER_RENDER + 1, 10_000, 12_345):
         chunks = _chunks(n)

@@ -1,6 +1,6 @@
 """POV-Ray's rendered R and T against the closed-form single-scattering oracle.
 
-Every render here is the real POV-Ray 3.7 binary through ``harness.forward``.
+Every render here is the real POV-Ray 3.7 binary through ``harness.render.forward``.
 
 Error budget (measured with the default MediaQuality on POV-Ray 3.7.0.10, see
 test_half_float_error_is_rounding_plus_measured_discretisation for the method):
@@ -34,11 +34,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from harness.cache import RenderCache
-from harness.forward import forward
-from harness.params import MAX_ABS_ASYMMETRY, MAX_OPTICAL_THICKNESS, LeafParams, ParameterError
-from harness.scene import MediaQuality, batch_include, pack_tiles
-from harness.single_scattering import slab_single_scattering
+from harness.render.cache import RenderCache
+from harness.render.forward import forward
+from harness.model.params import MAX_ABS_ASYMMETRY, MAX_OPTICAL_THICKNESS, LeafParams, ParameterError
+from harness.scene.batch import MediaQuality, batch_include, pack_tiles
+from harness.physics.single_scattering import slab_single_scattering
 
 needs_povray = pytest.mark.skipif(
     shutil.which(os.environ.get("POVRAY", "povray")) is None,

@@ -1,4 +1,4 @@
-"""Tests for harness.spectra: readers for ANGERS csvy, plain CSV and HyperBlend TOML."""
+"""Tests for harness.io.spectra: readers for ANGERS csvy, plain CSV and HyperBlend TOML."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from harness import spectra
-from harness.spectra import (
+from harness.io import spectra
+from harness.io.spectra import (
     R_PLUS_T_TOLERANCE,
     Spectra,
     SpectraError,

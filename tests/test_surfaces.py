@@ -7,8 +7,8 @@ renderer's oracle), so these tests render no POV-Ray scene and stay fast.
 import numpy as np
 import pytest
 
-from harness.hyperblend import HYPERBLEND
-from harness.inversion import (
+from harness.model.hyperblend import HYPERBLEND
+from harness.fit.inversion import (
     CONVERGED,
     RenderedGrid,
     closed_form_model,
@@ -16,7 +16,7 @@ from harness.inversion import (
     polynomials_from_fit,
     starting_guess_targets,
 )
-from harness.surfaces import (
+from harness.fit.surfaces import (
     ParameterTable,
     compare_inversions,
     fit_surface_data,
@@ -52,7 +52,7 @@ def test_lattice_is_even_and_inside_r_plus_t_le_1():
 def test_surface_functions_recover_their_own_forms(form, coefficients):
     rng = np.random.default_rng(1)
     r, t = rng.uniform(0.01, 0.12, 300), rng.uniform(0.02, 0.9, 300)
-    from harness.surfaces import _form
+    from harness.fit.surfaces import _form
 
     values = _form(form, r, t, coefficients)
     f = fit_surface_function("x", r, t, values, form=form)
@@ -103,7 +103,7 @@ def test_surface_png_has_size_content_and_the_fitted_range(surface_setup, tmp_pa
     pytest.importorskip("pyvista")
     from PIL import Image
 
-    from harness.surfaces import check_headless_rendering
+    from harness.fit.surfaces import check_headless_rendering
 
     works, message = check_headless_rendering()
     assert works, message

@@ -1,4 +1,4 @@
-"""The tabulated forward model (harness.tabulated) on a small table of real single-scattering renders.
+"""The tabulated forward model (harness.render.tabulated) on a small table of real single-scattering renders.
 
 Error budget of a rendered node: half-float rounding 4.9e-4 plus media sampling
 5.5e-4 (tests of the single-scattering renders), so about 1e-3 relative; a
@@ -10,10 +10,10 @@ held-out slabs must agree with the closed form within 2e-3 relative (measured
 import numpy as np
 import pytest
 
-from harness.cache import RenderCache
-from harness.params import LeafParams
-from harness.single_scattering import slab_single_scattering
-from harness.tabulated import TableAxes, TabulatedModel, held_out_slabs
+from harness.render.cache import RenderCache
+from harness.model.params import LeafParams
+from harness.physics.single_scattering import slab_single_scattering
+from harness.render.tabulated import TableAxes, TabulatedModel, held_out_slabs
 
 AXES = TableAxes(tau=np.geomspace(0.02, 12.0, 5), u=np.linspace(0.0, 1.0, 4), g=np.array([0.0, 0.5, 0.9, 0.99]))
 

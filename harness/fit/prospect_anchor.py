@@ -1,0 +1,94 @@
+"""The anchor of issue 5: a PROSPECT-D inversion of measured leaves with ``prosail.run_prospect``.
+
+PROSPECT-D (Féret et al. 2017, Remote Sens. Environ. 193, 204-215; the plate
+model of Jacquemoud & Baret 1990) is inverted per leaf by bounded least squares
+(scipy ``least_squares``, trust-region reflective) on R and T at all measured
+wavelengths, over N (structure), Cab, Car (ug/cm2), Cbrown (-), Cw (cm), Cm
+(g/cm2) and Anth (ug/cm2).  The spectrally constrained slab fit of
+:mod:`harness.loop.closed_loop` is judged against this: same leaves, same residual
+definition, same retrieval statistics.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+#: Parameter order, start values, bounds and scales of the inversion.
+PARAMETERS = ("n", "cab", "car", "cbrown", "cw", "cm", "ant")
+START = {"n": 1.5, "cab": 40.0, "car": 8.0, "cbrown": 0.0, "cw": 0.012, "cm": 0.005, "ant": 0.5}
+BOUNDS = {"n": (1.0, 3.5), "cab": (0.0, 150.0), "car": (0.0, 40.0), "cbrown": (0.0, 4.0),
+          "cw": (0.0, 0.08), "cm": (0.0, 0.04), "ant": (0.0, 20.0)}
+SCALES = {"n": 0.5, "cab": 30.0, "car": 8.0, "cbrown": 0.3, "cw": 0.01, "cm": 0.005, "ant": 2.0}
+#: PROSPECT-D's wavelengths, nm.
+PROSPECT_WAVELENGTH_NM = np.arange(400.0, 2501.0)
+
+
+@dataclass(frozen=True)
+class ProspectFit:
+    """One leaf inverted with PROSPECT-D.
+
+    ``values``: {parameter: value} in PROSPECT units; ``model_r``, ``model_t`` at
+    the measured wavelengths; ``rmse_r``, ``rmse_t`` over the points fitted;
+    ``seconds``: wall time; ``evaluations``: PROSPECT runs.
+    """
+
+    sample_id: str
+    values: dict
+    wavelength_nm: np.ndarray
+    model_r: np.ndarray
+    model_t: np.ndarray
+    rmse_r: float
+    rmse_t: float
+    seconds: float
+    evaluations: int
+    success: bool
+
+
+def prospect_rt(values: dict, wavelength_nm) -> tuple[np.ndarray, np.ndarray]:
+    """PROSPECT-D R and T at ``wavelength_nm`` (integer nm in 400-2500) for ``values``."""
+    import prosail
+
+    _, r, t = prosail.run_prospect(values["n"], values["cab"], values["car"], values["cbrown"],
+                                   values["cw"], values["cm"], ant=values["ant"], prospect_version="D")
+    index = np.rint(np.asarray(wavelength_nm) - 400.0).astype(int)
+    return r[index], t[index]
+
+
+def invert_prospect(wavelength_nm, reflectance, transmittance, sample_id: str = "", mask=None,
+                    start: dict | None = None) -> ProspectFit:
+    """Least-squares PROSPECT-D inversion of one leaf (module docstring)."""
+    t0 = time.perf_counter()
+    wl = np.asarray(wavelength_nm, dtype=float)
+    if np.any(np.abs(wl - np.rint(wl)) > 1e-9) or wl.min() < 400 or wl.max() > 2500:
+        raise ValueError("PROSPECT-D runs at integer wavelengths 400-2500 nm")
+    r = np.asarray(reflectance, dtype=float)
+    t = np.asarray(transmittance, dtype=float)
+    use = np.isfinite(r) & np.isfinite(t)
+    if mask is not None:
+        use &= np.asarray(mask, dtype=bool)
+    scale = np.array([SCALES[p] for p in PARAMETERS])
+    lower = np.array([BOUNDS[p][0] for p in PARAMETERS]) / scale
+    upper = np.array([BOUNDS[p][1] for p in PARAMETERS]) / scale
+    first = {**START, **(start or {})}
+    x0 = np.clip(np.array([first[p] for p in PARAMETERS]) / scale, lower, upper)
+    counter = [0]
+
+    def values_of(x):
+        return dict(zip(PARAMETERS, np.clip(x, lower, upper) * scale))
+
+    def residuals(x):
+        counter[0] += 1
+        mr, mt = prospect_rt(values_of(x), wl[use])
+        return np.concatenate([mr - r[use], mt - t[use]])
+
+    solution = least_squares(residuals, x0, bounds=(lower, upper), method="trf", diff_step=1e-4, max_nfev=400)
+    values = {k: float(v) for k, v in values_of(solution.x).items()}
+    mr, mt = prospect_rt(values, wl)
+    rr, tt = (mr - r)[use], (mt - t)[use]
+    return ProspectFit(sample_id, values, wl, mr, mt, float(np.sqrt(np.mean(rr**2))),
+                       float(np.sqrt(np.mean(tt**2))), time.perf_counter() - t0, counter[0],
+                       bool(solution.success))

@@ -1,0 +1,98 @@
+"""Run manifest: everything needed to repeat a run and compare it byte for byte."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import json
+import platform
+import re
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from harness import __version__
+from harness.render import povray
+from harness.render.forward import ForwardResult
+from harness.model.params import LeafParams
+from harness.scene.batch import SCENE_DIR, MediaQuality, scene_files_digest
+
+PACKAGES = ("numpy", "scipy", "OpenEXR", "PyYAML", "matplotlib")
+#: Parameter sets up to this many are written into the manifest value by value;
+#: beyond it only their hash (every value is in the run's table anyway).
+MAX_LISTED_PARAMETER_SETS = 1000
+_PARAM_FIELDS = ("sigma_a", "sigma_s", "g", "thickness")
+_SEED_CALL = re.compile(rb"\b(seed|rand)\s*\(")
+
+
+def params_digest(params: LeafParams) -> str:
+    """SHA-256 of the parameter arrays' bytes (float64, in order)."""
+    digest = hashlib.sha256()
+    for name in _PARAM_FIELDS:
+        digest.update(np.ascontiguousarray(getattr(params, name)).tobytes())
+    return digest.hexdigest()
+
+
+def package_versions(packages) -> dict[str, str | None]:
+    """Installed version of each package, None where it is not installed."""
+    versions = {}
+    for package in packages:
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = None
+    return versions
+
+
+def build_manifest(
+    command: list[str], params: LeafParams, quality: MediaQuality, result: ForwardResult, outputs: list[str]
+) -> dict:
+    """A JSON-serialisable record of a run: inputs, software, scenes, renders, outputs."""
+    versions = package_versions(PACKAGES)
+    return {
+        "harness_version": __version__,
+        "command": command,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "povray_version": povray.povray_version(),
+        "packages": versions,
+        "scene_files_sha256": scene_files_digest(SCENE_DIR),
+        "media_quality": asdict(quality),
+        "parameter_sets": len(params),
+        "parameters_sha256": params_digest(params),
+        "parameters": _listed_parameters(params),
+        "seeds": seeds(SCENE_DIR),
+        "povray_binary": povray.povray_binary(),
+        "povray_sandbox": povray.sandbox_status(),
+        "renders": [asdict(record) for record in result.renders],
+        "outputs": outputs,
+        "rerun": "python -m harness " + " ".join(command),
+    }
+
+
+def seeds(scene_dir: Path = SCENE_DIR) -> dict:
+    """The run's random seeds: none unless a scene file calls POV-Ray's seed() or rand().
+
+    Media sampling is deterministic (jitter 0 in leaf_slab.inc), so repeated
+    renders agree to the bit; this records that, from the scene files themselves.
+    """
+    calls = {
+        path.name: sorted({m.group(1).decode() for m in _SEED_CALL.finditer(path.read_bytes())})
+        for path in sorted(scene_dir.glob("*"))
+        if path.suffix in (".pov", ".inc") and _SEED_CALL.search(path.read_bytes())
+    }
+    note = "no random numbers: no scene file calls seed() or rand(); media jitter is 0" if not calls else (
+        "scene files call POV-Ray's random number functions; their seeds are in the files hashed above")
+    return {"scene_random_calls": calls, "note": note}
+
+
+def _listed_parameters(params: LeafParams) -> dict | None:
+    if len(params) > MAX_LISTED_PARAMETER_SETS:
+        return None
+    return {name: [float(v) for v in getattr(params, name)] for name in _PARAM_FIELDS}
+
+
+def write_manifest(path: Path, manifest: dict) -> None:
+    path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")

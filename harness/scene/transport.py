@@ -1,0 +1,126 @@
+"""Transport scene: emission slabs and detector rays for one order of scattering.
+
+The scene logic lives in ``povscenes/ms_transport.pov``; this module writes its
+``transport.inc``, a file of ``#declare`` lines of numbers only, and renders it.
+A *tile* is one leaf slab (three leaves, one per colour channel) emitting the
+source of one propagation direction; a *ray* measures the radiance arriving at
+one depth node of one tile in that direction.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from harness.render import povray
+from harness.render.cache import RenderCache, cache_key
+from harness.model.params import ParameterError
+from harness.scene.batch import SCENE_DIR, MediaQuality, number, scene_files_digest
+
+TRANSPORT_SCENE = "ms_transport.pov"
+#: Scene units between a detector ray's origin and the face of its slab.
+RAY_GAP = 1e-6
+
+
+@dataclass(frozen=True)
+class TransportBatch:
+    """Everything one transport render needs, as arrays of validated numbers.
+
+    Heights are in units of the slab thickness (0 = bottom, 1 = top), extinction
+    in 1/thickness, sources in radiance per unit thickness of path.
+    """
+
+    heights: np.ndarray  # (K,) increasing, 0 .. 1
+    extinction: np.ndarray  # (tiles, 3)
+    source: np.ndarray  # (tiles, K, 3)
+    ray_tile: np.ndarray  # (rays,) int
+    ray_bottom: np.ndarray  # (rays,) height where the ray's slab copy starts
+    ray_top: np.ndarray  # (rays,) height where it ends
+    ray_half_width: np.ndarray  # (rays,) scene units
+    ray_origin: np.ndarray  # (rays, 3)
+    ray_direction: np.ndarray  # (rays, 3) unit vectors
+
+    def __post_init__(self):
+        for name in self.__dataclass_fields__:
+            value = np.asarray(getattr(self, name))
+            if not np.isfinite(value).all():
+                raise ParameterError(f"transport batch {name} has non-finite values")
+        if (self.extinction < 0).any():
+            raise ParameterError("transport batch extinction must be >= 0")
+        if not (self.ray_bottom < self.ray_top).all():
+            raise ParameterError("every ray's slab needs bottom < top")
+
+    @property
+    def ray_count(self) -> int:
+        return int(self.ray_tile.size)
+
+
+def transport_include(batch: TransportBatch, quality: MediaQuality) -> str:
+    """Text of ``transport.inc``: only ``#declare`` lines of numbers."""
+    tiles, nodes = batch.source.shape[:2]
+
+    def floats(name, values):
+        body = ", ".join(number(v) for v in values)
+        return f"#declare {name} = array[{len(values)}] {{ {body} }};"
+
+    def vectors(name, rows):
+        body = ",\n  ".join(_vector(row) for row in rows)
+        return f"#declare {name} = array[{len(rows)}] {{\n  {body}\n}};"
+
+    source_rows = ",\n  ".join("{" + ", ".join(_vector(v) for v in tile) + "}" for tile in batch.source)
+    lines = [
+        "// transport.inc -- written by harness.scene.transport from validated numbers; do not edit.",
+        f"#declare TileCount = {tiles};",
+        f"#declare MediaIntervals = {quality.intervals};",
+        f"#declare MediaSamples = {quality.samples};",
+        floats("SourceHeight", batch.heights),
+        vectors("Extinction", batch.extinction),
+        f"#declare Source = array[{tiles}][{nodes}] {{\n  {source_rows}\n}};",
+        f"#declare RayCount = {batch.ray_count};",
+        "#declare RayTile = array[%d] { %s };" % (batch.ray_count, ", ".join(str(int(t)) for t in batch.ray_tile)),
+        floats("RayBottom", batch.ray_bottom),
+        floats("RayTop", batch.ray_top),
+        floats("RayHalfWidth", batch.ray_half_width),
+        vectors("RayOrigin", batch.ray_origin),
+        vectors("RayDirection", batch.ray_direction),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def render_transport(
+    batch: TransportBatch, quality: MediaQuality, cache: RenderCache, timeout_s: float = 600.0
+) -> np.ndarray:
+    """(rays, 3) radiance each detector ray sees, from the cache when there."""
+    include = transport_include(batch, quality)
+    key = cache_key(
+        {
+            "scene": TRANSPORT_SCENE,
+            "scene_files": scene_files_digest(SCENE_DIR),
+            "transport_include": include,
+            "povray": povray.povray_version(),
+        }
+    )
+    values = cache.get(key)
+    if values is None:
+        with tempfile.TemporaryDirectory(prefix="povleaf-ms-") as workdir:
+            (Path(workdir) / "transport.inc").write_text(include)
+            image = povray.render(
+                povray.RenderJob(
+                    scene=SCENE_DIR / TRANSPORT_SCENE,
+                    workdir=Path(workdir),
+                    width=batch.ray_count,
+                    height=1,
+                    library_paths=(SCENE_DIR,),
+                    timeout_s=timeout_s,
+                )
+            )
+        values = {"radiance": image[0]}
+        cache.put(key, values)
+    return values["radiance"]
+
+
+def _vector(values) -> str:
+    return "<" + ", ".join(number(v) for v in values) + ">"

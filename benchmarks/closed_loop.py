@@ -41,7 +41,7 @@ from peak_memory import PeakMemory  # noqa: E402
 
 from harness.model.biochemistry import LeafBiochemistry, slab_from_depths  # noqa: E402
 from harness.loop.closed_loop import fit_leaf  # noqa: E402
-from harness.loop.effects import AddingDoublingTable  # noqa: E402
+from harness.physics.slab_table import AddingDoublingTable  # noqa: E402
 from harness.loop.runner import BASE_EFFECTS, LeafInput, LoopConfig, analyse_leaf, loop_engine, select_wavelengths  # noqa: E402
 from harness.fit.prospect_anchor import invert_prospect  # noqa: E402
 from harness.io.spectra import read_angers  # noqa: E402

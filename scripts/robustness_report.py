@@ -1,4 +1,4 @@
-"""Run the bad inputs and injected faults of issue 7 and write results/robustness.md.
+"""Run the bad inputs and injected faults and write results/robustness.md.
 
     .venv/bin/python scripts/robustness_report.py        # needs POV-Ray 3.7; a few minutes
 
@@ -38,6 +38,7 @@ from harness.render import povray  # noqa: E402
 from harness.io import spectra  # noqa: E402
 from harness.render.cache import RenderCache  # noqa: E402
 from harness.cli import main  # noqa: E402
+from harness.report.tables import markdown_lines  # noqa: E402
 from harness.render.forward import forward  # noqa: E402
 from harness.model.params import LeafParams, ParameterError, read_params_csv  # noqa: E402
 from harness.io.spectra import SpectraError, read_spectra  # noqa: E402
@@ -56,10 +57,7 @@ class Report:
             self.lines += [p, ""]
 
     def table(self, header: list[str], rows: list[list]) -> None:
-        self.lines.append("| " + " | ".join(header) + " |")
-        self.lines.append("|" + "---|" * len(header))
-        for row in rows:
-            self.lines.append("| " + " | ".join(self.cell(v) for v in row) + " |")
+        self.lines += markdown_lines(header, [[self.cell(v) for v in row] for row in rows])
         self.lines.append("")
 
     def cell(self, value) -> str:

@@ -1,4 +1,4 @@
-"""Run the synthetic 'undeclared effect' suite of issue 5 and print its rates.
+"""Run the synthetic 'undeclared effect' suite and print its rates.
 
 Each case of ``tests/test_closed_loop.py::CASES`` simulates a leaf with effects
 the fit is not told about, adds white + correlated noise, runs
@@ -16,7 +16,6 @@ as in ``results/undeclared-effects/``), ``--markdown PATH`` or ``--csv PATH`` is
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 import time
 from pathlib import Path
@@ -26,6 +25,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 from test_closed_loop import CASES, GAP_CASES, rates, run_case  # noqa: E402
+
+from harness.report.tables import markdown_lines, write_csv  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -66,13 +67,9 @@ def main(argv=None) -> int:
              "final_rmse": f"{o.final_rmse:.5f}", "noise_rmse": f"{o.noise_rmse:.5f}",
              "unexplained": o.unexplained, "seconds": f"{o.seconds:.1f}"} for o in outcomes]
     if args.csv:
-        with open(args.csv, "w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-            writer.writeheader()
-            writer.writerows(rows)
+        write_csv(args.csv, list(rows[0]), [list(row.values()) for row in rows])
     if args.markdown:
-        lines = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
-        lines += ["| " + " | ".join(str(v) for v in row.values()) + " |" for row in rows]
+        lines = markdown_lines(list(rows[0]), [list(row.values()) for row in rows])
         lines.append("")
         lines.append(", ".join(f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}" for k, v in summary.items()))
         args.markdown.write_text("\n".join(lines) + "\n")
@@ -86,17 +83,13 @@ def main(argv=None) -> int:
                      "seconds": f"{o.seconds:.1f}"} for o in gap_outcomes]
         for name, table in (("cases.csv", rows), ("library_gaps.csv", gap_rows)):
             if table:
-                with open(args.out / name, "w", newline="") as handle:
-                    writer = csv.DictWriter(handle, fieldnames=list(table[0]), lineterminator="\n")
-                    writer.writeheader()
-                    writer.writerows(table)
+                write_csv(args.out / name, list(table[0]), [list(row.values()) for row in table])
         (args.out / "report.md").write_text(report_markdown(rows, gap_rows, summary, outcomes, args, argv, wall))
     return 0
 
 
 def _table(rows) -> list[str]:
-    lines = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
-    return lines + ["| " + " | ".join(str(v) or "-" for v in row.values()) + " |" for row in rows]
+    return markdown_lines(list(rows[0]), [[str(v) or "-" for v in row.values()] for row in rows])
 
 
 def report_markdown(rows, gap_rows, summary, outcomes, args, argv, wall) -> str:
@@ -117,16 +110,17 @@ def report_markdown(rows, gap_rows, summary, outcomes, args, argv, wall) -> str:
         "",
         f"Rerun: `{command}` ({wall:.0f} s on a shared 2-core machine).",
         "",
-        "| rate | value | definition |",
-        "|---|---|---|",
-        f"| detection | {summary['detection']:.3f} ({detected}/{undeclared}) | undeclared effects the loop added / "
-        "undeclared effects |",
-        f"| false claim | {summary['false_claim']:.3f} ({claims}/{len(outcomes)}) | cases where the loop added an "
-        "effect that was not simulated / cases |",
-        f"| false claim, nulls only | {summary['false_claim_nulls']:.3f} "
-        f"({sum(bool(o.false_claims) for o in nulls)}/{len(nulls)}) | the same over the cases with nothing undeclared |",
-        f"| unexplained | {summary['unexplained']:.3f} ({unexplained}/{len(outcomes)}) | cases whose final residual "
-        "RMSE exceeds 1.2 x the RMS of the added noise |",
+        *markdown_lines(["rate", "value", "definition"], [
+            ["detection", f"{summary['detection']:.3f} ({detected}/{undeclared})",
+             "undeclared effects the loop added / undeclared effects"],
+            ["false claim", f"{summary['false_claim']:.3f} ({claims}/{len(outcomes)})",
+             "cases where the loop added an effect that was not simulated / cases"],
+            ["false claim, nulls only",
+             f"{summary['false_claim_nulls']:.3f} ({sum(bool(o.false_claims) for o in nulls)}/{len(nulls)})",
+             "the same over the cases with nothing undeclared"],
+            ["unexplained", f"{summary['unexplained']:.3f} ({unexplained}/{len(outcomes)})",
+             "cases whose final residual RMSE exceeds 1.2 x the RMS of the added noise"],
+        ]),
         "",
         "## Cases",
         "",

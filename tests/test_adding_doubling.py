@@ -27,23 +27,21 @@ import math
 import iadpython
 import numpy as np
 import pytest
-from numpy.polynomial import legendre
 from scipy.integrate import quad
 
 from harness.physics.adding_doubling import (
     MAX_QUAD_PTS,
     AddingDoublingResult,
     _openblas_thread_controls,
-    forward_peak,
-    hg_redistribution,
-    radau_quadrature,
     slab_adding_doubling,
     single_threaded_blas,
     slab_nadir_adding_doubling,
 )
 from harness.model.params import LeafParams
 from harness.model.result import ReflectanceTransmittance
-from harness.physics.single_scattering import henyey_greenstein, slab_single_scattering
+from harness.physics.phase import henyey_greenstein
+from harness.physics.quadrature import hemisphere_quadrature
+from harness.physics.single_scattering import slab_single_scattering
 
 #: Chandrasekhar (1960), Table XI: H(1) for conservative isotropic scattering.
 H1_CONSERVATIVE = 2.90781
@@ -104,8 +102,7 @@ def chandrasekhar_h1(albedo: float, n: int = 100) -> float:
     Solves H(mu) = 1 + (omega / 2) mu H(mu) int_0^1 H(mu') / (mu + mu') dmu' on n
     Gauss-Legendre nodes by Newton's method, then evaluates the equation at mu = 1.
     """
-    x, w = legendre.leggauss(n)
-    mu, w = 0.5 * (x + 1.0), 0.5 * w
+    mu, w = hemisphere_quadrature(n)
     kernel = w[None, :] / (mu[:, None] + mu[None, :])
     h = np.ones(n)
     for _ in range(100):
@@ -118,52 +115,6 @@ def chandrasekhar_h1(albedo: float, n: int = 100) -> float:
     else:
         raise RuntimeError("H-function iteration did not converge")
     return 1.0 / (1.0 - 0.5 * albedo * np.sum(w * h / (1.0 + mu)))
-
-
-# --- quadrature and phase function ------------------------------------------------
-
-
-@pytest.mark.parametrize("n", [4, 32, 64])
-def test_radau_rule_is_exact_for_polynomials_and_contains_the_normal(n):
-    nu, weight = radau_quadrature(n)
-    assert nu.shape == weight.shape == (n,)
-    assert nu[-1] == 1.0 and np.all(np.diff(nu) > 0) and nu[0] > 0
-    assert np.all(weight > 0)
-    for k in range(2 * n - 1):  # exact up to degree 2n - 2
-        assert np.sum(weight * nu**k) == pytest.approx(1.0 / (k + 1), abs=1e-13)
-
-
-def test_radau_rule_is_iadpythons_rule_where_that_one_is_accurate():
-    nu, weight = radau_quadrature(8)
-    theirs_nu, theirs_w = iadpython.quadrature.radau(8, a=0, b=1)
-    order = np.argsort(theirs_nu)
-    np.testing.assert_allclose(theirs_nu[order], nu, atol=1e-10)
-    np.testing.assert_allclose(theirs_w[order], weight, atol=1e-10)
-
-
-@pytest.mark.parametrize("g", [0.0, 0.3, 0.8])
-def test_redistribution_is_iadpythons_for_forward_scattering(g):
-    sample = iadpython.Sample(a=0.5, b=1.0, g=g, quad_pts=16)
-    nu, weight = radau_quadrature(16)
-    sample.nu, sample.twonuw = nu, 2 * nu * weight
-    hp, hm = iadpython.hg_legendre(sample)
-    ours_hp, ours_hm = hg_redistribution(nu, g, 16)
-    np.testing.assert_allclose(ours_hp, hp, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(ours_hm, hm, rtol=1e-12, atol=1e-12)
-
-
-@pytest.mark.parametrize("g", [-0.9, -0.3, 0.0, 0.5, 0.9])
-def test_redistribution_is_normalised_with_the_right_mean_cosine(g):
-    n = 32
-    nu, weight = radau_quadrature(n)
-    hp, hm = hg_redistribution(nu, g, n)
-    # (1/2) int_{-1}^{1} h(nu_i, mu') dmu' = 1 for every incident direction
-    np.testing.assert_allclose(0.5 * (hp + hm) @ weight, 1.0, atol=1e-12)
-    # mean cosine from the normal: g itself, less the delta-M peak for g > 0
-    f = forward_peak(g, n)
-    mean_cosine = 0.5 * np.sum(weight * nu * (hp[-1] - hm[-1]))
-    assert mean_cosine == pytest.approx((g - f) / (1 - f), abs=1e-12)
-    assert (f > 0) == (g > 0)
 
 
 # --- limits and conservation -------------------------------------------------------

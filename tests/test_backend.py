@@ -7,7 +7,6 @@ POV-Ray stops the start with a message that says how to install it.
 
 import json
 import os
-import shutil
 import threading
 import time
 
@@ -29,10 +28,8 @@ from harness.render.forward import TILES_PER_RENDER, _chunks, forward
 from harness.model.params import LeafParams
 from harness.render.povray import INSTALL_HINT, PovrayError
 
-pytestmark = pytest.mark.skipif(
-    shutil.which(os.environ.get("POVRAY", "povray")) is None,
-    reason="POV-Ray 3.7 binary not installed (apt-get install povray)",
-)
+# Every test here uses a LocalCluster of worker processes, several start one of their own.
+pytestmark = [pytest.mark.requires_povray, pytest.mark.slow]
 
 #: Every g distinct: one set per tile, so 2,100 sets make several renders (harness.render.forward._chunks).
 SETS = TILES_PER_RENDER + 100
@@ -78,7 +75,6 @@ def _same(a, b) -> None:
     assert [r.sets for r in a.renders] == [r.sets for r in b.renders]
 
 
-@pytest.mark.slow
 def test_cluster_forward_equals_in_process_to_the_bit(cluster, reference, tmp_path):
     from distributed import get_task_stream
 
@@ -116,7 +112,6 @@ def test_cli_table_and_manifest_identical_on_cluster_and_in_process(cluster, tmp
     assert outputs["local"][2] == outputs["cluster"][2] and len(outputs["local"][2]) == 1
 
 
-@pytest.mark.slow
 def test_worker_killed_mid_render_is_replaced_and_results_are_complete(cluster, reference, tmp_path):
     before = dict(cluster.client.run(os.getpid))
     outcome = {}

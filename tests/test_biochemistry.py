@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -19,8 +16,6 @@ from harness.model.biochemistry import (
 )
 from harness.model.params import MAX_OPTICAL_THICKNESS
 from harness.model.prospect_coefficients import CONSTITUENTS, parse_table, read_prospect_d, table_path
-
-ANGERS = Path(os.environ.get("ANGERS_DIR", Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "angers"))
 
 
 def test_table_is_prosails_own():
@@ -121,12 +116,12 @@ def test_fit_recovers_a_synthetic_leaf():
     assert fit.leaf.dry_matter == pytest.approx(0.006, rel=0.05)
 
 
-@pytest.mark.skipif(not (ANGERS / "metadata.csvy").exists(), reason=f"ANGERS data not found at {ANGERS}")
-def test_fit_of_one_angers_leaf():
+@pytest.mark.requires_angers
+def test_fit_of_one_angers_leaf(angers_dir):
     from harness.loop.closed_loop import fit_leaf
     from harness.io.spectra import read_angers
 
-    (leaf,) = read_angers(ANGERS, ["an03r0001"])
+    (leaf,) = read_angers(angers_dir, ["an03r0001"])
     truth = angers_truth(leaf.metadata)
     fit = fit_leaf(leaf.wavelength_nm, leaf.reflectance, leaf.transmittance,
                    ("multiple_scattering", "sphere_detection", "surface", "two_layer"))

@@ -18,8 +18,6 @@ tests/test_single_scattering_render.py).
 
 from __future__ import annotations
 
-import os
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +30,7 @@ from harness.model.params import LeafParams
 from harness.scene.batch import SCENE_DIR, MediaQuality, batch_include, pack_tiles
 from harness.physics.single_scattering import slab_single_scattering
 
-pytestmark = pytest.mark.skipif(
-    shutil.which(os.environ.get("POVRAY", "povray")) is None,
-    reason="POV-Ray 3.7 binary not installed (apt-get install povray)",
-)
+pytestmark = pytest.mark.requires_povray
 
 HALF_REL = 2.0**-11
 

@@ -9,9 +9,7 @@ detection, false-claim and unexplained rates; the tests run a fast subset.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,7 +26,6 @@ from harness.loop.closed_loop import (
 )
 from harness.loop.effects import simulate
 
-ANGERS = Path(os.environ.get("ANGERS_DIR", Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "angers"))
 BASE = ("multiple_scattering", "sphere_detection")
 
 LEAVES = {
@@ -218,7 +215,7 @@ def test_fit_diagnosis_and_scores_on_a_surface_case():
     wl, r, t, _, _ = synthesize(case, step_nm=5.0)
     base = fit_leaf(wl, r, t, case.base)
     diag = diagnose(base, ("surface", "two_layer"))
-    assert set(diag.region_rmse) == {"visible", "red_edge", "nir", "swir"}
+    assert set(diag.region_rmse) == {"VIS", "red_edge", "NIR", "SWIR"}
     assert diag.explained["surface"] > diag.explained["two_layer"]
     assert effective_points(base) < base.n_points
     score = score_candidate(base, "surface", wl, r, t, cv_blocks=3)
@@ -257,11 +254,11 @@ def test_retrieval_summary():
     assert s["bias"] == pytest.approx(-1 / 3)
 
 
-@pytest.mark.skipif(not (ANGERS / "metadata.csvy").exists(), reason=f"ANGERS data not found at {ANGERS}")
-def test_loop_on_one_angers_leaf_adds_the_surface():
+@pytest.mark.requires_angers
+def test_loop_on_one_angers_leaf_adds_the_surface(angers_dir):
     from harness.io.spectra import read_angers
 
-    (leaf,) = read_angers(ANGERS, ["an03r0002"])
+    (leaf,) = read_angers(angers_dir, ["an03r0002"])
     wl = leaf.wavelength_nm
     step = (wl - wl[0]) % 5 == 0
     result = closed_loop(wl[step], leaf.reflectance[step], leaf.transmittance[step], cv_blocks=0,

@@ -12,16 +12,12 @@ import pytest
 
 from harness.render.cache import RenderCache
 from harness.validate.cross_validation import AD_TOLERANCE, cross_validate, crossval_grid
-from harness.render.cycles import bpy_available
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.requires_povray, pytest.mark.requires_bpy]
 
 
 @pytest.fixture(scope="module")
 def fast_grid(tmp_path_factory):
-    available, reason = bpy_available()
-    if not available:
-        pytest.skip(reason)
     cache = RenderCache(tmp_path_factory.mktemp("crossval-cache"))
     return cross_validate(crossval_grid(fast=True), cache=cache, cycles_samples=65536)
 

@@ -40,14 +40,10 @@ from harness.render.cycles import (
     SINGLE_SCATTERING,
     WIDTH_RATIO,
     CyclesResult,
-    bpy_available,
     render_cycles,
 )
 from harness.model.params import LeafParams
 from harness.physics.single_scattering import slab_single_scattering
-
-BPY_OK, BPY_WHY = bpy_available()
-needs_bpy = pytest.mark.skipif(not BPY_OK, reason=BPY_WHY)
 
 #: Paths per value in the single-scattering comparison (a 512 x 512 image).
 SAMPLES_SINGLE = 2**18
@@ -114,7 +110,7 @@ def test_result_checks_shapes():
 # ------------------------------------------------------------------------ renders
 
 
-@needs_bpy
+@pytest.mark.requires_bpy
 def test_whites_render_to_the_ideal_lambertian_radiance():
     result = render_cycles(LeafParams(1.0, 1.0), samples=1024, seed=0)
     ideal32 = float(np.float32(IDEAL_WHITE))
@@ -126,7 +122,7 @@ def test_whites_render_to_the_ideal_lambertian_radiance():
     assert result.blender_version.startswith("5.0")
 
 
-@needs_bpy
+@pytest.mark.requires_bpy
 def test_no_scattering_renders_exact_zero():
     # Neither an empty box nor a purely absorbing one sends light to a camera:
     # the sun is invisible and the unscattered beam is not counted.
@@ -136,7 +132,7 @@ def test_no_scattering_renders_exact_zero():
         assert values.tolist() == [0.0, 0.0]
 
 
-@needs_bpy
+@pytest.mark.requires_bpy
 def test_samples_round_up_to_a_square_image_and_seed_repeats():
     params = LeafParams(0.3, 0.7, 0.2)
     first = render_cycles(params, samples=1000, seed=5)
@@ -149,7 +145,7 @@ def test_samples_round_up_to_a_square_image_and_seed_repeats():
     assert first.wall_s > 0 and first.seed == 5 and first.volume_bounces == MULTIPLE_SCATTERING
 
 
-@needs_bpy
+@pytest.mark.requires_bpy
 @pytest.mark.slow
 def test_single_scattering_matches_the_closed_form(single):
     params, rendered = single
@@ -162,7 +158,7 @@ def test_single_scattering_matches_the_closed_form(single):
         assert np.all(np.abs(got - want) <= Z_MAX * se + FLOAT_REL * want), (got, want, se)
 
 
-@needs_bpy
+@pytest.mark.requires_bpy
 @pytest.mark.slow
 def test_a_second_bounce_is_detected(single):
     # volume_bounces = 1 adds double scattering: the comparison above must be
@@ -178,7 +174,7 @@ def test_a_second_bounce_is_detected(single):
         assert np.all(m - d > -Z_MAX * np.hypot(d_se, m_se)), (name, m, d)
 
 
-@needs_bpy
+@pytest.mark.requires_bpy
 @pytest.mark.slow
 def test_standard_error_matches_spread_over_seeds():
     # 20 seeds: the sample standard deviation of the 20 means over the mean
@@ -196,7 +192,7 @@ def test_standard_error_matches_spread_over_seeds():
             assert np.all((low < ratio) & (ratio < high)), (bounces, name, ratio)
 
 
-@needs_bpy
+@pytest.mark.requires_bpy
 @pytest.mark.slow
 def test_lateral_leakage_is_negligible():
     # Multiple scattering at albedo 0.99 and the largest g tested (0.5), at the

@@ -2,42 +2,21 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 
 from harness.model.biochemistry import LeafBiochemistry
-from harness.loop.effects import (
-    EFFECTS,
-    AddingDoublingTable,
-    Body,
-    PovraySlabModel,
-    SlabOptics,
-    add_interfaces,
-    add_layers,
-    adding_doubling_optics,
-    average_transmissivity,
-    bandpass,
-    simulate,
-    single_scattering_optics,
-)
+from harness.loop.effects import EFFECTS, bandpass, simulate
+from harness.model.result import SlabOptics
+from harness.physics.single_scattering import single_scattering_optics
+from harness.physics.slab_table import AddingDoublingTable, adding_doubling_optics
+from harness.render.slab_table import PovraySlabModel
 from harness.model.params import LeafParams
 
 RNG = np.random.default_rng(5)
 TAU = np.exp(RNG.uniform(np.log(0.3), np.log(20.0), 40))
 ALBEDO = RNG.uniform(0.0, 1.0, 40)
 RANDOM = LeafParams(sigma_a=TAU * (1 - ALBEDO), sigma_s=TAU * ALBEDO, g=0.5)
-
-
-def test_average_transmissivity_is_prospects():
-    from prosail.prospect_d import calctav
-
-    n = np.linspace(1.3, 1.6, 7)
-    for alpha in (5.0, 40.0, 59.0, 90.0):
-        np.testing.assert_allclose(average_transmissivity(alpha, n), calctav(alpha, n), rtol=1e-12)
-    # normal incidence limit: 1 - ((n-1)/(n+1))^2
-    assert average_transmissivity(1.0, 1.5) == pytest.approx(0.96, abs=1e-3)
 
 
 def test_table_matches_the_exact_solver():
@@ -65,45 +44,6 @@ def test_single_scattering_is_the_first_order_of_adding_doubling():
     # and far below it when the slab scatters a lot
     bright = LeafParams(sigma_a=0.1, sigma_s=3.0, g=0.5)
     assert single_scattering_optics(bright).reflectance[0] < 0.6 * adding_doubling_optics(bright).reflectance[0]
-
-
-def test_interfaces_reduce_to_prospects_plate():
-    """A body that only transmits diffusely with transmissivity tau is Allen's plate."""
-    from prosail.prospect_d import refl_trans_one_layer
-
-    n = np.array([1.45, 1.5])
-    tau = np.array([0.3, 0.8])
-    zero = np.zeros(2)
-    body = Body(r=zero, t_diffuse=tau, t_direct=zero, rd_top=zero, rd_bottom=zero, td=tau)
-    r, t, _ = add_interfaces(body, n, 40.0)
-    _, _, ra, ta, _ = refl_trans_one_layer(40.0, n, tau)
-    np.testing.assert_allclose(r, ra, rtol=1e-12)
-    np.testing.assert_allclose(t, ta, rtol=1e-12)
-
-
-def test_interfaces_conserve_energy_without_absorption():
-    p = LeafParams(sigma_a=0.0, sigma_s=[0.5, 2.0, 10.0], g=0.5)
-    body = Body.from_slab(adding_doubling_optics(p))
-    r, t, unscattered = add_interfaces(body, np.full(3, 1.45), 40.0)
-    np.testing.assert_allclose(r + t, 1.0, atol=1e-4)
-    assert np.all(unscattered <= t)
-
-
-def test_two_layers_conserve_energy_and_equal_halves_are_close_to_one_slab():
-    tab = AddingDoublingTable()
-    whole = LeafParams(sigma_a=[0.0, 0.2, 2.0], sigma_s=[3.0, 3.0, 3.0], g=0.5)
-    half = LeafParams(sigma_a=whole.sigma_a / 2, sigma_s=whole.sigma_s / 2, g=0.5)
-    stacked = add_layers(Body.from_slab(tab(half)), Body.from_slab(tab(half)))
-    one = tab(whole)
-    assert stacked.r[0] + stacked.t_diffuse[0] + stacked.t_direct[0] == pytest.approx(1.0, abs=1e-4)
-    # the two-stream assumption between the layers: measured 2026-12 1.1e-2 in R (tau_s 3, no absorption)
-    assert np.abs(stacked.r - one.reflectance).max() < 0.015
-    assert np.abs(stacked.t_diffuse + stacked.t_direct - one.transmittance).max() < 0.015
-    # asymmetry: absorbers on top lower R seen from above, not the diffuse R from below
-    top = LeafParams(sigma_a=[1.5], sigma_s=[1.5], g=0.5)
-    low = LeafParams(sigma_a=[0.1], sigma_s=[1.5], g=0.5)
-    asym = add_layers(Body.from_slab(tab(top)), Body.from_slab(tab(low)))
-    assert asym.rd_top[0] < asym.rd_bottom[0]
 
 
 def test_bandpass():
@@ -145,8 +85,8 @@ def test_custom_engine_is_used():
     assert calls
 
 
-@pytest.mark.skipif(os.environ.get("POVLEAF_VERIFY_POVRAY") != "1",
-                    reason="POV-Ray verification takes ~20 s per pair of slabs; set POVLEAF_VERIFY_POVRAY=1")
+@pytest.mark.requires_povray
+@pytest.mark.slow  # about 30 s: every order of scattering of two slabs is a render
 def test_povray_engine_agrees_with_adding_doubling(tmp_path):
     from harness.render.cache import RenderCache
 
@@ -154,7 +94,7 @@ def test_povray_engine_agrees_with_adding_doubling(tmp_path):
     pov = PovraySlabModel(forward_kwargs={"cache": RenderCache(tmp_path)})(p)
     exact = adding_doubling_optics(p)
     assert isinstance(pov, SlabOptics)
-    # measured 2026-12: 6e-4 in R, 5e-4 in T
+    # measured: |dR| 6.2e-4, |dT| 4.5e-4 (the slab of albedo 0.98)
     np.testing.assert_allclose(pov.reflectance, exact.reflectance, atol=2e-3)
     np.testing.assert_allclose(pov.transmittance, exact.transmittance, atol=2e-3)
 
@@ -164,11 +104,13 @@ def test_rendered_table_reads_its_nodes_like_the_adding_doubling_table():
     adding-doubling table's; it pickles with its node values only; another g is refused."""
     import pickle
 
-    from harness.loop.effects import RenderedSlabTable, _iad_fluxes, _table_nodes
+    from harness.physics.adding_doubling import index_matched_fluxes
+    from harness.physics.slab_table import table_nodes
+    from harness.render.slab_table import RenderedSlabTable
 
-    log_tau, u = _table_nodes(48, 48)
+    log_tau, u = table_nodes(48, 48)
     tt, uu = (a.ravel() for a in np.meshgrid(np.exp(log_tau), u, indexing="ij"))
-    nodes = _iad_fluxes(0.5, tt, 1.0 - uu**2, 32)
+    nodes = index_matched_fluxes(0.5, tt, 1.0 - uu**2, 32)
     nodes[:, 1] -= np.exp(-tt)  # collimated T: the diffuse part, as forward() renders it
     table = RenderedSlabTable(0.5, nodes.reshape(48, 48, 4))
     got, want = table(RANDOM), AddingDoublingTable()(RANDOM)

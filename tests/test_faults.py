@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import signal
 import stat
 import struct
@@ -35,11 +34,11 @@ from harness.model.params import LeafParams
 from harness.render.povray import PovrayError, RenderJob
 
 REPO = Path(__file__).resolve().parents[1]
-_FOUND = shutil.which(os.environ.get("POVRAY", "povray"))
-pytestmark = pytest.mark.skipif(_FOUND is None, reason="POV-Ray 3.7 binary not installed (apt-get install povray)")
-REAL = _FOUND or "povray"
-#: Only a kernel without Landlock skips the confinement tests; $POVLEAF_SANDBOX=off fails them.
-needs_sandbox = pytest.mark.skipif(povray.landlock_abi() < 1, reason="kernel offers no Landlock: POV-Ray runs unconfined")
+pytestmark = pytest.mark.requires_povray
+try:
+    REAL = povray.povray_binary()
+except PovrayError:  # every test here is skipped then (requires_povray)
+    REAL = "povray"
 
 GOOD = "#version 3.7;\nglobal_settings { assumed_gamma 1 }\nbackground { rgb <0.25, 0.5, 1> }\ncamera { location -z look_at 0 }\n"
 #: Shell: the +O argument's file in $f.
@@ -529,7 +528,7 @@ def outside_access(places, case: str) -> tuple[str | None, bool]:
     return error, sorted((p.name, p.read_bytes()) for p in [*outside.iterdir(), *library.iterdir()]) == before
 
 
-@needs_sandbox
+@pytest.mark.requires_landlock
 @pytest.mark.parametrize("case", OUTSIDE_ACCESS)
 def test_scene_cannot_read_or_write_outside_its_folders(places, case):
     if case == "standard_include" and not Path("/usr/share/povray-3.7/include/colors.inc").exists():
@@ -573,7 +572,7 @@ def visibility(places, paths) -> dict[str, int]:
     return {paths[int(i)]: int(v) for _, i, v in (line.split() for line in log if line.startswith("PROBE "))}
 
 
-@needs_sandbox
+@pytest.mark.requires_landlock
 def test_what_a_scene_can_see(places):
     expected = expected_visibility(places)
     assert visibility(places, expected) == expected
@@ -581,8 +580,12 @@ def test_what_a_scene_can_see(places):
 
 def test_povray_ini_in_the_run_folder_is_not_read(places):
     run, _, _ = places
+    probe = '#ifdef (FromIni) #error "povray.ini read" #end\n'  # short: POV-Ray wraps long messages
+    with pytest.raises(PovrayError, match="directive: povray.ini read"):
+        render_in(places, "#declare FromIni = 1;\n" + probe)  # the probe fires where FromIni exists
     (run / "povray.ini").write_text("Declare=FromIni=1\n")
-    render_in(places, '#ifdef (FromIni) #error "povray.ini in the run folder was read" #end\n')
+    image = render_in(places, probe)
+    np.testing.assert_array_equal(image, [[[0.25, 0.5, 1.0]] * 2])  # GOOD's background, rendered
 
 
 def test_private_home_holds_a_restrictive_povray_conf(tmp_path):

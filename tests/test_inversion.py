@@ -21,7 +21,8 @@ from harness.model.params import LeafParams
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    return make_model("single", cache=RenderCache(tmp_path_factory.mktemp("render-cache")))
+    with make_model("single", cache=RenderCache(tmp_path_factory.mktemp("render-cache"))) as rendered:
+        yield rendered
 
 
 def _synthetic(p, count, seed):
@@ -97,6 +98,93 @@ def test_broyden_and_finite_differences_agree_and_broyden_is_cheaper():
     assert fits["broyden"].total_evaluations < fits["fd"].total_evaluations
 
 
+def _least_squares_problems(p, seed, count=12):
+    """Reachable closed-form targets and starts within 0.1 of the truth in the unit box (same basin for both
+    optimisers): (y (W, 2), u0 (W, n))."""
+    rng = np.random.default_rng(seed)
+    lo, span = p.search_lower, p.search_upper - p.search_lower
+    u_true = rng.uniform(0.15, 0.85, (count, p.size))
+    rt = closed_form_model(p.to_leaf(lo + span * u_true))
+    y = np.column_stack([rt.reflectance, rt.transmittance])
+    keep = y.sum(axis=1) <= 1
+    u0 = np.clip(u_true[keep] + rng.uniform(-0.1, 0.1, (keep.sum(), p.size)), 0.0, 1.0)
+    return y[keep], u0
+
+
+def _least_squares_reference(p, y, u0, prior_weight):
+    """scipy's trust-region reflective least squares on invert's own cost, in the same unit box:
+    residual vector (R - R_m, T - T_m, w (u - u0)); (W, n) minimisers u*, (W,) costs, (W, 2) R and T at u*."""
+    from scipy.optimize import least_squares
+
+    lo, span = p.search_lower, p.search_upper - p.search_lower
+    u_s, c_s, f_s = [], [], []
+    for target, start in zip(y, u0):
+        def residual(u, target=target, start=start):
+            rt = closed_form_model(p.to_leaf(lo + span * u))
+            return np.concatenate([[rt.reflectance[0] - target[0], rt.transmittance[0] - target[1]],
+                                   prior_weight * (u - start)])
+
+        res = least_squares(residual, start, bounds=(0.0, 1.0), method="trf", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        assert res.status > 0 and res.optimality < 1e-12
+        u_s.append(res.x)
+        c_s.append(res.cost)
+        f_s.append(res.fun[:2] + target)
+    return np.array(u_s), np.array(c_s), np.array(f_s)
+
+
+def _cost(p, fit, y, u0, prior_weight):
+    """invert's cost |f - y|^2 / 2 + w^2 |u - u0|^2 / 2 at the fitted points."""
+    u = (fit.x - p.search_lower) / (p.search_upper - p.search_lower)
+    f = np.column_stack([fit.reflectance, fit.transmittance])
+    return 0.5 * ((f - y) ** 2).sum(axis=1) + 0.5 * prior_weight**2 * ((u - u0) ** 2).sum(axis=1)
+
+
+@pytest.mark.parametrize("p", [HYPERBLEND, PHYSICAL], ids=lambda p: p.name)
+def test_invert_reaches_the_residuals_of_scipy_least_squares(p):
+    """Default settings: within tol of every target, as scipy's minimiser of the same cost is.
+
+    The convergence test is max(|dR|, |dT|) <= tol, so invert's R, T lie within tol of the target and
+    within tol + |f(u*) - y| of scipy's; its cost cannot be below scipy's minimum.  (Its parameters stop
+    where the residual test first passes, which along the degenerate directions is not u*: compared below,
+    after running to stationarity.)
+    """
+    tol, w = 2.5e-4, 1e-3
+    y, u0 = _least_squares_problems(p, seed=3)
+    lo, span = p.search_lower, p.search_upper - p.search_lower
+    fit = invert(y[:, 0], y[:, 1], p, model=closed_form_model, start=lo + span * u0, tol=tol, prior_weight=w)
+    _, c_s, f_s = _least_squares_reference(p, y, u0, w)
+    assert (fit.status == CONVERGED).all(), fit.status
+    f_o = np.column_stack([fit.reflectance, fit.transmittance])
+    assert np.abs(f_o - y).max() <= tol
+    bias = np.abs(f_s - y).max(axis=1)  # what the prior leaves at scipy's minimum (a few 1e-6)
+    assert bias.max() < 0.1 * tol
+    assert (np.abs(f_o - f_s).max(axis=1) <= tol + bias).all()
+    assert (_cost(p, fit, y, u0, w) >= c_s * (1 - 1e-9)).all()
+
+
+@pytest.mark.parametrize("p", [HYPERBLEND, PHYSICAL], ids=lambda p: p.name)
+def test_invert_run_to_stationarity_finds_the_parameters_of_scipy_least_squares(p):
+    """With the residual test off (tol 1e-12, below what the prior's bias allows) a problem stops only as
+    ``stationary``: its last step with a fresh Jacobian lowered the cost by less than ftol of itself.
+
+    Budget: the cost left above the minimum C* is then at most K ftol C* (the damping makes the last step
+    gain a fraction of the remaining gap; K = 10 covers the largest measured, 7.6 over 233 targets of
+    10 seeds and both parameterisations), and since the Hessian J^T J + w^2 I >= w^2 I,
+    |u - u*| <= sqrt(2 K ftol C*) / w in the unit box.
+    """
+    ftol, w, K = 1e-3, 1e-3, 10.0
+    y, u0 = _least_squares_problems(p, seed=3)
+    lo, span = p.search_lower, p.search_upper - p.search_lower
+    fit = invert(y[:, 0], y[:, 1], p, model=closed_form_model, start=lo + span * u0, tol=1e-12, ftol=ftol,
+                 prior_weight=w, max_iterations=400)
+    u_s, c_s, _ = _least_squares_reference(p, y, u0, w)
+    assert (fit.status == "stationary").all(), fit.status
+    c_o = _cost(p, fit, y, u0, w)
+    assert (c_o >= c_s * (1 - 1e-9)).all() and (c_o <= c_s * (1 + K * ftol)).all()
+    distance = np.linalg.norm((fit.x - lo) / span - u_s, axis=1)
+    assert (distance <= np.sqrt(2 * K * ftol * c_s) / w).all(), distance / (np.sqrt(2 * K * ftol * c_s) / w)
+
+
 def test_start_polynomials_from_synthetic_targets():
     guess = fit_starting_guess("hyperblend", model=closed_form_model, degree=3,
                                start=RenderedGrid.build("hyperblend", model=closed_form_model))
@@ -144,6 +232,72 @@ def test_scattering_model_is_one_argument(monkeypatch):
     assert sum(n for _, _, n in seen) == fit.total_evaluations
 
 
+class _Backend:
+    """A backend that records being closed, and can fail to close."""
+
+    def __init__(self, fail=False):
+        self.closed = 0
+        self.fail = fail
+
+    def close(self):
+        self.closed += 1
+        if self.fail:
+            raise RuntimeError("scheduler gone")
+
+
+@pytest.fixture
+def opened(monkeypatch):
+    """Backends that RenderModel opens, in order."""
+    import harness.render.backend as backends
+    import harness.render.forward as forward_module
+
+    made = []
+
+    def get_backend(scheduler=None, workers=None, **kwargs):
+        made.append(_Backend(fail=scheduler == "failing"))
+        return made[-1]
+
+    monkeypatch.setattr(backends, "get_backend", get_backend)
+    monkeypatch.setattr(forward_module, "forward", lambda params, quality=None, **kw: closed_form_model(params))
+    return made
+
+
+def test_render_model_closes_what_it_opened_and_reports_close_errors(opened):
+    leaf = LeafParams(1.0, 2.0, 0.3)
+    with make_model("single") as m:
+        m(leaf)
+        m(leaf)
+    assert len(opened) == 1 and opened[0].closed == 1
+    m.close()  # again: nothing left to close
+    assert opened[0].closed == 1
+    given = _Backend()
+    with make_model("single", backend=given) as m:
+        m(leaf)
+    assert given.closed == 0 and len(opened) == 1  # a given backend stays open
+    failing = make_model("single", scheduler="failing")
+    failing(leaf)
+    with pytest.raises(RuntimeError, match="scheduler gone"):
+        failing.close()
+
+
+def test_render_model_dropped_open_closes_its_backend_with_a_warning(opened):
+    import gc
+
+    m = make_model("single")
+    m(LeafParams(1.0, 2.0, 0.3))
+    with pytest.warns(ResourceWarning, match="without close"):
+        del m
+        gc.collect()
+    assert opened[0].closed == 1
+
+
+def test_invert_and_grid_close_the_model_they_make(opened):
+    invert([0.05], [0.03], "physical", start=[300.0, 800.0, 0.3])
+    RenderedGrid.build("physical", depths=[0.1, 1.0], g=[0.3])
+    assert [b.closed for b in opened] == [1, 1]
+
+
+@pytest.mark.slow  # about 40 s: the whole reproduce command, renders and fits
 def test_reproduce_command_writes_every_artefact(tmp_path):
     """`python -m harness reproduce` on the embedded PROSPECT-D default (no data outside the repository)."""
     import json
@@ -175,9 +329,11 @@ def test_reproduce_command_writes_every_artefact(tmp_path):
     assert manifest["unavailable_scattering"] == {}
 
 
+@pytest.mark.slow  # about 25 s: every run of the pipeline, on the closed form
 def test_reproduce_pipeline_values_on_the_closed_form():
     """The pipeline's numbers without renders: degeneracy spread, tables and figures for every run."""
-    from harness.fit.reproduce import ReproduceConfig, figures, reproduce, summary, tables
+    from harness.fit.reproduce import ReproduceConfig, reproduce
+    from harness.report.reproduce import figures, summary, tables
 
     config = ReproduceConfig(targets="prospect", leaves=2, step_nm=20, scattering=("single",), comparison_targets=20,
                              lattice_step=(0.02, 0.1))

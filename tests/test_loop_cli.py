@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from harness.model.biochemistry import LeafBiochemistry
 from harness.cli import main
@@ -66,6 +67,7 @@ def test_loop_without_leaves_is_a_clear_error(tmp_path, capsys):
     assert not results.exists()
 
 
+@pytest.mark.slow  # starts a Dask LocalCluster of 2 worker processes
 def test_leaves_fitted_as_dask_tasks_give_the_same_tables(tmp_path):
     """--jobs 2: one task per leaf on a LocalCluster of 2 worker processes; tables identical to --jobs 1."""
     leaves = [str(_leaf_csv(tmp_path / f"leaf{k}.csv")) for k in (1, 2)]

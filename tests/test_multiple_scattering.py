@@ -1,5 +1,6 @@
-"""Successive orders of scattering: the pieces (quadrature, phase function, packing)
-and the POV-Ray transport step against exact line integrals."""
+"""Successive orders of scattering: the pieces (height nodes, packing, settings) and
+the POV-Ray transport step against exact line integrals.  The quadrature and the
+phase function are tested in tests/test_quadrature.py and tests/test_phase.py."""
 
 from __future__ import annotations
 
@@ -9,64 +10,9 @@ from numpy.polynomial import legendre
 
 from harness.render.cache import RenderCache
 from harness.scene.transport import RAY_GAP, TransportBatch, render_transport
-from harness.render.multiple_scattering import (
-    OrdersQuality,
-    delta_m_moments,
-    hemisphere_quadrature,
-    height_nodes,
-    pack_orders_tiles,
-    phase_matrix,
-)
+from harness.render.multiple_scattering import OrdersQuality, height_nodes, pack_orders_tiles
 from harness.model.params import ParameterError
 from harness.scene.batch import MediaQuality
-
-
-def henyey_greenstein(cos_angle, g):
-    return (1 - g * g) / (1 + g * g - 2 * g * cos_angle) ** 1.5
-
-
-@pytest.mark.parametrize("streams", [2, 8, 16])
-def test_quadrature_integrates_polynomials_of_degree_2m_minus_1(streams):
-    mu, w = hemisphere_quadrature(streams)
-    for degree in range(2 * streams):
-        assert np.sum(w * mu**degree) == pytest.approx(1.0 / (degree + 1), rel=1e-12)
-
-
-@pytest.mark.parametrize("g", [-0.5, 0.0, 0.5, 0.9])
-def test_phase_matrix_is_normalised_and_reciprocal(g):
-    streams = 16
-    mu, w = hemisphere_quadrature(streams)
-    both = np.concatenate([mu, -mu])
-    _, moments = delta_m_moments(g, streams)
-    p = phase_matrix(moments, both, both)
-    # (1/2) sum_j w_j p(mu_i, mu_j) over both hemispheres = 1: scattering conserves energy
-    assert 0.5 * p @ np.concatenate([w, w]) == pytest.approx(np.ones(2 * streams), abs=1e-10)
-    np.testing.assert_allclose(p, p.T, atol=1e-10)
-
-
-def test_phase_matrix_matches_azimuth_averaged_henyey_greenstein_for_moderate_g():
-    """Without truncation (f ~ 0 for g = 0.3 and 2M = 32) the Legendre sum is HG itself."""
-    g, streams = 0.3, 16
-    f, moments = delta_m_moments(g, streams)
-    assert f < 1e-16
-    mu_out, mu_in = np.array([0.9, -0.4]), np.array([0.2, 0.7])
-    phi, w_phi = legendre.leggauss(200)
-    phi = np.pi * (phi + 1)
-    w_phi = np.pi * w_phi / (2 * np.pi)
-    for a in mu_out:
-        for b in mu_in:
-            cos = a * b + np.sqrt(1 - a * a) * np.sqrt(1 - b * b) * np.cos(phi)
-            expected = np.sum(w_phi * henyey_greenstein(cos, g))
-            assert phase_matrix(moments, [a], [b])[0, 0] == pytest.approx(expected, rel=1e-9)
-
-
-def test_delta_m_keeps_the_first_2m_moments_of_the_full_phase_function():
-    g, streams = 0.9, 8
-    f, moments = delta_m_moments(g, streams)
-    assert f == pytest.approx(g**16)
-    # the delta (moment f for every l) plus the rest restores g**l
-    np.testing.assert_allclose(f + (1 - f) * moments, g ** np.arange(16), rtol=1e-12)
-    assert delta_m_moments(-0.5, streams)[0] == 0.0
 
 
 def test_height_nodes_cover_the_slab_densest_at_the_faces():

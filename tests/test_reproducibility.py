@@ -9,8 +9,6 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import json
-import os
-import shutil
 
 import pytest
 
@@ -19,10 +17,7 @@ from harness.render import povray
 from harness.cli import main
 from harness.scene.batch import SCENE_DIR
 
-pytestmark = pytest.mark.skipif(
-    shutil.which(os.environ.get("POVRAY", "povray")) is None,
-    reason="POV-Ray 3.7 binary not installed (apt-get install povray)",
-)
+pytestmark = pytest.mark.requires_povray
 
 LEAVES = "sigma_a,sigma_s,g,thickness\n1,2,0,1\n0.5,1,0.5,1\n0.02,0.3,-0.7,2\n3,0.1,0.5,0.5\n0,4,0.9,1\n"
 

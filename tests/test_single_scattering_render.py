@@ -25,9 +25,7 @@ test_half_float_error_is_rounding_plus_measured_discretisation for the method):
 from __future__ import annotations
 
 import math
-import os
 import re
-import shutil
 
 import numpy as np
 import pytest
@@ -39,11 +37,6 @@ from harness.render.forward import forward
 from harness.model.params import MAX_ABS_ASYMMETRY, MAX_OPTICAL_THICKNESS, LeafParams, ParameterError
 from harness.scene.batch import MediaQuality, batch_include, pack_tiles
 from harness.physics.single_scattering import slab_single_scattering
-
-needs_povray = pytest.mark.skipif(
-    shutil.which(os.environ.get("POVRAY", "povray")) is None,
-    reason="POV-Ray 3.7 binary not installed (apt-get install povray)",
-)
 
 #: The issue's done-when tolerance.
 ABS_TOL = 5e-4
@@ -88,7 +81,7 @@ def _done_when_grid() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return t, a, gg
 
 
-@needs_povray
+@pytest.mark.requires_povray
 def test_render_matches_single_scattering_closed_form(tmp_path):
     tau, albedo, g = _done_when_grid()
     # Unit thickness except for a third of the points, to exercise d != 1
@@ -143,7 +136,7 @@ def test_render_matches_single_scattering_closed_form(tmp_path):
 # --------------------------------------------------------------------------
 
 
-@needs_povray
+@pytest.mark.requires_povray
 def test_absorbing_and_empty_leaves_render_exactly_zero(tmp_path):
     sigma_a = np.array([0.05, 1.0, 10.0, MAX_OPTICAL_THICKNESS, 0.0, 0.0, 0.0, 2.0])
     g = np.array([0.0, -0.9, 0.9, 0.5, 0.0, -0.9, 0.9, 0.99])
@@ -200,7 +193,7 @@ def _position(params: LeafParams, index: int) -> tuple[int, int]:
     return int(tile), int(channel)
 
 
-@needs_povray
+@pytest.mark.requires_povray
 def test_a_set_renders_bit_identically_alone_and_anywhere_in_a_batch(tmp_path):
     alone = forward(LeafParams(*TARGET), cache=RenderCache(tmp_path / "alone"), workers=1)
     assert alone.reflectance[0] > 0 and alone.transmittance[0] > 0
@@ -219,7 +212,7 @@ def test_a_set_renders_bit_identically_alone_and_anywhere_in_a_batch(tmp_path):
     assert len({t for t, _ in positions}) == 3
 
 
-@needs_povray
+@pytest.mark.requires_povray
 def test_rendering_twice_is_bit_identical(tmp_path):
     params, _ = _layout(1, 5, 7)
     first = forward(params, cache=RenderCache(tmp_path / "a"), workers=1)
@@ -245,7 +238,7 @@ CONVERGED_DISCRETISATION = 2.6e-5
 FLOAT32_SLACK = 1e-6
 
 
-@needs_povray
+@pytest.mark.requires_povray
 def test_half_float_error_is_rounding_plus_measured_discretisation(tmp_path):
     """Measure the discretisation error d(tau) free of half-float rounding.
 
@@ -414,21 +407,29 @@ def test_media_quality_refuses_non_integers_and_out_of_range(kwargs):
         MediaQuality(**kwargs)
 
 
-def test_media_quality_accepts_integer_bounds():
-    MediaQuality(method=1, intervals=1, samples=1, aa_level=1)
-    MediaQuality(method=3, intervals=256, samples=1000, aa_level=8)
-    MediaQuality(method=np.int64(3), intervals=np.int32(7))
+def test_media_quality_accepts_integer_bounds_and_declares_them_as_integers():
+    tiles = pack_tiles(LeafParams(0.1, 0.2))
+    for quality, declared in (
+        (MediaQuality(method=1, intervals=1, samples=1, aa_level=1), ["1", "1", "1", "1"]),
+        (MediaQuality(method=3, intervals=256, samples=1000, aa_level=8), ["3", "256", "1000", "8"]),
+        (MediaQuality(method=np.int64(3), intervals=np.int32(7)), ["3", "7", "3", "1"]),  # numpy integers
+    ):
+        scalars, _ = _parse_include(batch_include(tiles, quality))
+        assert [scalars[f"Media{name}"] for name in ("Method", "Intervals", "Samples", "AALevel")] == declared
 
 
 _NUMBER = r"-?\d+(?:\.\d+)?(?:e[+-]?\d+)?"
 #: The include's one comment line: taken from a fixed input, and required to be
 #: the same for every input (so no parameter text can reach it).
 _HEADER = batch_include(pack_tiles(LeafParams(0.1, 0.2)), MediaQuality()).split("\n", 1)[0]
-assert _HEADER.startswith("//") and not re.search(r"\d", _HEADER)
 _SCALAR = re.compile(rf"#declare ([A-Za-z]+) = ({_NUMBER});")
 _ARRAY = re.compile(r"#declare ([A-Za-z]+) = array\[(\d+)\] \{\n(.*?)\n\};", re.S)
 _VECTOR_ROW = re.compile(rf"  <({_NUMBER}), ({_NUMBER}), ({_NUMBER})>")
 _SCALAR_ROW = re.compile(rf"  ({_NUMBER})")
+
+
+def test_include_header_is_a_comment_without_digits():
+    assert _HEADER.startswith("//") and not re.search(r"\d", _HEADER)
 
 
 def _parse_include(text: str) -> tuple[dict[str, str], dict[str, list[list[str]]]]:

@@ -1,10 +1,10 @@
-"""Tests for harness.io.spectra: readers for ANGERS csvy, plain CSV and HyperBlend TOML."""
+"""Tests for harness.io.spectra: readers for spectra_db csvy (ANGERS, LOPEX), plain tables and HyperBlend TOML."""
 
 from __future__ import annotations
 
 import math
-import os
 import re
+import statistics
 import time
 from pathlib import Path
 
@@ -21,14 +21,6 @@ from harness.io.spectra import (
     read_angers,
     read_angers_metadata,
     read_spectra,
-)
-
-ANGERS_DIR = Path(
-    os.environ.get("ANGERS_DIR", Path(__file__).resolve().parents[2] / "shared/data/angers")
-)
-needs_angers = pytest.mark.skipif(
-    not (ANGERS_DIR / "metadata.csvy").is_file(),
-    reason=f"ANGERS data not found at {ANGERS_DIR} (set ANGERS_DIR to its folder)",
 )
 
 ANGERS_HEADER = """\
@@ -67,11 +59,11 @@ leaf_chltot_per_area,leaf_anth_per_area,observation_id,is_experiment
 COLUMNS = ("wavelength_nm", "reflectance", "transmittance")
 
 
-def write_csv(path: Path, wl, r, t, order=COLUMNS) -> Path:
-    """Write a plain spectra CSV with columns in ``order`` (exact float repr)."""
+def write_csv(path: Path, wl, r, t, order=COLUMNS, sep=",") -> Path:
+    """Write a plain spectra table with columns in ``order`` (exact float repr), fields joined by ``sep``."""
     columns = {"wavelength_nm": wl, "reflectance": r, "transmittance": t}
-    rows = [",".join(order)]
-    rows += [",".join(repr(float(columns[name][i])) for name in order) for i in range(len(wl))]
+    rows = [sep.join(order)]
+    rows += [sep.join(repr(float(columns[name][i])) for name in order) for i in range(len(wl))]
     path.write_text("\n".join(rows) + "\n")
     return path
 
@@ -98,6 +90,13 @@ def raises_at(path: Path, line: int | None, problem: str):
 GOOD_CSV = "wavelength_nm,reflectance,transmittance\n400,0.05,0.01\n401,0.06,0.02\n"
 
 
+def assert_good_rows(s: Spectra) -> None:
+    """``s`` holds exactly the two rows of :data:`GOOD_CSV`."""
+    np.testing.assert_array_equal(s.wavelength_nm, [400, 401])
+    np.testing.assert_array_equal(s.reflectance, [0.05, 0.06])
+    np.testing.assert_array_equal(s.transmittance, [0.01, 0.02])
+
+
 # --- reading valid files --------------------------------------------------------
 
 
@@ -106,9 +105,7 @@ def test_plain_csv(tmp_path):
     path.write_text(GOOD_CSV)
     s = read_spectra(path)
     assert isinstance(s, Spectra)
-    np.testing.assert_array_equal(s.wavelength_nm, [400, 401])
-    np.testing.assert_array_equal(s.reflectance, [0.05, 0.06])
-    np.testing.assert_array_equal(s.transmittance, [0.01, 0.02])
+    assert_good_rows(s)
     assert s.sample_id == "leaf7"
     assert s.source == str(path)
     assert s.metadata == {}
@@ -124,9 +121,7 @@ def test_csv_column_order_extra_columns_crlf_and_blank_lines(tmp_path):
         b"a,0.01,400,0.05\r\n\r\nb,0.02,401,0.06\r\n\r\n"
     )
     s = read_spectra(path)
-    np.testing.assert_array_equal(s.wavelength_nm, [400, 401])
-    np.testing.assert_array_equal(s.reflectance, [0.05, 0.06])
-    np.testing.assert_array_equal(s.transmittance, [0.01, 0.02])
+    assert_good_rows(s)
 
 
 def test_empty_cell_is_missing_value(tmp_path):
@@ -153,6 +148,9 @@ def test_angers_csvy(tmp_path):
     assert s.sample_id == "an03r9999"
     np.testing.assert_array_equal(s.transmittance, [0.0082, 0.0005])
     assert s.metadata == {}
+    # one replicate of each: no spread
+    assert (s.n_reflectance, s.n_transmittance) == (1, 1)
+    assert s.reflectance_std is s.transmittance_std is s.reflectance_sem is s.transmittance_sem is None
 
 
 def test_r_plus_t_within_tolerance_is_accepted(tmp_path):
@@ -168,13 +166,13 @@ def test_r_plus_t_within_tolerance_is_accepted(tmp_path):
 # Small bad files, each refused with the file and line named: (file name, text,
 # 1-based line or None where no one line is at fault, message fragment).
 BAD_FILES = [
-    pytest.param('x.txt', GOOD_CSV, None, "unknown spectra format '.txt'", id='unknown_suffix'),
+    pytest.param('x.xlsx', GOOD_CSV, None, "unknown spectra format '.xlsx'", id='unknown_suffix'),
     pytest.param('x.csv', "wavelength_nm,reflectance,transmittance\n\n", 1, "no data rows", id='csv_header_without_rows'),
     pytest.param('x.csvy', ANGERS_HEADER, None, "no column header", id='csvy_yaml_header_only'),
     pytest.param('x.toml', "\nwlrt = []\n", 2, "non-empty array", id='toml_empty_array'),
     pytest.param('x.csv', "wavelength_nm,reflectance,reflectance,transmittance\n400,0.1,0.1,0.1\n", 1, "2 columns named 'reflectance'", id='csv_duplicate_column'),
     pytest.param('x.csvy', ANGERS_HEADER + "wavelengths,an03r9999.001\n400,0.1\n", 11, "missing column 'an03r9999.002'", id='csvy_missing_transmittance_column'),
-    pytest.param('x.csvy', ANGERS_HEADER + "wavelengths,an03r9999.002\n400,0.1\n", 11, "expected one reflectance column", id='csvy_missing_reflectance_column'),
+    pytest.param('x.csvy', ANGERS_HEADER + "wavelengths,an03r9999.002\n400,0.1\n", 11, "numbered .001, .002, ... in file order: replicate 1 is 'an03r9999.002'", id='csvy_missing_reflectance_column'),
     pytest.param('x.toml', "rt = [[400, 0.1, 0.1]]\n", None, "missing key 'wlrt'", id='toml_missing_key'),
     pytest.param('x.csv', GOOD_CSV + ",0.1,0.1\n", 4, "column 'wavelength_nm': non-numeric value ''", id='csv_empty_wavelength'),
     pytest.param('x.toml', 'wlrt = [\n  [400, 0.1, 0.1],\n  [401, "0.1", 0.1],\n]\n', 3, "wlrt row 2: non-numeric reflectance '0.1'", id='toml_non_numeric'),
@@ -371,11 +369,333 @@ def test_yaml_header_not_a_mapping(tmp_path):
         read_spectra(path)
 
 
-def test_csvy_spectra_types_must_be_r_then_t(tmp_path):
+def test_csvy_spectra_types_order_is_the_column_order(tmp_path):
     header = ANGERS_HEADER.replace("#- R\n#- T", "#- T\n#- R")
-    path = write_angers(tmp_path / "x.csvy", "400,0.1,0.1\n", header=header)
-    with raises_at(path, None, "spectra_types is ['T', 'R']"):
+    path = write_angers(tmp_path / "x.csvy", "400,0.2,0.3\n", header=header)
+    s = read_spectra(path)
+    assert (s.reflectance[0], s.transmittance[0]) == (0.3, 0.2)  # .001 is T, .002 is R
+
+
+# --- spectra_db csvy with replicate columns ---------------------------------------------
+
+
+def replicate_header(types=None) -> str:
+    """A spectra_db YAML header; ``types``: list -> block list, str -> scalar, None -> no key."""
+    if types is None:
+        body = ""
+    elif isinstance(types, str):
+        body = f"#spectra_types: {types}\n"
+    else:
+        body = "#spectra_types:\n" + "".join(f"#- {t}\n" for t in types)
+    return f"#---\n{body}#resources: {{}}\n#---\n"
+
+
+def write_replicates(path: Path, table, types=None, leaf="leaf_01") -> Path:
+    """Write a csvy file: ``table`` rows = [wavelength, replicate 1, replicate 2, ...]."""
+    k = len(table[0]) - 1
+    names = ",".join(f"{leaf}.{j:03d}" for j in range(1, k + 1))
+    rows = "".join(",".join("" if v is None else repr(v) for v in row) + "\n" for row in table)
+    path.write_text(replicate_header(types) + f"wavelengths,{names}\n" + rows)
+    return path
+
+
+# The first three rows of LOPEX leaf lopex_01 (EcoSIS spectra_db compilation):
+# five R, T pairs, alternating.
+LOPEX_ROWS = """\
+400,0.0375,0.0052,0.0374,0.0024,0.0371,0.0035,0.0359,0.0036,0.0364,0.0084
+401,0.0377,0.0057,0.0373,0.0027,0.0369,0.0038,0.0358,0.0039,0.0361,0.0091
+402,0.0373,0.0065,0.0375,0.0031,0.0372,0.0042,0.0362,0.0044,0.0362,0.0097
+"""
+
+
+def test_lopex_style_alternating_replicates(tmp_path):
+    names = ",".join(f"lopex_01.{j:03d}" for j in range(1, 11))
+    path = tmp_path / "lopex_01.csvy"
+    path.write_text(replicate_header(["R", "T"] * 5) + f"wavelengths,{names}\n" + LOPEX_ROWS)
+    s = read_spectra(path)
+    assert s.sample_id == "lopex_01"
+    assert (s.n_reflectance, s.n_transmittance) == (5, 5)
+    # by hand at 400 nm: R = (0.0375 + 0.0374 + 0.0371 + 0.0359 + 0.0364) / 5
+    assert math.isclose(s.reflectance[0], 0.03686, rel_tol=1e-12)
+    assert math.isclose(s.transmittance[0], 0.00462, rel_tol=1e-12)
+    t400 = [0.0052, 0.0024, 0.0035, 0.0036, 0.0084]
+    assert math.isclose(s.transmittance_std[0], statistics.stdev(t400), rel_tol=1e-12)
+    assert math.isclose(s.transmittance_sem[0], statistics.stdev(t400) / math.sqrt(5), rel_tol=1e-12)
+    table = np.array([[float(v) for v in line.split(",")] for line in LOPEX_ROWS.splitlines()])
+    np.testing.assert_allclose(s.reflectance, table[:, 1::2].mean(axis=1), rtol=1e-14)
+    np.testing.assert_allclose(s.reflectance_std, table[:, 1::2].std(axis=1, ddof=1), rtol=1e-12)
+    np.testing.assert_allclose(s.transmittance_sem, table[:, 2::2].std(axis=1, ddof=1) / math.sqrt(5),
+                               rtol=1e-12)
+    for array in (s.reflectance, s.reflectance_std, s.transmittance_sem):
+        assert array.dtype == np.float64 and array.shape == (3,) and not array.flags.writeable
+
+
+@pytest.mark.parametrize(
+    ("types", "r_columns", "t_columns"),
+    [
+        pytest.param(None, [1, 3], [2, 4], id="absent_alternates"),
+        pytest.param(".na.character", [1, 3], [2, 4], id="R_NA_alternates"),
+        pytest.param("", [1, 3], [2, 4], id="empty_alternates"),
+        pytest.param(["R", "R", "R", "T"], [1, 2, 3], [4], id="grouped_unequal_counts"),
+        pytest.param(["T", "R", "T", "T"], [2], [1, 3, 4], id="any_order"),
+    ],
+)
+def test_spectra_types_choose_the_columns(tmp_path, types, r_columns, t_columns):
+    table = [[400, 0.11, 0.21, 0.12, 0.22], [401, 0.13, 0.23, 0.14, 0.26]]
+    s = read_spectra(write_replicates(tmp_path / "x.csvy", table, types))
+    values = np.array(table)
+    np.testing.assert_allclose(s.reflectance, values[:, r_columns].mean(axis=1), rtol=1e-14)
+    np.testing.assert_allclose(s.transmittance, values[:, t_columns].mean(axis=1), rtol=1e-14)
+    assert (s.n_reflectance, s.n_transmittance) == (len(r_columns), len(t_columns))
+    assert (s.reflectance_std is None) == (len(r_columns) == 1)
+    assert (s.transmittance_sem is None) == (len(t_columns) == 1)
+
+
+def test_replicates_with_empty_cells(tmp_path):
+    # 400 nm: R replicates 0.1, (empty), 0.3; 401 nm: only one R filled; 402 nm: no R at all
+    table = [[400, 0.1, 0.2, None, 0.2, 0.3, 0.2], [401, None, 0.2, 0.5, 0.2, None, 0.2],
+             [402, None, 0.2, None, 0.2, None, 0.2]]
+    s = read_spectra(write_replicates(tmp_path / "x.csvy", table))
+    assert math.isclose(s.reflectance[0], 0.2, rel_tol=1e-14)
+    assert math.isclose(s.reflectance_std[0], statistics.stdev([0.1, 0.3]), rel_tol=1e-12)
+    assert math.isclose(s.reflectance_sem[0], statistics.stdev([0.1, 0.3]) / math.sqrt(2), rel_tol=1e-12)
+    assert s.reflectance[1] == 0.5 and math.isnan(s.reflectance_std[1]) and math.isnan(s.reflectance_sem[1])
+    assert math.isnan(s.reflectance[2]) and math.isnan(s.reflectance_std[2])
+    np.testing.assert_allclose(s.transmittance_std, [0.0, 0.0, 0.0], atol=1e-16)  # three equal 0.2: rounding only
+
+
+def test_replicate_r_plus_t_is_checked_on_the_means(tmp_path):
+    # one replicate pair sums to 1.1, the means to 0.9: accepted
+    table = [[400, 0.6, 0.5, 0.2, 0.5]]
+    assert math.isclose(read_spectra(write_replicates(tmp_path / "x.csvy", table)).reflectance[0], 0.4)
+    path = write_replicates(tmp_path / "y.csvy", [[400, 0.6, 0.5, 0.5, 0.5]])
+    with raises_at(path, 5, "R + T = 1.05 above 1 + 0.01 at 400 nm"):
         read_spectra(path)
+
+
+# Bad replicate files: (types, header names after 'wavelengths', rows, line, message).
+BAD_REPLICATES = [
+    pytest.param(None, "a.001,a.002,a.003", "400,0.1,0.1,0.1\n", 4, "no spectra_types and 3 replicate columns", id="odd_without_types"),
+    pytest.param(["R", "PA"], "a.001,a.002", "400,0.1,0.1\n", 2, "spectra_types entry 2 is 'PA' (pseudo-absorbance", id="PA_entry"),
+    pytest.param("CRR", "a.001", "400,0.1\n", 2, "spectra_types entry 1 is 'CRR' (continuum-removed", id="scalar_CRR"),
+    pytest.param(["R", "t"], "a.001,a.002", "400,0.1,0.1\n", 2, "spectra_types entry 2 is 't'", id="lower_case_entry"),
+    pytest.param(["R", "[T]"], "a.001,a.002", "400,0.1,0.1\n", 2, "spectra_types entry 2 is ['T']", id="nested_list_entry"),
+    pytest.param("R", "a.001,a.002", "400,0.1,0.1\n", 2, "no transmittance column: spectra_types has no T entry", id="reflectance_only"),
+    pytest.param(["T", "T"], "a.001,a.002", "400,0.1,0.1\n", 2, "no reflectance column", id="transmittance_only"),
+    pytest.param("{R: 1}", "a.001,a.002", "400,0.1,0.1\n", 2, "spectra_types must be R, T or a list", id="mapping"),
+    pytest.param(["R", "T", "R"], "a.001,a.002", "400,0.1,0.1\n", 8, "missing column 'a.003' (spectra_types lists 3", id="types_longer"),
+    pytest.param(["R", "T"], "a.001,a.002,a.003", "400,0.1,0.1,0.1\n", 7, "replicate column 'a.003' has no spectra_types entry", id="types_shorter"),
+    pytest.param(None, "a.001,a.002,a.003,a.004", "400,0.1,0.1,,0.1\n401,0.1,0.1,,0.1\n", 4, "replicate column 'a.003' (R) is empty in every row", id="empty_replicate_column"),
+    pytest.param(None, "a.001,notes", "400,0.1,x\n", 4, "column 'notes' is neither 'wavelengths' nor a replicate", id="stray_column"),
+    pytest.param(None, "a.001,a.003", "400,0.1,0.1\n", 4, "replicate 2 is 'a.003'", id="numbering_gap"),
+    pytest.param(None, "a.001,b.002", "400,0.1,0.1\n", 4, "replicate columns name more than one leaf: ['a', 'b']", id="two_leaves"),
+    pytest.param(None, "", "400\n", 4, "no replicate columns", id="no_replicates"),
+    pytest.param(None, "a.001,a.002,a.003,a.004", "400,0.1,0.1,-0.01,0.1\n", 5, "column 'a.003': negative reflectance -0.01 at 400 nm", id="negative_replicate"),
+    pytest.param(None, "a.001,a.002,a.003,a.004", "400,0.1,0.1,0.1,1.5\n", 5, "column 'a.004': transmittance 1.5 above 1 at 400 nm", id="replicate_above_one"),
+]
+
+
+@pytest.mark.parametrize("types, names, rows, line, message", BAD_REPLICATES)
+def test_bad_replicate_file(tmp_path, types, names, rows, line, message):
+    path = tmp_path / "x.csvy"
+    path.write_text(replicate_header(types) + "wavelengths" + ("," + names if names else "") + "\n" + rows)
+    with raises_at(path, line, message):
+        read_spectra(path)
+
+
+valid_replicates = st.tuples(st.integers(1, 4), st.integers(1, 4), st.integers(1, 12)).flatmap(
+    lambda shape: st.tuples(
+        st.permutations(["R"] * shape[0] + ["T"] * shape[1]),
+        st.lists(st.lists(st.floats(0.0, 0.5), min_size=sum(shape[:2]), max_size=sum(shape[:2])),
+                 min_size=shape[2], max_size=shape[2]),
+    )
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(example=valid_replicates)
+def test_replicate_statistics_match_numpy(tmp_path, example):
+    types, values = example
+    values = np.array(values)
+    table = [[400.0 + i, *row] for i, row in enumerate(values.tolist())]
+    s = read_spectra(write_replicates(tmp_path / "p.csvy", table, list(types)))
+    for kind, mean, std, sem, n in (("R", s.reflectance, s.reflectance_std, s.reflectance_sem, s.n_reflectance),
+                                    ("T", s.transmittance, s.transmittance_std, s.transmittance_sem,
+                                     s.n_transmittance)):
+        chosen = values[:, [j for j, t in enumerate(types) if t == kind]]
+        assert n == chosen.shape[1]
+        np.testing.assert_allclose(mean, chosen.mean(axis=1), rtol=1e-12, atol=1e-15)
+        if n == 1:
+            assert std is None and sem is None
+        else:
+            np.testing.assert_allclose(std, chosen.std(axis=1, ddof=1), rtol=1e-9, atol=1e-15)
+            np.testing.assert_allclose(sem, chosen.std(axis=1, ddof=1) / math.sqrt(n), rtol=1e-9, atol=1e-15)
+
+
+# --- plain tables: header spellings, columns=, whitespace, percent -------------------------
+
+
+@pytest.mark.parametrize(
+    "header",
+    ["Wavelength,R,T", "WL,Refl,Trans", "lambda,rho,tau", "NM,Reflectance,Transmittance",
+     "wavelength_nm,r,t", " Wavelength_NM , REFL , TAU "],
+)
+def test_header_spellings(tmp_path, header):
+    path = tmp_path / "x.csv"
+    path.write_text(f"{header}\n400,0.05,0.01\n401,0.06,0.02\n")
+    s = read_spectra(path)
+    assert_good_rows(s)
+
+
+def test_columns_mapping(tmp_path):
+    path = tmp_path / "x.csv"
+    path.write_text("Tleaf,Wave,R,Rleaf\n0.01,400,0.9,0.05\n0.02,401,0.9,0.06\n")
+    mapping = {"wavelength_nm": "Wave", "reflectance": "rleaf", "transmittance": "Tleaf"}
+    s = read_spectra(path, columns=mapping)  # header names match case-insensitively
+    np.testing.assert_array_equal(s.reflectance, [0.05, 0.06])
+    np.testing.assert_array_equal(s.transmittance, [0.01, 0.02])
+    partial = read_spectra(path, columns={"wavelength_nm": "Wave", "transmittance": "Tleaf"})
+    np.testing.assert_array_equal(partial.reflectance, [0.9, 0.9])  # 'R' found by its alias
+
+
+def test_columns_mapping_can_take_an_alias_from_another_role(tmp_path):
+    path = tmp_path / "x.csv"
+    path.write_text("wl,T,trans\n400,0.05,0.01\n")  # here 'T' is mislabelled reflectance
+    s = read_spectra(path, columns={"reflectance": "T"})  # so transmittance is the other alias, 'trans'
+    assert (s.reflectance[0], s.transmittance[0]) == (0.05, 0.01)
+
+
+@pytest.mark.parametrize(
+    ("text", "columns", "line", "problem"),
+    [
+        ("R,reflectance,wl,T\n0.1,0.1,400,0.1\n", None, 1, "2 columns named 'reflectance' (R, reflectance): choose one with columns="),
+        ("wl,R,T\n400,0.1,0.1\n", {"reflectance": "Rleaf"}, 1, "missing column 'Rleaf' (columns={'reflectance': 'Rleaf'}"),
+        ("wl,R,T\n400,0.1,0.1\n", {"reflectance": "R", "transmittance": "r"}, 1, "column 'R' is given as both reflectance and transmittance"),
+        ("wl,R\n400,0.1\n", {"reflectance": "R"}, 1, "missing column 'transmittance' (a header named any of t, transmittance, trans, tau"),
+        ("400,0.1,0.1\n", {"reflectance": "R"}, 1, "columns= names header columns, but the first row is numbers"),
+    ],
+)
+def test_bad_columns(tmp_path, text, columns, line, problem):
+    path = tmp_path / "x.csv"
+    path.write_text(text)
+    with raises_at(path, line, problem):
+        read_spectra(path, columns=columns)
+
+
+@pytest.mark.parametrize(
+    ("columns", "problem"),
+    [
+        ({"R": "Rleaf"}, "unknown role(s) ['R']"),
+        ({"reflectance": ""}, "must be a non-empty string"),
+        ({"reflectance": 3}, "must be a non-empty string"),
+        (["Wave", "R", "T"], "must be a mapping"),
+    ],
+)
+def test_unusable_columns_argument_is_a_value_error(tmp_path, columns, problem):
+    path = tmp_path / "x.csv"
+    path.write_text(GOOD_CSV)
+    with pytest.raises(ValueError, match=re.escape(problem)):
+        read_spectra(path, columns=columns)
+
+
+@pytest.mark.parametrize("suffix", [".csvy", ".toml"])
+def test_columns_argument_is_for_plain_tables_only(tmp_path, suffix):
+    path = tmp_path / f"x{suffix}"
+    path.write_text("wlrt = [[400, 0.1, 0.1]]\n")
+    with pytest.raises(ValueError, match=re.escape(f"columns= applies to .csv, .txt, .dat files, not {suffix}")):
+        read_spectra(path, columns={"reflectance": "R"})
+
+
+@pytest.mark.parametrize("suffix", [".txt", ".dat", ".TXT"])
+def test_whitespace_table_with_header_and_comments(tmp_path, suffix):
+    path = tmp_path / f"leaf{suffix}"
+    path.write_text("# exported by the spectrometer\n#  2 rows\n\nWavelength\tR   T\n400\t0.05  0.01\n\n"
+                    "  401 0.06\t0.02  \n")
+    s = read_spectra(path)
+    assert_good_rows(s)
+    assert s.sample_id == "leaf"
+
+
+@pytest.mark.parametrize(("name", "text"), [("x.dat", "400 0.05 0.01\n401 6e-2 0.02\n"),
+                                            ("x.txt", "400.0\t0.05\t0.01\n401\t0.06\t0.02\n"),
+                                            ("x.csv", "400,0.05,0.01\n401,0.06,0.02\n")])
+def test_table_without_header_is_wavelength_r_t(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    s = read_spectra(path)
+    assert_good_rows(s)
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "line", "problem"),
+    [
+        ("x.txt", "400 0.05 0.01 7\n", 1, "no header row and 4 columns: a table without a header must have exactly 3"),
+        ("x.dat", "400 0.05\n", 1, "no header row and 2 columns"),
+        ("x.txt", "400 0.05 0.01\n401 0.06\n", 2, "row has 2 fields, header has 3"),
+        ("x.txt", "wl R T\n400 0.05 0,01\n", 2, "column 'T': non-numeric value '0,01'"),
+        ("x.txt", "wl R T\n400 0.05 nan\n", 2, "column 'T': non-finite value 'nan'"),
+        ("x.txt", "# only a comment\n", None, "no column header and no spectra rows"),
+        ("x.txt", "wl R T\n", 1, "no data rows after the column header"),
+        ("x.txt", GOOD_CSV, 1, ".txt files are whitespace-separated (save a comma-separated table as .csv)"),
+        ("x.dat", "wl R Rho T\n400 0.1 0.1 0.1\n", 1, "2 columns named 'reflectance' (R, Rho)"),
+    ],
+)
+def test_bad_whitespace_table(tmp_path, name, text, line, problem):
+    path = tmp_path / name
+    path.write_text(text)
+    with raises_at(path, line, problem):
+        read_spectra(path)
+
+
+PERCENT = "wavelength_nm,reflectance,transmittance\n400,5.2,1.1\n401,48.5,45.0\n"
+
+
+def test_percent_is_refused_with_advice(tmp_path):
+    path = tmp_path / "x.csv"
+    path.write_text(PERCENT)
+    with raises_at(path, 2, "reflectance 5.2 above 1 at 400 nm; if the file is in percent (largest value 48.5), "
+                   "divide by 100 or read it with scale=0.01"):
+        read_spectra(path)
+
+
+def test_value_above_100_gets_no_percent_advice(tmp_path):
+    path = tmp_path / "x.csv"
+    path.write_text("wl,R,T\n400,0.1,0.1\n401,150,0.1\n")
+    with pytest.raises(SpectraError, match=r"reflectance 150 above 1 at 401 nm$"):
+        read_spectra(path)
+
+
+@pytest.mark.parametrize(
+    ("name", "text"),
+    [
+        ("x.csv", PERCENT),
+        ("x.txt", PERCENT.replace(",", " ")),
+        ("x.toml", "wlrt = [[400, 5.2, 1.1], [401, 48.5, 45.0]]\n"),
+        ("x.csvy", replicate_header() + "wavelengths,a.001,a.002\n400,5.2,1.1\n401,48.5,45.0\n"),
+    ],
+)
+def test_scale_reads_percent(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text)
+    s = read_spectra(path, scale=0.01)
+    np.testing.assert_allclose(s.reflectance, [0.052, 0.485], rtol=1e-15)
+    np.testing.assert_allclose(s.transmittance, [0.011, 0.45], rtol=1e-15)
+    np.testing.assert_array_equal(s.wavelength_nm, [400, 401])  # wavelengths are not scaled
+
+
+def test_scale_applies_before_the_checks(tmp_path):
+    path = tmp_path / "x.csv"
+    path.write_text("wl,R,T\n400,60,45\n")  # 0.6 + 0.45 > 1 + tolerance once scaled
+    with raises_at(path, 2, "R + T = 1.05 above 1 + 0.01 at 400 nm"):
+        read_spectra(path, scale=0.01)
+
+
+@pytest.mark.parametrize("scale", [0, -0.01, float("nan"), float("inf"), "x", [0.01]])
+def test_unusable_scale_is_a_value_error(tmp_path, scale):
+    path = tmp_path / "x.csv"
+    path.write_text(GOOD_CSV)
+    with pytest.raises(ValueError, match="scale must be"):
+        read_spectra(path, scale=scale)
 
 
 # --- ANGERS metadata and directory reader on synthetic files ----------------------
@@ -420,6 +740,29 @@ def test_read_angers_metadata_errors(tmp_path, rows, line, problem):
     path = tmp_path / "metadata.csvy"
     path.write_text(METADATA_HEADER + rows)
     with raises_at(path, line, problem):
+        read_angers_metadata(path)
+
+
+def test_read_angers_metadata_empty_cells_are_none(tmp_path):
+    path = tmp_path / "metadata.csvy"
+    path.write_text(METADATA_HEADER + ",,a1,\n 7 ,  ,a2,TRUE\n")
+    table = read_angers_metadata(path)
+    assert table["a1"] == {"leaf_chltot_per_area": None, "leaf_anth_per_area": None, "observation_id": "a1",
+                           "is_experiment": None}
+    assert table["a2"]["leaf_chltot_per_area"] == 7.0 and table["a2"]["leaf_anth_per_area"] is None
+
+
+def test_read_angers_metadata_empty_string_cell_is_none(tmp_path):
+    path = tmp_path / "metadata.csvy"
+    path.write_text("#---\n#resources:\n#  fields:\n#  - name: observation_id\n#    type: string\n"
+                    "#  - name: species_code\n#    type: string\n#---\nobservation_id,species_code\nx1,\n")
+    assert read_angers_metadata(path)["x1"]["species_code"] is None
+
+
+def test_read_angers_metadata_empty_observation_id(tmp_path):
+    path = tmp_path / "metadata.csvy"
+    path.write_text(METADATA_HEADER + "1,2,a1,FALSE\n1,2,,FALSE\n")
+    with raises_at(path, 15, "empty observation_id"):
         read_angers_metadata(path)
 
 
@@ -511,6 +854,16 @@ def test_csv_round_trip(tmp_path, example, order):
 
 
 @property_settings
+@given(example=valid_spectra, order=st.permutations(COLUMNS), sep=st.sampled_from([" ", "\t", "  \t "]))
+def test_whitespace_table_round_trip(tmp_path, example, order, sep):
+    wl, r, t = unpack(example)
+    s = read_spectra(write_csv(tmp_path / "rt.txt", wl, r, t, order, sep))
+    np.testing.assert_array_equal(s.wavelength_nm, wl)
+    np.testing.assert_array_equal(s.reflectance, r)
+    np.testing.assert_array_equal(s.transmittance, t)
+
+
+@property_settings
 @given(example=valid_spectra)
 def test_toml_round_trip(tmp_path, example):
     wl, r, t = unpack(example)
@@ -528,11 +881,13 @@ garbage = st.one_of(
     csv_like.map(lambda text: ("wlrt = [" + text).encode()),
     csv_like.map(lambda text: (ANGERS_HEADER + "wavelengths,a.001,a.002\n" + text).encode()),
     csv_like.map(lambda text: (METADATA_HEADER + text).encode()),
+    csv_like.map(lambda text: ("#---\n#spectra_types: " + text.replace("\n", "\n#") + "\n#---\n"
+                               "wavelengths,a.001,a.002,a.003,a.004\n400,0.1,0.1,0.2,0.2\n").encode()),
 )
 
 
 @property_settings
-@given(data=garbage, suffix=st.sampled_from([".csv", ".csvy", ".toml"]))
+@given(data=garbage, suffix=st.sampled_from([".csv", ".csvy", ".toml", ".txt"]))
 def test_garbage_raises_only_spectra_error(tmp_path, data, suffix):
     path = tmp_path / f"garbage{suffix}"
     path.write_bytes(data)
@@ -554,26 +909,27 @@ def test_garbage_raises_only_spectra_error(tmp_path, data, suffix):
 
 
 @pytest.fixture(scope="module")
-def angers():
+def angers(angers_dir):
     """All ANGERS leaves, read once, and the time that took [s]."""
     start = time.perf_counter()
-    leaves = read_angers(ANGERS_DIR)
+    leaves = read_angers(angers_dir)
     return leaves, time.perf_counter() - start
 
 
-@needs_angers
-def test_angers_all_leaves_read(angers):
+@pytest.mark.requires_angers
+def test_angers_all_leaves_read(angers, angers_dir):
     leaves, seconds = angers
-    files = sorted(p.stem for p in (ANGERS_DIR / "spectra").glob("*.csvy"))
+    files = sorted(p.stem for p in (angers_dir / "spectra").glob("*.csvy"))
     assert len(leaves) == 226
     assert [s.sample_id for s in leaves] == files
     for s in leaves:
         assert s.wavelength_nm.shape == s.reflectance.shape == s.transmittance.shape == (2051,)
         np.testing.assert_array_equal(s.wavelength_nm, np.arange(400, 2451))
+        assert (s.n_reflectance, s.n_transmittance) == (1, 1) and s.reflectance_std is None
     assert seconds < 30, f"reading ANGERS took {seconds:.1f} s"
 
 
-@needs_angers
+@pytest.mark.requires_angers
 def test_angers_metadata_attached(angers):
     leaves, _ = angers
     leaf = next(s for s in leaves if s.sample_id == "an03r0001")
@@ -586,7 +942,7 @@ def test_angers_metadata_attached(angers):
     assert all(s.metadata["observation_id"] == s.sample_id for s in leaves)
 
 
-@needs_angers
+@pytest.mark.requires_angers
 def test_angers_r_plus_t_matches_documented_maximum(angers):
     leaves, _ = angers
     total = np.array([np.nanmax(s.reflectance + s.transmittance) for s in leaves])
@@ -595,7 +951,7 @@ def test_angers_r_plus_t_matches_documented_maximum(angers):
     assert total.max() <= 1 + R_PLUS_T_TOLERANCE
 
 
-@needs_angers
+@pytest.mark.requires_angers
 def test_angers_missing_cells(angers):
     leaves, _ = angers
     missing = {
@@ -607,12 +963,12 @@ def test_angers_missing_cells(angers):
     assert missing["an03r0171"] == 23
 
 
-@needs_angers
-def test_angers_single_file_and_ids_filter(angers):
+@pytest.mark.requires_angers
+def test_angers_single_file_and_ids_filter(angers, angers_dir):
     leaves, _ = angers
-    path = ANGERS_DIR / "spectra" / "an03r0232.csvy"
+    path = angers_dir / "spectra" / "an03r0232.csvy"
     single = read_spectra(path)
-    (filtered,) = read_angers(ANGERS_DIR, ids=["an03r0232"])
+    (filtered,) = read_angers(angers_dir, ids=["an03r0232"])
     assert single.metadata == {} and filtered.metadata["leaf_chltot_per_area"] == 54.32
     np.testing.assert_array_equal(single.reflectance, filtered.reflectance)
     np.testing.assert_array_equal(single.transmittance, filtered.transmittance)

@@ -4,6 +4,8 @@ The surface data here come from the closed-form single-scattering model (the
 renderer's oracle), so these tests render no POV-Ray scene and stay fast.
 """
 
+import inspect
+
 import numpy as np
 import pytest
 
@@ -24,8 +26,8 @@ from harness.fit.surfaces import (
     fit_surface_functions,
     held_out_targets,
     lattice_targets,
-    plot_surface,
 )
+from harness.report.surfaces import plot_surface
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +64,17 @@ def test_surface_functions_recover_their_own_forms(form, coefficients):
 
 def test_surface_data_and_functions(surface_setup):
     _, data, model = surface_setup
-    assert data.r.size > 50 and (data.fit.status[np.isin(data.fit.status, [CONVERGED])] == CONVERGED).all()
+    fit = data.fit  # the whole lattice
+    converged = fit.status == CONVERGED
+    # The surface data are the converged lattice points, each within invert's tol of its target.
+    np.testing.assert_array_equal(data.r, fit.target_reflectance[converged])
+    np.testing.assert_array_equal(data.t, fit.target_transmittance[converged])
+    tol = inspect.signature(invert).parameters["tol"].default
+    assert np.maximum(np.abs(fit.error_r), np.abs(fit.error_t))[converged].max() <= tol
+    # Measured: of the 118 lattice points 83 converge from the grid start, 81 from the polynomial
+    # start; the other 35 are out of reach (closest point >= 5e-4 away).  Budget: the polynomial
+    # start may leave at most 5 of the 83 reachable points unconverged.
+    assert fit.status.size == 118 and converged.sum() >= 78
     assert [f.form for f in model.functions] == ["exp", "log", "power", "exp"]
     x = model(data.r, data.t)
     assert x.shape == (data.r.size, 4)
@@ -103,7 +115,7 @@ def test_surface_png_has_size_content_and_the_fitted_range(surface_setup, tmp_pa
     pytest.importorskip("pyvista")
     from PIL import Image
 
-    from harness.fit.surfaces import check_headless_rendering
+    from harness.report.surfaces import check_headless_rendering
 
     works, message = check_headless_rendering()
     assert works, message

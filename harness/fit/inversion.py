@@ -45,16 +45,36 @@ equivalent parameter sets is reported, and with it the smoothness of the
 parameter spectra.
 
 Forward models.  A model is any ``model(params: LeafParams) ->
-ReflectanceTransmittance``; :func:`make_model` builds the POV-Ray one for a
-scattering model ("single" today; "multiple" once :func:`harness.render.forward.forward`
-accepts ``scattering=``).  :class:`CountingModel` counts calls, evaluations and
-renders.  :func:`closed_form_model` is the exact single-scattering solution (no
-renders), for optimiser logic and evaluation counts only.
+ReflectanceTransmittance``.  :func:`make_model` builds the POV-Ray one,
+:class:`RenderModel`, for single scattering (POV-Ray's media) or multiple
+scattering (successive orders, :mod:`harness.render.multiple_scattering`);
+:class:`harness.render.tabulated.TabulatedModel` interpolates a table of such
+renders.  :class:`CountingModel` counts calls, evaluations and renders.
+:func:`closed_form_model` is the exact single-scattering solution (no renders),
+for optimiser logic and evaluation counts.
+
+Progress and messages.  :func:`invert` counts finished problems on a
+:class:`harness.progress.Progress` and logs each batch at DEBUG level to this
+module's logger.
+
+References
+----------
+K. Levenberg (1944), Q. Appl. Math. 2, 164; D. W. Marquardt (1963), J. SIAM 11, 431.
+C. G. Broyden (1965), "A class of methods for solving nonlinear simultaneous
+equations", Math. Comp. 19, 577.
+H. B. Nielsen (1999), "Damping parameter in Marquardt's method", report
+IMM-REP-1999-05, Technical University of Denmark.
+R. A. Riihiaho, T. Rossi, I. Pölönen (2022), "HyperBlend: simulating spectral
+reflectance and transmittance of leaf tissue with Blender", ISPRS Annals
+V-3-2022.
 """
 
 from __future__ import annotations
 
+import logging
 import time
+import warnings
+import weakref
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -62,8 +82,10 @@ import numpy as np
 
 from harness.render import forward as forward_module
 from harness.model.hyperblend import (
+    MAX_DEPTH,
     MAX_G,
     PHYSICAL_SCALE,
+    HyperBlendParameterisation,
     Parameterisation,
     parameterisation as get_parameterisation,
     physical_to_leaf,
@@ -72,6 +94,16 @@ from harness.model.params import LeafParams
 from harness.model.result import ReflectanceTransmittance
 from harness.scene.batch import MediaQuality
 from harness.physics.single_scattering import slab_single_scattering
+from harness.progress import NO_PROGRESS, Progress
+
+_log = logging.getLogger(__name__)
+
+__all__ = [
+    "CONVERGED", "GRID_DEPTHS", "GRID_G", "GRID_LOG_OFFSET", "GRID_WINDOW", "MAX_ITERATIONS", "RUNNING",
+    "SCATTERING_MODELS", "SKIPPED", "STATIONARY", "CountingModel", "ForwardModel", "InversionResult", "RenderModel",
+    "RenderedGrid", "StartingGuess", "TargetError", "check_targets", "closed_form_model", "fit_starting_guess",
+    "invert", "make_model", "polynomials_from_fit", "starting_guess_targets",
+]
 
 ForwardModel = Callable[[LeafParams], ReflectanceTransmittance]
 #: Scattering models understood by :func:`make_model`.
@@ -95,13 +127,34 @@ class RenderModel:
     An optimiser calls it once per iteration, so it keeps one render backend
     (:mod:`harness.render.backend`) for all its calls instead of letting each
     :func:`harness.render.forward.forward` call choose, and perhaps start, its own:
-    ``backend`` if given; else, for a named ``scheduler`` (or
-    ``$POVLEAF_SCHEDULER``; "local" starts a LocalCluster), a backend opened on
-    the first call and closed by :meth:`close` or on leaving ``with model:``;
-    else an in-process pool of ``RENDERS_PER_WORKER * workers`` POV-Ray
-    processes (nothing to start or close).  ``detector``: "nadir" (HyperBlend's
-    cameras, the default) or "hemispherical" (an integrating sphere, as the
-    ANGERS measurements; multiple scattering only), passed to forward.
+    ``backend`` if given (the caller closes it); else a backend opened on the
+    first call by :func:`harness.render.backend.get_backend` -- for a named
+    ``scheduler`` (or ``$POVLEAF_SCHEDULER``; "local" starts a LocalCluster) a
+    Dask client, otherwise an in-process pool of ``RENDERS_PER_WORKER * workers``
+    POV-Ray processes.  Close what it opened with :meth:`close` or by using the
+    model as a context manager (``with make_model(...) as model:``).  A model
+    dropped while open closes its backend when collected and warns
+    (``ResourceWarning``); an error in that close is reported, not hidden.
+
+    Parameters
+    ----------
+    scattering : {"single", "multiple"}
+        :func:`harness.render.forward.forward`'s scattering model.
+    quality : MediaQuality, optional
+        Media sampling of the renders.
+    cache : RenderCache, optional
+        Render cache; default :func:`harness.render.cache.default_cache_dir`.
+    workers : int, optional
+        Local worker processes (default: the CPUs).
+    timeout_s : float
+        Wall-clock limit of one POV-Ray process, s.
+    scheduler : str, optional
+        A Dask scheduler address or "local".
+    backend : Backend, optional
+        An open backend to render on; overrides ``workers`` and ``scheduler``.
+    detector : {"nadir", "hemispherical"}
+        HyperBlend's cameras, or an integrating sphere (as the ANGERS
+        measurements; multiple scattering only).
     """
 
     def __init__(self, scattering: str = "single", quality: MediaQuality | None = None, *,
@@ -117,6 +170,7 @@ class RenderModel:
         self.scheduler = scheduler
         self.backend = backend
         self._opened = None
+        self._finalizer = None
         self.detector = detector
         self._kwargs = {"scattering": scattering, "detector": detector}
 
@@ -127,6 +181,8 @@ class RenderModel:
             from harness.render import backend as backends
 
             self._opened = backends.get_backend(self.scheduler, self.workers, cluster=False)
+            self._finalizer = weakref.finalize(self, _close_dropped, self._opened)
+            self._finalizer.atexit = False  # at exit the process ends, and Dask closes its clients itself
         return self._opened
 
     def __call__(self, params: LeafParams) -> ReflectanceTransmittance:
@@ -136,10 +192,13 @@ class RenderModel:
         )
 
     def close(self) -> None:
-        """Close the backend this model opened (not one it was given)."""
-        if self._opened is not None:
-            self._opened.close()
-            self._opened = None
+        """Close the backend this model opened (not one it was given); errors propagate."""
+        opened, self._opened = self._opened, None
+        if self._finalizer is not None:
+            self._finalizer.detach()
+            self._finalizer = None
+        if opened is not None:
+            opened.close()
 
     def __enter__(self) -> "RenderModel":
         return self
@@ -147,28 +206,71 @@ class RenderModel:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
-
     def __repr__(self) -> str:
         return f"RenderModel(scattering={self.scattering!r}, detector={self.detector!r}, quality={self.quality})"
 
 
+def _close_dropped(backend) -> None:
+    """Fallback of :class:`RenderModel`: close the backend of a model collected while open."""
+    warnings.warn(f"a RenderModel was dropped without close(); closing its {backend!r}", ResourceWarning,
+                  stacklevel=2)
+    backend.close()
+
+
 def make_model(scattering: str = "single", quality: MediaQuality | None = None, **kwargs) -> RenderModel:
-    """The POV-Ray forward model of ``scattering`` ("single" or "multiple"); kwargs go to forward."""
+    """The POV-Ray forward model of ``scattering``.
+
+    Parameters
+    ----------
+    scattering : {"single", "multiple"}
+        Scattering model.
+    quality : MediaQuality, optional
+        Media sampling of the renders.
+    **kwargs
+        :class:`RenderModel`'s keywords (cache, workers, timeout_s, scheduler, backend, detector).
+
+    Returns
+    -------
+    RenderModel
+        Close it (or use it in a ``with`` block) when done.
+    """
     return RenderModel(scattering, quality, **kwargs)
 
 
 def closed_form_model(params: LeafParams) -> ReflectanceTransmittance:
-    """Exact single scattering (no renders): for optimiser tests and evaluation counts."""
+    """Exact single scattering (no renders): for optimiser tests and evaluation counts.
+
+    Parameters
+    ----------
+    params : LeafParams
+        The N slabs.
+
+    Returns
+    -------
+    ReflectanceTransmittance
+        Nadir R and T factors (dimensionless) of :func:`harness.physics.single_scattering.slab_single_scattering`.
+    """
     return slab_single_scattering(params)
 
 
 class CountingModel:
-    """Wraps a model; counts forward calls, evaluations, renders and wall time."""
+    """Wraps a model; counts forward calls, evaluations, renders and wall time.
+
+    Attributes
+    ----------
+    calls : int
+        Forward calls.
+    evaluations : int
+        Slabs evaluated over all calls.
+    renders : list of RenderRecord
+        First-order batch renders of the calls (cached ones included).
+    wall_s : float
+        Wall time spent inside the model, s.
+    batch_sizes : list of int
+        Slabs per call.
+    transport_renders : int
+        Successive-orders renders (``forward(..., scattering="multiple")``).
+    """
 
     def __init__(self, model: ForwardModel):
         self.model = model
@@ -177,7 +279,7 @@ class CountingModel:
         self.renders: list = []
         self.wall_s = 0.0
         self.batch_sizes: list[int] = []
-        self.transport_renders = 0  # successive-orders renders (forward(..., scattering="multiple"))
+        self.transport_renders = 0
 
     def __call__(self, params: LeafParams) -> ReflectanceTransmittance:
         start = time.perf_counter()
@@ -203,6 +305,7 @@ class CountingModel:
 
     @property
     def scattering(self) -> str:
+        """The wrapped model's scattering model, "custom" when it does not say."""
         return getattr(self.model, "scattering", "custom")
 
 
@@ -210,7 +313,24 @@ class CountingModel:
 
 
 def check_targets(reflectance, transmittance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(R, T, valid): float arrays; NaN pairs are not valid; raises TargetError for impossible pairs."""
+    """Targets as flat float arrays, and which of them to fit.
+
+    Parameters
+    ----------
+    reflectance, transmittance : array_like, shape (W,)
+        Target R and T factors (dimensionless).
+
+    Returns
+    -------
+    r, t : ndarray, shape (W,)
+    valid : ndarray of bool, shape (W,)
+        False where R or T is NaN (the target is skipped).
+
+    Raises
+    ------
+    TargetError
+        Unequal lengths, a negative value, R + T > 1 (beyond 1e-12), or an infinity.
+    """
     r = np.asarray(reflectance, dtype=float).reshape(-1)
     t = np.asarray(transmittance, dtype=float).reshape(-1)
     if r.shape != t.shape:
@@ -236,38 +356,41 @@ def check_targets(reflectance, transmittance) -> tuple[np.ndarray, np.ndarray, n
 class InversionResult:
     """Fitted parameters of W independent (R, T) targets.
 
-    Arrays have one row per target; NaN where the target was skipped.
+    Arrays have one row per target; NaN where the target was skipped.  R and T
+    are reflectance and transmittance factors (dimensionless).
     """
 
     parameterisation: Parameterisation
-    x: np.ndarray  # (W, n) fitted parameters
+    x: np.ndarray  # (W, n) fitted parameters, in the parameterisation's units
     x0: np.ndarray  # (W, n) starting points
-    reflectance: np.ndarray  # (W,) rendered R at x
-    transmittance: np.ndarray  # (W,) rendered T at x
-    target_reflectance: np.ndarray
-    target_transmittance: np.ndarray
-    status: np.ndarray  # (W,) str
+    reflectance: np.ndarray  # (W,) model R at x
+    transmittance: np.ndarray  # (W,) model T at x
+    target_reflectance: np.ndarray  # (W,)
+    target_transmittance: np.ndarray  # (W,)
+    status: np.ndarray  # (W,) str: converged, stationary, max-iterations or skipped
     iterations: np.ndarray  # (W,) batches the problem took part in
     evaluations: np.ndarray  # (W,) forward evaluations spent on the problem
     forward_calls: int
     total_evaluations: int
     renders: int  # POV-Ray renders requested (cached ones included; multiple-scattering transport renders too)
     rendered: int  # first-order batch renders actually rendered (not from the cache)
-    wall_s: float
+    wall_s: float  # wall time of the inversion, s
     scattering: str = "custom"
     history: tuple = field(default=())  # per batch: dict(active=, evaluations=, wall_s=)
 
     @property
     def error_r(self) -> np.ndarray:
+        """(W,) fitted minus target R."""
         return self.reflectance - self.target_reflectance
 
     @property
     def error_t(self) -> np.ndarray:
+        """(W,) fitted minus target T."""
         return self.transmittance - self.target_transmittance
 
     @property
     def distance(self) -> np.ndarray:
-        """Euclidean (R, T) distance of the fit from its target."""
+        """(W,) Euclidean (R, T) distance of the fit from its target."""
         return np.hypot(self.error_r, self.error_t)
 
     @property
@@ -284,6 +407,7 @@ class InversionResult:
         return (float(np.sqrt(np.nanmean(self.error_r[ok] ** 2))), float(np.sqrt(np.nanmean(self.error_t[ok] ** 2))))
 
     def counts(self) -> dict[str, int]:
+        """Number of targets of each final status."""
         return {s: int((self.status == s).sum()) for s in (CONVERGED, STATIONARY, MAX_ITERATIONS, SKIPPED)}
 
     def take(self, index) -> "InversionResult":
@@ -316,204 +440,370 @@ def invert(
     quality: MediaQuality | None = None,
     cache=None,
     workers: int | None = None,
-    progress: Callable[[int, int, int], None] | None = None,
+    progress: Progress = NO_PROGRESS,
 ) -> InversionResult:
     """Fit leaf parameters to W targets (R, T) at once; one forward batch per iteration.
 
     Parameters
     ----------
-    reflectance, transmittance : (W,) targets; NaN pairs are skipped; R, T >= 0, R + T <= 1.
-    parameterisation : "hyperblend", "physical" or a :class:`Parameterisation`.
-    model : forward model; default ``make_model(scattering, quality, cache=, workers=)``.
-    scattering : "single" or "multiple" (used when ``model`` is not given).
-    start : starting points: None (the parameterisation's ``default_start``), an
-        (n,) or (W, n) array, or a callable ``start(R, T) -> (W, n)`` such as a
-        :class:`StartingGuess` or :class:`harness.fit.surfaces.ParameterTable`.
-    tol : a problem converges when max(|R - R_m|, |T - T_m|) <= tol.
-    max_iterations : largest number of batches per problem after the first.
-    jacobian : "broyden" (secant updates, stencil when needed) or "fd" (stencil every step).
-    step : forward-difference step, a fraction of each physical coordinate's scale (6, 6, 1).
-    prior_weight : weight of |u - u0| (unit box) in the cost; picks a point of the degenerate solution set.
-    ftol : a step with a fresh Jacobian that lowers the cost by less than this fraction ends the problem.
-    refresh : broyden mode: fresh stencil at least every this many iterations.
-    patience : a problem whose (R, T) distance fell by less than max(tol / 10, ftol * distance)
-        over this many batches is stationary.
-    progress : called as ``progress(iteration, active_problems, evaluations_in_batch)``.
+    reflectance, transmittance : array_like, shape (W,)
+        Target reflectance and transmittance factors (dimensionless); NaN pairs
+        are skipped; R, T >= 0 and R + T <= 1.
+    parameterisation : {"hyperblend", "physical"} or Parameterisation
+        The coordinates x that are fitted (:mod:`harness.model.hyperblend`).
+    model : callable, optional
+        Forward model ``model(LeafParams) -> ReflectanceTransmittance``.  Default
+        ``make_model(scattering, quality, cache=, workers=)``, closed on return.
+    scattering : {"single", "multiple"}
+        Scattering model of the default ``model``.
+    start : None, array_like of shape (n,) or (W, n), or callable
+        Starting points: None (the parameterisation's ``default_start``), an
+        array, or ``start(R, T) -> (W, n)`` such as a :class:`StartingGuess`,
+        :class:`RenderedGrid` or :class:`harness.fit.surfaces.ParameterTable`.
+    tol : float
+        A problem converges when max(|R - R_m|, |T - T_m|) <= tol (dimensionless).
+    max_iterations : int
+        Largest number of batches per problem after the first.
+    jacobian : {"broyden", "fd"}
+        Secant updates with a stencil when needed, or a stencil at every step.
+    step : float
+        Forward-difference step, a fraction of each physical coordinate's scale
+        :data:`harness.model.hyperblend.PHYSICAL_SCALE` (6, 6, 1).
+    prior_weight : float
+        Weight of |u - u0| (unit box, dimensionless) in the cost; picks a point of
+        the degenerate solution set.
+    ftol : float
+        A step with a fresh Jacobian that lowers the cost by less than this
+        fraction ends the problem (``stationary``).
+    refresh : int
+        Broyden mode: a fresh stencil at least every this many iterations.
+    patience : int
+        A problem whose (R, T) distance fell by less than
+        max(tol / 10, ftol * distance / 10) over this many batches is stationary.
+    quality, cache, workers
+        Passed to the default ``model``.
+    progress : Progress
+        Counts the problems that finish (:mod:`harness.progress`).
+
+    Returns
+    -------
+    InversionResult
+        Fitted parameters, their R and T, statuses and evaluation counts.
+
+    Raises
+    ------
+    TargetError
+        For a target no leaf can have (negative, R + T > 1, infinite).
     """
     p = get_parameterisation(parameterisation)
     if jacobian not in ("broyden", "fd"):
         raise ValueError(f"jacobian must be 'broyden' or 'fd', got {jacobian!r}")
+    settings = _Settings(tol, max_iterations, jacobian, step * PHYSICAL_SCALE, prior_weight**2, ftol, refresh, patience)
     r_all, t_all, valid = check_targets(reflectance, transmittance)
-    counting = CountingModel(model if model is not None else make_model(scattering, quality, cache=cache, workers=workers))
-    W_all, n = r_all.size, p.size
     x0_all = _starting_points(start, p, r_all, t_all, valid)
-
-    lo, hi = p.search_lower, p.search_upper
-    span = hi - lo
-    idx = np.flatnonzero(valid)
-    W = idx.size
-    y = np.column_stack([r_all[idx], t_all[idx]])
-    u_prior = np.clip((x0_all[idx] - lo) / span, 0.0, 1.0)
-    w2 = prior_weight**2
-    hq = step * PHYSICAL_SCALE
-    q_upper = np.array([np.inf, np.inf, MAX_G])
-
-    u_cur = u_prior.copy()
-    u_trial = u_prior.copy()
-    q_cur = np.zeros((W, 3))
-    f_cur = np.full((W, 2), np.nan)
-    c_cur = np.full(W, np.inf)
-    jq = np.zeros((W, 2, 3))  # dF/dq
-    mu = np.zeros(W)
-    nu = np.full(W, 2.0)
-    pred = np.zeros(W)
-    fresh_point = np.ones(W, bool)  # no evaluated current point yet
-    stencil = np.ones(W, bool)  # evaluate a stencil with the next trial
-    j_fresh = np.zeros(W, bool)  # Jacobian from a stencil at the current point, no secant updates since
-    since_fd = np.zeros(W, int)
-    status = np.full(W, RUNNING, dtype=object)
-    iterations = np.zeros(W, int)
-    evaluations = np.zeros(W, int)
-    d_hist = np.full((W, patience + 1), np.inf)  # (R, T) distance of the last batches, newest first
-    same = np.zeros(W, bool)  # the pending trial is the current point (a stencil refresh)
-    was_fresh = np.zeros(W, bool)  # j_fresh when the pending trial step was computed
-    history = []
+    own = model is None
+    counting = CountingModel(make_model(scattering, quality, cache=cache, workers=workers) if own else model)
     start_time = time.perf_counter()
+    state = _start(p, r_all, t_all, valid, x0_all, settings)
+    progress.start(state.size, f"fit {state.size} targets")
+    try:
+        _iterate(state, counting, settings, progress)
+    finally:
+        progress.close()
+        if own:
+            counting.model.close()
+    result = _finish(state, counting, r_all, t_all, valid, x0_all, time.perf_counter() - start_time)
+    _log.debug("inversion of %d targets: %s; %d forward calls, %d evaluations, %.1f s", r_all.size,
+               result.counts(), result.forward_calls, result.total_evaluations, result.wall_s)
+    return result
 
-    for iteration in range(max_iterations + 1):
-        act = np.flatnonzero(status == RUNNING)
+
+@dataclass(frozen=True, eq=False)
+class _Settings:
+    """The options of :func:`invert` the iteration uses."""
+
+    tol: float  # max(|dR|, |dT|) of convergence
+    max_iterations: int
+    jacobian: str  # "broyden" or "fd"
+    hq: np.ndarray  # (3,) forward-difference steps in q = (tau_a, tau_s, g)
+    w2: float  # prior_weight ** 2
+    ftol: float
+    refresh: int
+    patience: int
+
+
+@dataclass(eq=False)
+class _State:
+    """W problems iterated in lockstep, in unit-box coordinates u = (x - lo) / span.
+
+    One row per valid target; the cost of a problem is
+    |f - y|^2 / 2 + w2 |u - u_prior|^2 / 2.
+    """
+
+    p: Parameterisation
+    y: np.ndarray  # (W, 2) target R, T
+    u_prior: np.ndarray  # (W, n) starting points, the prior's centre
+    u_cur: np.ndarray  # (W, n) current (accepted) point
+    u_trial: np.ndarray  # (W, n) point the next batch evaluates
+    q_cur: np.ndarray  # (W, 3) q = (tau_a, tau_s, g) of u_cur
+    f_cur: np.ndarray  # (W, 2) R, T at u_cur
+    c_cur: np.ndarray  # (W,) cost at u_cur
+    jq: np.ndarray  # (W, 2, 3) dF/dq at u_cur
+    mu: np.ndarray  # (W,) Levenberg-Marquardt damping; 0 until the first step
+    nu: np.ndarray  # (W,) Nielsen's growth factor of mu after a rejected step
+    pred: np.ndarray  # (W,) cost reduction the quadratic model predicts for the pending step
+    fresh_point: np.ndarray  # (W,) no evaluated current point yet
+    stencil: np.ndarray  # (W,) evaluate a stencil with the next trial
+    j_fresh: np.ndarray  # (W,) Jacobian from a stencil at u_cur, no secant update since
+    was_fresh: np.ndarray  # (W,) j_fresh when the pending step was computed
+    same: np.ndarray  # (W,) the pending trial is the current point (a stencil refresh)
+    since_fd: np.ndarray  # (W,) iterations since the last stencil
+    status: np.ndarray  # (W,) object: RUNNING until a final status
+    iterations: np.ndarray  # (W,) batches the problem took part in
+    evaluations: np.ndarray  # (W,) forward evaluations spent on it
+    d_hist: np.ndarray  # (W, patience + 1) (R, T) distance of the last batches, newest first
+    history: list = field(default_factory=list)  # per batch: dict(active=, evaluations=, wall_s=)
+
+    @property
+    def size(self) -> int:
+        return self.y.shape[0]
+
+    @property
+    def lo(self) -> np.ndarray:
+        return self.p.search_lower
+
+    @property
+    def span(self) -> np.ndarray:
+        return self.p.search_upper - self.p.search_lower
+
+
+@dataclass(frozen=True, eq=False)
+class _Batch:
+    """One forward batch: the trial points of the active problems, and stencils where asked."""
+
+    act: np.ndarray  # (A,) indices of the problems in the batch
+    q: np.ndarray  # (A, 3) trial points
+    f: np.ndarray  # (A, 2) R, T at the trial points
+    stencil: np.ndarray  # (A,) a stencil was evaluated at the trial point
+    jacobian: np.ndarray  # (S, 2, 3) dF/dq from the S stencils
+
+
+@dataclass(frozen=True, eq=False)
+class _Judgement:
+    """A batch's trial points judged against the current points (arrays over the batch)."""
+
+    cost: np.ndarray  # (A,) cost at the trial point
+    old_cost: np.ndarray  # (A,) cost at the current point before the batch
+    actual: np.ndarray  # (A,) actual cost reduction
+    rho: np.ndarray  # (A,) actual over predicted reduction
+    first: np.ndarray  # (A,) the start, or the current point again (a stencil refresh)
+    accept: np.ndarray  # (A,)
+
+
+def _start(p: Parameterisation, r, t, valid, x0, settings: _Settings) -> _State:
+    """The state before the first batch: every valid problem at its start, a stencil due."""
+    idx = np.flatnonzero(valid)
+    W, n = idx.size, p.size
+    lo, span = p.search_lower, p.search_upper - p.search_lower
+    u_prior = np.clip((x0[idx] - lo) / span, 0.0, 1.0)
+    return _State(
+        p=p,
+        y=np.column_stack([r[idx], t[idx]]),
+        u_prior=u_prior,
+        u_cur=u_prior.copy(),
+        u_trial=u_prior.copy(),
+        q_cur=np.zeros((W, 3)),
+        f_cur=np.full((W, 2), np.nan),
+        c_cur=np.full(W, np.inf),
+        jq=np.zeros((W, 2, 3)),
+        mu=np.zeros(W),
+        nu=np.full(W, 2.0),
+        pred=np.zeros(W),
+        fresh_point=np.ones(W, bool),
+        stencil=np.ones(W, bool),
+        j_fresh=np.zeros(W, bool),
+        was_fresh=np.zeros(W, bool),
+        same=np.zeros(W, bool),
+        since_fd=np.zeros(W, int),
+        status=np.full(W, RUNNING, dtype=object),
+        iterations=np.zeros(W, int),
+        evaluations=np.zeros(W, int),
+        d_hist=np.full((W, settings.patience + 1), np.inf),
+    )
+
+
+def _iterate(s: _State, model: ForwardModel, settings: _Settings, progress: Progress) -> None:
+    """Batches until every problem has a final status or ``max_iterations`` is reached."""
+    for iteration in range(settings.max_iterations + 1):
+        act = np.flatnonzero(s.status == RUNNING)
         if act.size == 0:
             break
-        # ---- one batch: trial points, and stencils where asked
-        q_t = p.physical(lo + span * u_trial[act])
-        st = stencil[act]
-        sign = np.where(q_t[st] + hq > q_upper, -1.0, 1.0)  # backward step near g's upper limit
-        h = sign * hq  # (S, 3)
-        sten = q_t[st][:, None, :] + h[:, None, :] * np.eye(3)[None]  # (S, 3, 3): point k moves coordinate k
-        points = np.concatenate([q_t, sten.reshape(-1, 3)])
-        batch_start = time.perf_counter()
-        out = counting(physical_to_leaf(points, p.thickness))
-        values = np.column_stack([out.reflectance, out.transmittance])
-        f_t = values[: act.size]
-        j_new = np.transpose((values[act.size:].reshape(-1, 3, 2) - f_t[st][:, None, :]) / h[:, :, None], (0, 2, 1))
-        evaluations[act] += 1 + 3 * st
-        iterations[act] += 1
-        history.append({"active": int(act.size), "evaluations": int(len(points)), "wall_s": time.perf_counter() - batch_start})
-        if progress is not None:
-            progress(iteration, int(act.size), int(len(points)))
+        batch = _evaluate(s, act, model, settings)
+        judged = _judge(s, batch, settings)
+        _update_jacobian(s, batch, judged)
+        _move(s, batch, judged)
+        _check_convergence(s, batch, judged, iteration, settings)
+        run = np.flatnonzero(s.status == RUNNING)
+        if iteration == settings.max_iterations:
+            s.status[run] = MAX_ITERATIONS
+        elif run.size:
+            _next_step(s, run, settings)
+        progress.advance(act.size - int(np.count_nonzero(s.status == RUNNING)))
+        _log.debug("iteration %d: %d problems, %d evaluations, %.2f s", iteration, act.size,
+                   s.history[-1]["evaluations"], s.history[-1]["wall_s"])
 
-        # ---- accept or reject
-        u_t = u_trial[act]
-        c_t = 0.5 * ((f_t - y[act]) ** 2).sum(1) + 0.5 * w2 * ((u_t - u_prior[act]) ** 2).sum(1)
-        first = fresh_point[act] | same[act]  # start, or the current point again (a stencil refresh)
-        actual = c_cur[act] - c_t
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rho = np.where(pred[act] > 0, actual / pred[act], np.where(actual > 0, 1.0, -1.0))
-        accept = first | (rho > 1e-4)
 
-        # ---- Jacobian: stencil where evaluated, else Broyden's secant update (accepted or not)
-        jq_a = jq[act]
-        secant = ~st & ~first
-        if secant.any():
-            dq = q_t[secant] - q_cur[act][secant]
-            df = f_t[secant] - f_cur[act][secant]
-            denom = (dq**2).sum(1)
-            ok = denom > 1e-20
-            corr = df - np.einsum("kij,kj->ki", jq_a[secant], dq)
-            upd = np.einsum("ki,kj->kij", corr, dq) / np.where(ok, denom, 1.0)[:, None, None]
-            jq_a[secant] += np.where(ok[:, None, None], upd, 0.0)
-        jq_a[st] = j_new
-        jq[act] = jq_a
+def _evaluate(s: _State, act: np.ndarray, model: ForwardModel, settings: _Settings) -> _Batch:
+    """One forward call: the trial points of ``act`` and, where asked, their forward-difference stencils.
 
-        old_cost = c_cur[act]
-        acc = act[accept]
-        u_cur[acc] = u_trial[acc]
-        q_cur[acc] = q_t[accept]
-        f_cur[acc] = f_t[accept]
-        c_cur[acc] = c_t[accept]
-        fresh_point[act] = False
-        same[act] = False
-        j_fresh[act] = st & accept  # stencil at the (new) current point
-        since_fd[act] = np.where(st, 0, since_fd[act] + 1)
+    The stencil moves each physical coordinate q_k by ``settings.hq[k]`` (backward
+    near g's upper limit) and shares g with its centre, so it packs onto the
+    centre's tile.
+    """
+    q_t = s.p.physical(s.lo + s.span * s.u_trial[act])
+    st = s.stencil[act]
+    sign = np.where(q_t[st] + settings.hq > _Q_UPPER, -1.0, 1.0)  # backward step near g's upper limit
+    h = sign * settings.hq  # (S, 3)
+    sten = q_t[st][:, None, :] + h[:, None, :] * np.eye(3)[None]  # (S, 3, 3): point k moves coordinate k
+    points = np.concatenate([q_t, sten.reshape(-1, 3)])
+    batch_start = time.perf_counter()
+    out = model(physical_to_leaf(points, s.p.thickness))
+    values = np.column_stack([out.reflectance, out.transmittance])
+    f_t = values[: act.size]
+    j_new = np.transpose((values[act.size:].reshape(-1, 3, 2) - f_t[st][:, None, :]) / h[:, :, None], (0, 2, 1))
+    s.evaluations[act] += 1 + 3 * st
+    s.iterations[act] += 1
+    s.history.append({"active": int(act.size), "evaluations": int(len(points)),
+                      "wall_s": time.perf_counter() - batch_start})
+    return _Batch(act, q_t, f_t, st, j_new)
 
-        # ---- damping (Nielsen)
-        factor = np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.clip(rho, 0.0, 1.0) - 1.0) ** 3)
-        mu[act] = np.where(accept, mu[act] * factor, mu[act] * nu[act])
-        nu[act] = np.where(accept, 2.0, nu[act] * 2.0)
 
-        # ---- convergence
-        err = np.abs(f_cur[act] - y[act]).max(1)
-        done = err <= tol
-        status[act[done]] = CONVERGED
-        # "no progress": the step gained (and the model promised) less than a fraction ftol of the
-        # cost, or less than tol / 10 of (R, T) distance
-        d_old = np.sqrt(2 * np.maximum(old_cost, 0))
-        gain = d_old - np.sqrt(2 * np.maximum(c_t, 0))
-        promised = pred[act]
-        small = accept & ~first & (
-            ((actual < ftol * old_cost) | (gain < 0.1 * tol))
-            & ((promised < ftol * old_cost) | (promised < 0.1 * tol * d_old))
-        )
-        # a small gain only ends a problem when its step came from a fresh stencil Jacobian
-        status[act[small & was_fresh[act] & ~done]] = STATIONARY
-        # no progress over the last `patience` batches (out-of-reach targets creeping along the boundary)
-        d_now = np.sqrt(2 * np.maximum(c_cur[act], 0))
-        d_hist[act] = np.roll(d_hist[act], 1, axis=1)
-        d_hist[act, 0] = d_now
-        if iteration >= patience:
-            behind = d_hist[act, patience]
-            creeping = (behind - d_now) < np.maximum(0.1 * tol, 0.1 * ftol * d_now)
-            status[act[creeping & ~done & (status[act] == RUNNING)]] = STATIONARY
-        if jacobian == "fd":
-            stencil[act] = True
-        else:
-            # a stencil after a rejected or poor secant step, before judging a small gain, and every `refresh`
-            poor = ~st & ~first & (~accept | (rho < 0.25))
-            stencil[act] = poor | (small & ~j_fresh[act]) | (since_fd[act] >= refresh)
+def _judge(s: _State, b: _Batch, settings: _Settings) -> _Judgement:
+    """Cost at the trial points, gain ratio rho and acceptance (rho > 1e-4, or a first evaluation)."""
+    act = b.act
+    u_t = s.u_trial[act]
+    c_t = 0.5 * ((b.f - s.y[act]) ** 2).sum(1) + 0.5 * settings.w2 * ((u_t - s.u_prior[act]) ** 2).sum(1)
+    first = s.fresh_point[act] | s.same[act]
+    actual = s.c_cur[act] - c_t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = np.where(s.pred[act] > 0, actual / s.pred[act], np.where(actual > 0, 1.0, -1.0))
+    return _Judgement(c_t, s.c_cur[act], actual, rho, first, first | (rho > 1e-4))
 
-        # ---- next trial step for the problems still running
-        run = np.flatnonzero(status == RUNNING)
-        if iteration == max_iterations:
-            status[run] = MAX_ITERATIONS
-            break
-        if run.size == 0:
-            continue
-        first_mu = mu[run] == 0
-        x_run = lo + span * u_cur[run]
-        ju = np.einsum("kiq,kqj->kij", jq[run], p.physical_jacobian(x_run) * span)  # (R, 2, n)
-        resid = f_cur[run] - y[run]
-        grad = np.einsum("kij,ki->kj", ju, resid) + w2 * (u_cur[run] - u_prior[run])
-        hess = np.einsum("kij,kil->kjl", ju, ju) + w2 * np.eye(n)
-        diag_max = np.einsum("kjj->kj", hess).max(1)
-        mu[run] = np.where(first_mu, 1e-3 * diag_max, mu[run])
-        du = _bounded_step(hess, grad, mu[run], u_cur[run])
-        new_u = np.clip(u_cur[run] + du, 0.0, 1.0)
-        du = new_u - u_cur[run]
-        pred[run] = -(np.einsum("kj,kj->k", grad, du) + 0.5 * np.einsum("kj,kjl,kl->k", du, hess, du))
-        u_trial[run] = new_u
-        # no step left (e.g. pinned at the bounds): stationary if the Jacobian is fresh, else refresh it
-        tiny = np.abs(du).max(1) < 1e-9
-        status[run[tiny & j_fresh[run]]] = STATIONARY
-        refresh_here = run[tiny & ~j_fresh[run]]
-        stencil[refresh_here] = True
-        same[refresh_here] = True
-        u_trial[refresh_here] = u_cur[refresh_here]
-        was_fresh = j_fresh.copy()
 
-    # ---- assemble
+def _update_jacobian(s: _State, b: _Batch, j: _Judgement) -> None:
+    """dF/dq: the stencil's where one was evaluated, else Broyden's secant update (accepted or not)."""
+    act, st = b.act, b.stencil
+    jq_a = s.jq[act]
+    secant = ~st & ~j.first
+    if secant.any():
+        dq = b.q[secant] - s.q_cur[act][secant]
+        df = b.f[secant] - s.f_cur[act][secant]
+        denom = (dq**2).sum(1)
+        ok = denom > 1e-20
+        corr = df - np.einsum("kij,kj->ki", jq_a[secant], dq)
+        upd = np.einsum("ki,kj->kij", corr, dq) / np.where(ok, denom, 1.0)[:, None, None]
+        jq_a[secant] += np.where(ok[:, None, None], upd, 0.0)
+    jq_a[st] = b.jacobian
+    s.jq[act] = jq_a
+
+
+def _move(s: _State, b: _Batch, j: _Judgement) -> None:
+    """Accepted trial points become current; the damping follows Nielsen's rule."""
+    act = b.act
+    acc = act[j.accept]
+    s.u_cur[acc] = s.u_trial[acc]
+    s.q_cur[acc] = b.q[j.accept]
+    s.f_cur[acc] = b.f[j.accept]
+    s.c_cur[acc] = j.cost[j.accept]
+    s.fresh_point[act] = False
+    s.same[act] = False
+    s.j_fresh[act] = b.stencil & j.accept  # stencil at the (new) current point
+    s.since_fd[act] = np.where(b.stencil, 0, s.since_fd[act] + 1)
+    factor = np.maximum(1.0 / 3.0, 1.0 - (2.0 * np.clip(j.rho, 0.0, 1.0) - 1.0) ** 3)
+    s.mu[act] = np.where(j.accept, s.mu[act] * factor, s.mu[act] * s.nu[act])
+    s.nu[act] = np.where(j.accept, 2.0, s.nu[act] * 2.0)
+
+
+def _check_convergence(s: _State, b: _Batch, j: _Judgement, iteration: int, settings: _Settings) -> None:
+    """Final statuses (converged, stationary) and, for the problems still running, whether the
+    next trial needs a stencil."""
+    act, tol, ftol = b.act, settings.tol, settings.ftol
+    err = np.abs(s.f_cur[act] - s.y[act]).max(1)
+    done = err <= tol
+    s.status[act[done]] = CONVERGED
+    # "no progress": the step gained (and the model promised) less than a fraction ftol of the
+    # cost, or less than tol / 10 of (R, T) distance
+    d_old = np.sqrt(2 * np.maximum(j.old_cost, 0))
+    gain = d_old - np.sqrt(2 * np.maximum(j.cost, 0))
+    promised = s.pred[act]
+    small = j.accept & ~j.first & (
+        ((j.actual < ftol * j.old_cost) | (gain < 0.1 * tol))
+        & ((promised < ftol * j.old_cost) | (promised < 0.1 * tol * d_old))
+    )
+    # a small gain only ends a problem when its step came from a fresh stencil Jacobian
+    s.status[act[small & s.was_fresh[act] & ~done]] = STATIONARY
+    # no progress over the last `patience` batches (out-of-reach targets creeping along the boundary)
+    d_now = np.sqrt(2 * np.maximum(s.c_cur[act], 0))
+    s.d_hist[act] = np.roll(s.d_hist[act], 1, axis=1)
+    s.d_hist[act, 0] = d_now
+    if iteration >= settings.patience:
+        behind = s.d_hist[act, settings.patience]
+        creeping = (behind - d_now) < np.maximum(0.1 * tol, 0.1 * ftol * d_now)
+        s.status[act[creeping & ~done & (s.status[act] == RUNNING)]] = STATIONARY
+    if settings.jacobian == "fd":
+        s.stencil[act] = True
+    else:
+        # a stencil after a rejected or poor secant step, before judging a small gain, and every `refresh`
+        poor = ~b.stencil & ~j.first & (~j.accept | (j.rho < 0.25))
+        s.stencil[act] = poor | (small & ~s.j_fresh[act]) | (s.since_fd[act] >= settings.refresh)
+
+
+def _next_step(s: _State, run: np.ndarray, settings: _Settings) -> None:
+    """The next trial points of the problems ``run``: a damped, bounded Gauss-Newton step in u.
+
+    A problem with no step left (pinned at the bounds) is stationary if its
+    Jacobian is fresh; otherwise it evaluates a stencil at its current point.
+    """
+    n = s.p.size
+    first_mu = s.mu[run] == 0
+    x_run = s.lo + s.span * s.u_cur[run]
+    ju = np.einsum("kiq,kqj->kij", s.jq[run], s.p.physical_jacobian(x_run) * s.span)  # (R, 2, n)
+    resid = s.f_cur[run] - s.y[run]
+    grad = np.einsum("kij,ki->kj", ju, resid) + settings.w2 * (s.u_cur[run] - s.u_prior[run])
+    hess = np.einsum("kij,kil->kjl", ju, ju) + settings.w2 * np.eye(n)
+    diag_max = np.einsum("kjj->kj", hess).max(1)
+    s.mu[run] = np.where(first_mu, 1e-3 * diag_max, s.mu[run])
+    du = _bounded_step(hess, grad, s.mu[run], s.u_cur[run])
+    new_u = np.clip(s.u_cur[run] + du, 0.0, 1.0)
+    du = new_u - s.u_cur[run]
+    s.pred[run] = -(np.einsum("kj,kj->k", grad, du) + 0.5 * np.einsum("kj,kjl,kl->k", du, hess, du))
+    s.u_trial[run] = new_u
+    tiny = np.abs(du).max(1) < 1e-9
+    s.status[run[tiny & s.j_fresh[run]]] = STATIONARY
+    refresh_here = run[tiny & ~s.j_fresh[run]]
+    s.stencil[refresh_here] = True
+    s.same[refresh_here] = True
+    s.u_trial[refresh_here] = s.u_cur[refresh_here]
+    s.was_fresh = s.j_fresh.copy()
+
+
+def _finish(s: _State, counting: CountingModel, r_all, t_all, valid, x0_all, wall_s: float) -> InversionResult:
+    """The result over all W_all targets: the state's rows where valid, NaN and ``skipped`` elsewhere."""
+    W_all, n = r_all.size, s.p.size
+    idx = np.flatnonzero(valid)
     x = np.full((W_all, n), np.nan)
     fit_r = np.full(W_all, np.nan)
     fit_t = np.full(W_all, np.nan)
     status_all = np.full(W_all, SKIPPED, dtype=object)
     iters_all = np.zeros(W_all, int)
     evals_all = np.zeros(W_all, int)
-    x[idx] = lo + span * u_cur
-    fit_r[idx], fit_t[idx] = f_cur[:, 0], f_cur[:, 1]
-    status_all[idx] = status
-    iters_all[idx] = iterations
-    evals_all[idx] = evaluations
+    x[idx] = s.lo + s.span * s.u_cur
+    fit_r[idx], fit_t[idx] = s.f_cur[:, 0], s.f_cur[:, 1]
+    status_all[idx] = s.status
+    iters_all[idx] = s.iterations
+    evals_all[idx] = s.evaluations
     return InversionResult(
-        parameterisation=p,
+        parameterisation=s.p,
         x=x,
         x0=x0_all,
         reflectance=fit_r,
@@ -527,10 +817,14 @@ def invert(
         total_evaluations=counting.evaluations,
         renders=counting.render_count,
         rendered=counting.rendered,
-        wall_s=time.perf_counter() - start_time,
+        wall_s=wall_s,
         scattering=counting.scattering,
-        history=tuple(history),
+        history=tuple(s.history),
     )
+
+
+#: Upper limits of q = (tau_a, tau_s, g): forward differences step backward near g's.
+_Q_UPPER = np.array([np.inf, np.inf, MAX_G])
 
 
 def _starting_points(start, p: Parameterisation, r, t, valid) -> np.ndarray:
@@ -556,7 +850,26 @@ def _starting_points(start, p: Parameterisation, r, t, valid) -> np.ndarray:
 
 
 def _bounded_step(hess, grad, mu, u) -> np.ndarray:
-    """Damped Gauss-Newton steps, variables at a bound that the step pushes outward held fixed."""
+    """Damped Gauss-Newton steps, variables at a bound that the step pushes outward held fixed.
+
+    Parameters
+    ----------
+    hess : ndarray, shape (k, n, n)
+        Gauss-Newton Hessians J^T J + w2 I in the unit box.
+    grad : ndarray, shape (k, n)
+        Gradients of the cost.
+    mu : ndarray, shape (k,)
+        Levenberg-Marquardt damping.
+    u : ndarray, shape (k, n)
+        Current points in the unit box [0, 1]^n.
+
+    Returns
+    -------
+    ndarray, shape (k, n)
+        Steps du solving (hess + mu I) du = -grad on the free variables (an
+        active set: a variable at a bound whose step points outward is fixed
+        at 0, and the solve repeated).
+    """
     k, n = grad.shape
     eye = np.eye(n)
     m = hess + mu[:, None, None] * eye
@@ -589,27 +902,51 @@ class RenderedGrid:
     """A coarse grid of real renders over q = (tau_a, tau_s, g): a global starting point.
 
     ``grid(R, T)`` returns, for each target, the grid point whose rendered (R, T)
-    lies nearest, written in the grid's parameterisation.  One batch render
-    (about 3,000 leaves, cached like any render) guards the local optimiser
-    against the local minima of the far-from-linear single-scattering map.
+    lies nearest, written in the grid's parameterisation.  One forward call for
+    the whole grid (:data:`GRID_DEPTHS` x :data:`GRID_DEPTHS` x :data:`GRID_G`
+    by default, cached like any render) guards the local optimiser against the
+    local minima of the far-from-linear single-scattering map.
     """
 
     parameterisation: Parameterisation
-    x: np.ndarray  # (K, n)
-    reflectance: np.ndarray  # (K,)
-    transmittance: np.ndarray  # (K,)
-    renders: tuple = field(default=())
+    x: np.ndarray  # (K, n) grid points in the parameterisation
+    reflectance: np.ndarray  # (K,) model R at x
+    transmittance: np.ndarray  # (K,) model T at x
+    renders: tuple = field(default=())  # the grid's render records
 
     @classmethod
     def build(cls, parameterisation: Parameterisation | str = "hyperblend", *, model: ForwardModel | None = None,
               scattering: str = "single", depths=GRID_DEPTHS, g=GRID_G, **model_kwargs) -> "RenderedGrid":
-        """Render the grid depths x depths x g (inside HyperBlend's reach for ``hyperblend``)."""
+        """Render the grid depths x depths x g (inside HyperBlend's reach for ``hyperblend``).
+
+        Parameters
+        ----------
+        parameterisation : {"hyperblend", "physical"} or Parameterisation
+            The coordinates the grid points are written in.
+        model : callable, optional
+            Forward model; default ``make_model(scattering, **model_kwargs)``, closed on return.
+        scattering : {"single", "multiple"}
+            Scattering model of the default ``model``.
+        depths : array_like
+            Optical depths tau_a and tau_s (dimensionless) of the grid.
+        g : array_like
+            Henyey-Greenstein asymmetries of the grid.
+        **model_kwargs
+            Keywords of :func:`make_model`.
+
+        Returns
+        -------
+        RenderedGrid
+        """
         p = get_parameterisation(parameterisation)
-        model = model if model is not None else make_model(scattering, **model_kwargs)
         ta, ts, gg = (a.reshape(-1) for a in np.meshgrid(depths, depths, g, indexing="ij"))
         q = np.column_stack([ta, ts, gg])
         x = p.from_physical(q[_in_reach(p, q)])
-        out = model(p.to_leaf(x))
+        if model is None:
+            with make_model(scattering, **model_kwargs) as own:
+                out = own(p.to_leaf(x))
+        else:
+            out = model(p.to_leaf(x))
         return cls(p, x, np.asarray(out.reflectance), np.asarray(out.transmittance), tuple(getattr(out, "renders", ())))
 
     @property
@@ -621,7 +958,7 @@ class RenderedGrid:
         return np.log(np.clip(self.transmittance, 0.0, None) + GRID_LOG_OFFSET)
 
     def nearest(self, reflectance, transmittance) -> np.ndarray:
-        """(W,) index of the grid point nearest each target.
+        """(W,) index of the grid point nearest each target (R, T factors, dimensionless).
 
         Among the grid points within :data:`GRID_WINDOW` of the smallest
         absolute (R, T) distance, the one nearest in log(R + 1e-3), log(T + 1e-3).
@@ -644,13 +981,12 @@ class RenderedGrid:
         return out
 
     def __call__(self, reflectance, transmittance) -> np.ndarray:
+        """(W, n) the nearest grid point of each target, a starting point for :func:`invert`."""
         return self.x[self.nearest(reflectance, transmittance)]
 
 
 def _in_reach(p: Parameterisation, q: np.ndarray) -> np.ndarray:
     """Grid points the parameterisation can express."""
-    from harness.model.hyperblend import MAX_DEPTH, HyperBlendParameterisation
-
     if isinstance(p, HyperBlendParameterisation):
         return q[:, 0] + q[:, 1] <= MAX_DEPTH + 1e-12
     return np.ones(q.shape[0], bool)
@@ -664,27 +1000,41 @@ class StartingGuess:
     """Polynomials in absorption a = 1 - (R + T), one per parameter (the paper's Figure 3).
 
     ``coefficients[j]`` are for ``numpy.polyval`` (highest power first).
+    Called as ``guess(R, T)`` it is a ``start`` for :func:`invert`.
     """
 
     parameterisation: Parameterisation
     coefficients: np.ndarray  # (n, degree + 1)
-    absorption: np.ndarray | None = None  # (K,) synthetic targets' absorption
+    absorption: np.ndarray | None = None  # (K,) synthetic targets' absorption 1 - (r + t)
     samples: np.ndarray | None = None  # (K, n) parameters fitted to r = t = (1 - a) / 2
     sample_fit: InversionResult | None = None
 
     def at_absorption(self, a) -> np.ndarray:
+        """(W, n) parameters at absorptions ``a`` (dimensionless, clipped to [0, 1]), clipped to the search box."""
         a = np.clip(np.asarray(a, dtype=float).reshape(-1), 0.0, 1.0)
         x = np.column_stack([np.polyval(c, a) for c in self.coefficients])
         return self.parameterisation.clip(x)
 
     def __call__(self, reflectance, transmittance) -> np.ndarray:
+        """(W, n) starting points for targets R, T (dimensionless factors)."""
         r = np.asarray(reflectance, dtype=float).reshape(-1)
         t = np.asarray(transmittance, dtype=float).reshape(-1)
         return self.at_absorption(1.0 - (r + t))
 
 
 def starting_guess_targets(absorptions=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(a, r, t): the synthetic targets r = t = (1 - a) / 2; default a = 0, 0.05, ..., 1."""
+    """The synthetic targets r = t = (1 - a) / 2 of the starting-guess polynomials.
+
+    Parameters
+    ----------
+    absorptions : array_like, optional
+        Absorptions a in [0, 1] (dimensionless); default 0, 0.05, ..., 1.
+
+    Returns
+    -------
+    a, r, t : ndarray
+        Absorptions and the target R and T.
+    """
     a = np.linspace(0.0, 1.0, 21) if absorptions is None else np.asarray(absorptions, dtype=float).reshape(-1)
     if (a < 0).any() or (a > 1).any():
         raise ValueError("absorptions must lie in [0, 1]")
@@ -693,7 +1043,22 @@ def starting_guess_targets(absorptions=None) -> tuple[np.ndarray, np.ndarray, np
 
 
 def polynomials_from_fit(parameterisation, absorptions, fit: InversionResult, degree: int = 3) -> StartingGuess:
-    """A polynomial of ``degree`` in absorption through each parameter of a fit of the synthetic targets."""
+    """A polynomial of ``degree`` in absorption through each parameter of a fit of the synthetic targets.
+
+    Parameters
+    ----------
+    parameterisation : {"hyperblend", "physical"} or Parameterisation
+    absorptions : array_like, shape (K,)
+        Absorptions of the synthetic targets (:func:`starting_guess_targets`).
+    fit : InversionResult
+        Their fit.
+    degree : int
+        Polynomial degree.
+
+    Returns
+    -------
+    StartingGuess
+    """
     p = get_parameterisation(parameterisation)
     a = np.asarray(absorptions, dtype=float)
     coefficients = np.array([np.polyfit(a, fit.x[:, j], degree) for j in range(p.size)])
@@ -711,8 +1076,24 @@ def fit_starting_guess(
     """Fit synthetic targets r = t = (1 - a) / 2 for a in [0, 1]; a polynomial per parameter.
 
     Unreachable targets (single scattering cannot reach r = t > 0.1) contribute
-    their closest reachable fit, as in any other inversion.  ``invert_kwargs``
-    go to :func:`invert` (model, scattering, tol, ...).
+    their closest reachable fit, as in any other inversion.
+
+    Parameters
+    ----------
+    parameterisation : {"hyperblend", "physical"} or Parameterisation
+    absorptions : array_like, optional
+        Absorptions of the synthetic targets (:func:`starting_guess_targets`).
+    degree : int
+        Polynomial degree.
+    start : optional
+        Starting points of the fit (see :func:`invert`).
+    **invert_kwargs
+        Keywords of :func:`invert` (model, scattering, tol, ...).
+
+    Returns
+    -------
+    StartingGuess
+        With the fit of the synthetic targets as ``sample_fit``.
     """
     p = get_parameterisation(parameterisation)
     a, r, t = starting_guess_targets(absorptions)

@@ -2,36 +2,55 @@
 
 Every reader returns a :class:`Spectra` (or a list of them) whose arrays have
 been fully validated, or raises :class:`SpectraError`; nothing is returned
-half-parsed. Three file formats are understood, chosen by file suffix:
+half-parsed. The format is chosen by file suffix:
 
 ``.csvy``
-    One leaf of the ANGERS 2003 data set (Féret et al. 2008, Remote Sens.
-    Environ. 112, 3030-3043) as compiled for EcoSIS: a YAML header on lines
-    starting with ``#``, then CSV ``wavelengths,<id>.001,<id>.002`` where
-    ``.001`` is reflectance and ``.002`` transmittance.
-``.csv``
-    Plain CSV with the header ``wavelength_nm,reflectance,transmittance`` in
-    any column order; other columns are ignored.
+    One leaf in the EcoSIS ``spectra_db`` form, e.g. the ANGERS 2003 data set
+    (Féret et al. 2008) or LOPEX: a YAML header on lines starting with ``#``,
+    then CSV ``wavelengths,<id>.001,<id>.002,...``, one column per replicate
+    spectrum. The header's ``spectra_types`` gives each replicate column's kind
+    in order (``[R, T]``, ``[R, T, R, T, ...]``, ``[R, R, R, T, T, T]``, or one
+    scalar for every column); without it (absent, empty, or R's
+    ``.na.character``) the columns alternate R, T, R, T, ... The replicates of
+    a kind are averaged per wavelength; their spread is kept
+    (:attr:`Spectra.reflectance_std`, ``_sem``, ``n_reflectance``).
+``.csv``, ``.txt``, ``.dat``
+    A table with a header row naming the wavelength, reflectance and
+    transmittance columns in any order, in any of the spellings of
+    :data:`COLUMN_ALIASES` (case-insensitive), or as named by ``columns=``;
+    other columns are ignored. Without a header (first row all numbers) the
+    table must have exactly three columns: wavelength, R, T. ``.csv`` is
+    comma-separated; ``.txt`` and ``.dat`` are whitespace-separated and may
+    start with ``#`` comment lines.
 ``.toml``
     HyperBlend's target format, ``wlrt = [[wavelength_nm, R, T], ...]``.
 
 Reflectance and transmittance are directional-hemispherical fractions (0-1),
-wavelengths are in nanometres.
+wavelengths are in nanometres. A file in percent is refused (a value above 1)
+with a message saying so; read it with ``scale=0.01``.
 
 Missing values
 --------------
 The ANGERS compilation leaves 124 R or T cells empty in 24 of its 226 files,
 always where the signal is near zero (121 of them beyond 2400 nm, 3 in the
 1932-1934 nm water band), apparently where the original value was negative.
-An empty R or T cell therefore reads as NaN, and that is the only way NaN gets
-into a :class:`Spectra`: the text ``nan``/``inf`` in a CSV cell and TOML
-``nan``/``inf`` are refused. Use :func:`numpy.isnan` or the ``nan*`` reductions
-on the arrays. An empty wavelength cell is an error.
+An empty R or T cell therefore reads as NaN (in a replicated file, the
+wavelength's mean is over the non-empty replicates, NaN when all are empty),
+and that is the only way NaN gets into a :class:`Spectra`: the text
+``nan``/``inf`` in a CSV cell and TOML ``nan``/``inf`` are refused. Use
+:func:`numpy.isnan` or the ``nan*`` reductions on the arrays. An empty
+wavelength cell is an error, and so is a replicate column with no value at all.
 
-In ANGERS ``metadata.csvy`` the sentinel -999 marks a missing value (every
-``leaf_anth_per_area``); :func:`read_angers_metadata` turns it into ``None``
-rather than NaN so that arithmetic on a missing value fails loudly instead of
-propagating.
+In metadata.csvy an empty cell (LOPEX leaves many) and, in ANGERS, the
+sentinel -999 (every ``leaf_anth_per_area``) mark a missing value;
+:func:`read_angers_metadata` turns both into ``None`` rather than NaN so that
+arithmetic on a missing value fails loudly instead of propagating.
+
+References
+----------
+J.-B. Féret et al. (2008). PROSPECT-4 and 5: Advances in the leaf optical
+properties model separating photosynthetic pigments. Remote Sensing of
+Environment 112, 3030-3043.
 """
 
 from __future__ import annotations
@@ -41,7 +60,7 @@ import math
 import os
 import re
 import tomllib
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -50,6 +69,7 @@ import numpy as np
 import yaml
 
 __all__ = [
+    "COLUMN_ALIASES",
     "MAX_FILE_BYTES",
     "R_PLUS_T_TOLERANCE",
     "Spectra",
@@ -76,8 +96,22 @@ R_PLUS_T_TOLERANCE = 0.01
 ANGERS_MISSING = -999.0
 
 _CSV_COLUMNS = ("wavelength_nm", "reflectance", "transmittance")
+
+#: Header spellings of a plain table's columns, compared lower-cased and stripped.
+COLUMN_ALIASES = MappingProxyType({
+    "wavelength_nm": ("wavelength", "wavelength_nm", "wl", "lambda", "nm"),
+    "reflectance": ("r", "reflectance", "refl", "rho"),
+    "transmittance": ("t", "transmittance", "trans", "tau"),
+})
+
 _ANGERS_WAVELENGTH = "wavelengths"
-_ANGERS_SPECTRA_TYPES = ["R", "T"]
+#: spectra_types values that mean "not given": absent/empty, or R's NA as the compilation wrote it.
+_SPECTRA_TYPES_UNGIVEN = (None, ".na.character", ".na")
+#: What a spectra_db column kind other than R or T is (its README), for the refusal message.
+_OTHER_SPECTRA_TYPES = {"PA": "pseudo-absorbance log10(1/R)", "CRR": "continuum-removed reflectance"}
+_REPLICATE_COLUMN = re.compile(r"^(?P<leaf>.+)\.(?P<number>\d+)$")
+_SPECTRA_TYPES_KEY = re.compile(r"^#\s*spectra_types\s*:")
+_PLAIN_SUFFIXES = (".csv", ".txt", ".dat")
 _TOML_ERROR_AT = re.compile(r"\s*\(at (?:line (\d+), column \d+|end of document)\)$")
 _TOML_WLRT_KEY = re.compile(r"""^[ \t]*["']?wlrt["']?[ \t]*=""", re.MULTILINE)
 _TOML_TOKEN = re.compile(
@@ -111,18 +145,29 @@ class Spectra:
     wavelength_nm : numpy.ndarray
         (n,) float64 wavelengths [nm], positive and strictly increasing.
     reflectance : numpy.ndarray
-        (n,) float64 directional-hemispherical reflectance [fraction, 0-1];
-        NaN where the file left the cell empty.
+        (n,) float64 directional-hemispherical reflectance [fraction, 0-1]:
+        the mean of the reflectance replicates; NaN where every cell is empty.
     transmittance : numpy.ndarray
-        (n,) float64 directional-hemispherical transmittance [fraction, 0-1];
-        NaN where the file left the cell empty.
+        (n,) float64 directional-hemispherical transmittance [fraction, 0-1],
+        as ``reflectance``.
     sample_id : str
-        ANGERS observation id, or the file stem for CSV and TOML files.
+        Observation id (the ``<id>`` of a csvy file's columns), or the file
+        stem for the other formats.
     source : str
         Path of the file the spectra were read from.
     metadata : Mapping[str, object]
-        Read-only per-leaf metadata (ANGERS biochemistry from
+        Read-only per-leaf metadata (a metadata.csvy row from
         :func:`read_angers`); empty otherwise.
+    reflectance_std, transmittance_std : numpy.ndarray or None
+        (n,) sample standard deviation (``ddof=1``) of the replicates
+        [fraction]; NaN where fewer than two cells are filled. None when the
+        file has one replicate of that kind (every format but csvy).
+    reflectance_sem, transmittance_sem : numpy.ndarray or None
+        (n,) standard error of the mean [fraction]: the standard deviation
+        over the square root of the number of filled cells at that
+        wavelength. None as for ``*_std``.
+    n_reflectance, n_transmittance : int
+        Number of replicate columns of each kind (1 for single spectra).
     """
 
     wavelength_nm: np.ndarray
@@ -131,20 +176,39 @@ class Spectra:
     sample_id: str
     source: str
     metadata: Mapping[str, object]
+    reflectance_std: np.ndarray | None = None
+    transmittance_std: np.ndarray | None = None
+    reflectance_sem: np.ndarray | None = None
+    transmittance_sem: np.ndarray | None = None
+    n_reflectance: int = 1
+    n_transmittance: int = 1
 
 
 def read_spectra(
-    path: str | os.PathLike[str], *, wavelength_range_nm: tuple[float, float] | None = None
+    path: str | os.PathLike[str],
+    *,
+    wavelength_range_nm: tuple[float, float] | None = None,
+    columns: Mapping[str, str] | None = None,
+    scale: float | None = None,
 ) -> Spectra:
     """Read one leaf's spectra, choosing the format by suffix.
 
     Parameters
     ----------
     path : str or path-like
-        A ``.csvy`` (ANGERS), ``.csv`` or ``.toml`` (HyperBlend) file.
+        A ``.csvy`` (EcoSIS spectra_db, e.g. ANGERS), ``.csv``, ``.txt``,
+        ``.dat`` (plain table) or ``.toml`` (HyperBlend) file.
     wavelength_range_nm : (low, high), optional
         Every wavelength must lie in ``[low, high]`` nm, e.g. the span of the
         coefficient table the spectra will be modelled with (no extrapolation).
+    columns : mapping, optional
+        Plain tables only: header name of a column, by role, overriding
+        :data:`COLUMN_ALIASES`, e.g. ``{"wavelength_nm": "Wave",
+        "reflectance": "Rleaf", "transmittance": "Tleaf"}`` (matched
+        case-insensitively; roles left out are found by their aliases).
+    scale : float, optional
+        Factor applied to R and T before they are checked, e.g. 0.01 for a
+        file in percent. Default 1 (the file holds fractions).
 
     Returns
     -------
@@ -155,20 +219,30 @@ def read_spectra(
     ------
     SpectraError
         Unknown suffix, unreadable or oversized file, or invalid content.
+    ValueError
+        Unusable ``wavelength_range_nm``, ``columns`` or ``scale`` (a caller's
+        error, not the file's).
     """
-    readers = {".csvy": _read_angers_csvy, ".csv": _read_plain_csv, ".toml": _read_toml}
+    readers = {".csvy": _read_angers_csvy, ".toml": _read_toml,
+               **{suffix: _read_plain_table for suffix in _PLAIN_SUFFIXES}}
     suffix = Path(path).suffix.lower()
     if suffix not in readers:
         raise _error(path, f"unknown spectra format {suffix!r}; expected one of {sorted(readers)}")
-    return readers[suffix](path, wavelength_range=_wavelength_range(wavelength_range_nm))
+    options = {"wavelength_range": _wavelength_range(wavelength_range_nm), "scale": _scale(scale)}
+    if columns is not None:
+        if suffix not in _PLAIN_SUFFIXES:
+            raise ValueError(f"columns= applies to {', '.join(_PLAIN_SUFFIXES)} files, not {suffix} ({path})")
+        options["columns"] = _column_map(columns)
+    return readers[suffix](path, **options)
 
 
 def read_angers_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, object]]:
-    """Read ANGERS ``metadata.csvy``: one row of leaf properties per leaf.
+    """Read a spectra_db ``metadata.csvy`` (ANGERS, LOPEX, ...): one row of leaf properties per leaf.
 
     Cell types follow the YAML header's ``resources.fields``: ``number`` and
     ``integer`` columns become float (``-999`` becomes ``None``), ``boolean``
     columns bool (``TRUE``/``FALSE``, any case), everything else stays str.
+    An empty cell is ``None`` in a column of any type (but ``observation_id``).
     Units are those of the header (e.g. ``leaf_chltot_per_area`` in ug cm-2,
     ``leaf_water_thickness`` and ``leaf_mass_per_area`` in g cm-2).
 
@@ -187,7 +261,7 @@ def read_angers_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, ob
     ------
     SpectraError
         Malformed header, missing ``observation_id`` column, unequal rows,
-        unconvertible cells, duplicate ids or no rows.
+        unconvertible cells, empty or duplicate ids, or no rows.
     """
     lines = _read_lines(path)
     header, start = _yaml_header(path, lines)
@@ -204,6 +278,8 @@ def read_angers_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, ob
                 row[name] = convert(cell)
             except ValueError as exc:
                 raise _error(path, f"column {name!r}: {exc}", line) from None
+        if row["observation_id"] is None:
+            raise _error(path, "empty observation_id", line)
         leaf = str(row["observation_id"])
         if leaf in table:
             raise _error(path, f"duplicate observation_id {leaf!r}", line)
@@ -219,7 +295,7 @@ def read_angers(
     *,
     wavelength_range_nm: tuple[float, float] | None = None,
 ) -> list[Spectra]:
-    """Read ANGERS leaves with their metadata rows attached.
+    """Read the leaves of an ANGERS (or other EcoSIS spectra_db) folder with their metadata rows attached.
 
     Parameters
     ----------
@@ -257,41 +333,154 @@ def read_angers(
             raise _error(spectra_dir, f"unknown ANGERS id {leaf!r}: no {leaf}.csvy")
         if leaf not in metadata:
             raise _error(metadata_path, f"no metadata row for {leaf!r}")
-        spectra = _read_angers_csvy(available[leaf], metadata[leaf], wavelength_range)
+        spectra = _read_angers_csvy(available[leaf], metadata[leaf], wavelength_range=wavelength_range)
         if spectra.sample_id != leaf:
             raise _error(available[leaf], f"columns name leaf {spectra.sample_id!r}, not {leaf!r}")
         leaves.append(spectra)
     return leaves
 
 
-def _read_angers_csvy(
-    path, metadata: Mapping[str, object] | None = None, wavelength_range=None
-) -> Spectra:
-    """Parse one ANGERS leaf file; ``sample_id`` is the id in its column names."""
+def _read_angers_csvy(path, metadata: Mapping[str, object] | None = None, *, wavelength_range=None,
+                      scale=1.0) -> Spectra:
+    """Parse one spectra_db leaf file; ``sample_id`` is the id in its column names."""
     lines = _read_lines(path)
     header, start = _yaml_header(path, lines)
-    spectra_types = header.get("spectra_types", _ANGERS_SPECTRA_TYPES)
-    if spectra_types != _ANGERS_SPECTRA_TYPES:
-        raise _error(path, f"spectra_types is {spectra_types!r}, expected {_ANGERS_SPECTRA_TYPES}")
     header_line, names, rows = _header_row(path, _csv_rows(path, lines, start), "spectra")
-    r_columns = [name for name in names if name.endswith(".001")]
-    if len(r_columns) != 1:
-        problem = f"expected one reflectance column '<id>.001', found {r_columns}"
-        raise _error(path, problem, header_line)
-    leaf = r_columns[0].removesuffix(".001")
-    columns = [_column_index(path, header_line, names, name)
-               for name in (_ANGERS_WAVELENGTH, f"{leaf}.001", f"{leaf}.002")]
-    return _table_spectra(path, rows, header_line, names, columns, leaf, metadata or {}, wavelength_range)
+    wavelength_column = _column_index(path, header_line, names, _ANGERS_WAVELENGTH)
+    leaf, replicates = _replicate_columns(path, header_line, names, wavelength_column)
+    kinds = _spectra_types(path, lines[:start], header, header_line, leaf, [names[k] for k in replicates])
+    if not rows:
+        raise _error(path, "no data rows after the column header", header_line)
+    values = _table_values(path, rows, names, [wavelength_column, *replicates])
+    for j, k in enumerate(replicates, start=1):
+        if np.isnan(values[:, j]).all():
+            raise _error(path, f"replicate column {names[k]!r} ({kinds[j - 1]}) is empty in every row", header_line)
+    r, t = ([j for j, c in enumerate(kinds, start=1) if c == kind] for kind in "RT")
+    column_names = ([names[replicates[j - 1]] for j in r], [names[replicates[j - 1]] for j in t])
+    return _spectra(path, values[:, 0], values[:, r], values[:, t], rows, leaf, metadata or {},
+                    wavelength_range, scale, column_names)
 
 
-def _read_plain_csv(path, wavelength_range=None) -> Spectra:
-    """Parse a ``wavelength_nm,reflectance,transmittance`` CSV file."""
-    header_line, names, rows = _header_row(path, _csv_rows(path, _read_lines(path), 0), "spectra")
-    columns = [_column_index(path, header_line, names, name) for name in _CSV_COLUMNS]
-    return _table_spectra(path, rows, header_line, names, columns, Path(path).stem, {}, wavelength_range)
+def _replicate_columns(path, line: int, names: list[str], wavelength_column: int) -> tuple[str, list[int]]:
+    """(leaf id, column indices) of the ``<id>.001, <id>.002, ...`` columns, checked to be numbered in order."""
+    replicates, leaves = [], []
+    for k, name in enumerate(names):
+        if k == wavelength_column:
+            continue
+        match = _REPLICATE_COLUMN.match(name)
+        if match is None:
+            raise _error(path, f"column {name!r} is neither {_ANGERS_WAVELENGTH!r} nor a replicate "
+                         "'<id>.001', '<id>.002', ...", line)
+        if int(match["number"]) != len(replicates) + 1:
+            raise _error(path, f"replicate columns must be numbered .001, .002, ... in file order: "
+                         f"replicate {len(replicates) + 1} is {name!r}", line)
+        replicates.append(k)
+        leaves.append(match["leaf"])
+    if not replicates:
+        raise _error(path, "no replicate columns '<id>.001', '<id>.002', ... beside "
+                     f"{_ANGERS_WAVELENGTH!r}", line)
+    if len(set(leaves)) > 1:
+        raise _error(path, f"replicate columns name more than one leaf: {sorted(set(leaves))}", line)
+    return leaves[0], replicates
 
 
-def _read_toml(path, wavelength_range=None) -> Spectra:
+def _spectra_types(path, header_lines: list[str], header: Mapping, header_line: int, leaf: str,
+                   replicates: list[str]) -> list[str]:
+    """The kind, "R" or "T", of each replicate column, from the YAML ``spectra_types``.
+
+    ``header_lines`` are the file's ``#`` lines, where the key's line is looked
+    up for messages; ``header_line`` is the column header's line.
+    """
+    key_line = next((i + 1 for i, text in enumerate(header_lines) if _SPECTRA_TYPES_KEY.match(text)), None)
+    given = header.get("spectra_types")
+    count = len(replicates)
+    if given is None or (isinstance(given, str) and given in _SPECTRA_TYPES_UNGIVEN):
+        if count % 2:
+            raise _error(path, f"no spectra_types and {count} replicate columns: without spectra_types the "
+                         "columns alternate R, T, so their number must be even (as many R as T)", header_line)
+        return ["R", "T"] * (count // 2)
+    kinds = [given] * count if isinstance(given, str) else given
+    if not isinstance(kinds, list):
+        raise _error(path, f"spectra_types must be R, T or a list of them, got {given!r}", key_line)
+    for i, kind in enumerate(kinds, start=1):
+        if kind not in ("R", "T"):
+            other = _OTHER_SPECTRA_TYPES.get(kind) if isinstance(kind, str) else None
+            what = f" ({other})" if other else ""
+            raise _error(path, f"spectra_types entry {i} is {kind!r}{what}: only R (reflectance) and "
+                         "T (transmittance) can be read", key_line)
+    if len(kinds) > count:
+        raise _error(path, f"missing column '{leaf}.{count + 1:03d}' (spectra_types lists {len(kinds)} spectra, "
+                     f"the file has {count} replicate columns)", header_line)
+    if len(kinds) < count:
+        raise _error(path, f"replicate column {replicates[len(kinds)]!r} has no spectra_types entry "
+                     f"(spectra_types lists {len(kinds)} spectra, the file has {count})", header_line)
+    for kind, quantity in (("R", "reflectance"), ("T", "transmittance")):
+        if kind not in kinds:
+            raise _error(path, f"no {quantity} column: spectra_types has no {kind} entry, and both R and T "
+                         "are needed", key_line)
+    return kinds
+
+
+def _read_plain_table(path, *, wavelength_range=None, columns=None, scale=1.0) -> Spectra:
+    """Parse a plain wavelength, R, T table: comma-separated ``.csv``, whitespace-separated ``.txt``/``.dat``."""
+    lines = _read_lines(path)
+    if Path(path).suffix.lower() == ".csv":
+        rows = _csv_rows(path, lines, 0)
+    else:
+        rows = [(i, text.split()) for i, text in enumerate(lines, start=1)
+                if text.strip() and not text.lstrip().startswith("#")]
+    if rows and all(_is_number(field) for field in rows[0][1]):
+        line, first = rows[0]
+        if columns:
+            raise _error(path, "columns= names header columns, but the first row is numbers (no header)", line)
+        if len(first) != 3:
+            raise _error(path, f"no header row and {len(first)} columns: a table without a header must have "
+                         "exactly 3 (wavelength_nm, reflectance, transmittance)", line)
+        names, data, indices = ["column 1", "column 2", "column 3"], rows, [0, 1, 2]
+    else:
+        header_line, names, data = _header_row(path, rows, "spectra")
+        if len(names) == 1 and ("," in names[0] or ";" in names[0]):
+            raise _error(path, f"the header is one field {names[0]!r}: {Path(path).suffix} files are "
+                         "whitespace-separated (save a comma-separated table as .csv)", header_line)
+        indices = _plain_columns(path, header_line, names, columns or {})
+        if not data:
+            raise _error(path, "no data rows after the column header", header_line)
+    values = _table_values(path, data, names, indices)
+    return _spectra(path, values[:, 0], values[:, 1:2], values[:, 2:3], data, Path(path).stem, {},
+                    wavelength_range, scale)
+
+
+def _plain_columns(path, line: int, names: list[str], columns: Mapping[str, str]) -> list[int]:
+    """Indices of the (wavelength, R, T) columns: named by ``columns``, else by :data:`COLUMN_ALIASES`."""
+    lowered = [name.lower() for name in names]
+    chosen = {}
+    for role, header in columns.items():
+        hits = [k for k, name in enumerate(lowered) if name == header.strip().lower()]
+        if len(hits) != 1:
+            problem = "missing column" if not hits else f"{len(hits)} columns named"
+            raise _error(path, f"{problem} {header!r} (columns={{{role!r}: {header!r}}}; columns: "
+                         f"{', '.join(names)})", line)
+        if hits[0] in chosen.values():
+            other = next(r for r, k in chosen.items() if k == hits[0])
+            raise _error(path, f"column {names[hits[0]]!r} is given as both {other} and {role}", line)
+        chosen[role] = hits[0]
+    for role in _CSV_COLUMNS:
+        if role in chosen:
+            continue
+        hits = [k for k, name in enumerate(lowered)
+                if name in COLUMN_ALIASES[role] and k not in chosen.values()]
+        if len(hits) != 1:
+            spellings = ", ".join(COLUMN_ALIASES[role])
+            problem = (f"missing column {role!r} (a header named any of {spellings}, case-insensitive, "
+                       f"or columns={{{role!r}: '<header>'}})" if not hits else
+                       f"{len(hits)} columns named {role!r} ({', '.join(names[k] for k in hits)}): "
+                       "choose one with columns=")
+            raise _error(path, f"{problem}; columns: {', '.join(names)}", line)
+        chosen[role] = hits[0]
+    return [chosen[role] for role in _CSV_COLUMNS]
+
+
+def _read_toml(path, *, wavelength_range=None, scale=1.0) -> Spectra:
     """Parse a HyperBlend target file ``wlrt = [[wl, r, t], ...]``."""
     text = "\n".join(_read_lines(path))
     try:
@@ -318,7 +507,8 @@ def _read_toml(path, wavelength_range=None) -> Spectra:
             if not math.isfinite(_toml_number(value)):
                 raise _error(path, f"wlrt row {i + 1}: non-finite {name} {value!r}", line)
         values[i] = [_toml_number(value) for value in row]
-    return _spectra(path, lines, values, Path(path).stem, {}, wavelength_range)
+    return _spectra(path, values[:, 0], values[:, 1:2], values[:, 2:3], lines, Path(path).stem, {},
+                    wavelength_range, scale)
 
 
 def _read_lines(path) -> list[str]:
@@ -375,12 +565,10 @@ def _field_types(path, header: Mapping) -> dict[str, str]:
 
 
 def _metadata_converter(field_type: str | None):
-    """Return a function converting one metadata cell of ``field_type``."""
-    if field_type in ("number", "integer"):
-        return _metadata_number
-    if field_type == "boolean":
-        return _metadata_boolean
-    return str
+    """Return a function converting one metadata cell of ``field_type``; an empty cell is None."""
+    convert = {"number": _metadata_number, "integer": _metadata_number, "boolean": _metadata_boolean}.get(
+        field_type, str)
+    return lambda cell: convert(cell) if cell.strip() else None
 
 
 def _metadata_number(cell: str) -> float | None:
@@ -442,21 +630,17 @@ def _check_width(path, line: int, fields: list[str], names: list[str]) -> None:
         raise _error(path, f"row has {len(fields)} fields, header has {len(names)}", line)
 
 
-def _table_spectra(path, rows, header_line, names, columns, sample_id, metadata, wavelength_range) -> Spectra:
-    """Convert CSV rows to a Spectra using ``columns`` = (wl, R, T) indices."""
-    if not rows:
-        raise _error(path, "no data rows after the column header", header_line)
-    lines = np.empty(len(rows), dtype=np.int64)
-    values = np.empty((len(rows), 3))
+def _table_values(path, rows, names: list[str], columns: Sequence[int]) -> np.ndarray:
+    """(n, len(columns)) floats of ``rows`` = [(line, fields)]: column 0 the wavelength, the rest may be empty (NaN)."""
+    values = np.empty((len(rows), len(columns)))
     for i, (line, fields) in enumerate(rows):
         _check_width(path, line, fields, names)
-        lines[i] = line
         for j, k in enumerate(columns):
             try:
                 values[i, j] = _cell(fields[k], missing_ok=j > 0)
             except ValueError as exc:
                 raise _error(path, f"column {names[k]!r}: {exc}", line) from None
-    return _spectra(path, lines, values, sample_id, metadata, wavelength_range)
+    return values
 
 
 def _cell(text: str, missing_ok: bool) -> float:
@@ -464,6 +648,15 @@ def _cell(text: str, missing_ok: bool) -> float:
     if missing_ok and not text.strip():
         return math.nan
     return _finite_float(text)
+
+
+def _is_number(text: str) -> bool:
+    """Whether ``text`` parses as a float (a header-less table's first row)."""
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _finite_float(text: str) -> float:
@@ -477,38 +670,94 @@ def _finite_float(text: str) -> float:
     return value
 
 
-def _spectra(path, lines, values: np.ndarray, sample_id: str, metadata, wavelength_range=None) -> Spectra:
-    """Validate (n, 3) ``values`` = (wl [nm], R, T) read from ``lines`` and freeze them.
+def _spectra(path, wavelength, reflectance, transmittance, rows, sample_id: str, metadata,
+             wavelength_range=None, scale=1.0, names=None) -> Spectra:
+    """Validate the values read from ``rows``, average the replicates and freeze them.
 
-    ``lines[i]`` is the 1-based line of row ``i`` (None where unknown);
-    ``wavelength_range`` is None or a checked (low, high) from :func:`_wavelength_range`.
+    Parameters
+    ----------
+    wavelength : numpy.ndarray
+        (n,) wavelengths [nm].
+    reflectance, transmittance : numpy.ndarray
+        (n, k_R) and (n, k_T) replicates [fraction, before ``scale``], NaN where empty.
+    rows : sequence
+        Row ``i``'s 1-based line: ``rows[i]`` or ``rows[i][0]`` (None where unknown).
+    wavelength_range : (low, high) or None
+        As checked by :func:`_wavelength_range`.
+    scale : float
+        Factor applied to R and T before the checks.
+    names : (list of str, list of str), optional
+        Column names of the R and T replicates, for messages (used where k > 1).
     """
-    wavelength, reflectance, transmittance = (np.ascontiguousarray(c) for c in values.T)
+    lines = [row[0] if isinstance(row, tuple) else row for row in rows]
+    reflectance, transmittance = reflectance * scale, transmittance * scale
     step = np.diff(wavelength, prepend=-np.inf)
     low, high = wavelength_range or (-math.inf, math.inf)
-    checks = [
-        (wavelength <= 0, "wavelength {w:g} nm is not positive"),
-        (step == 0, "duplicate wavelength {w:g} nm"),
-        (step < 0, "wavelength {w:g} nm follows {prev:g} nm: not increasing"),
-        ((wavelength < low) | (wavelength > high),
-         f"wavelength {{w:g}} nm is outside the coefficient table's {low:g}-{high:g} nm"),
-        (reflectance < 0, "negative reflectance {r:g} at {w:g} nm"),
-        (transmittance < 0, "negative transmittance {t:g} at {w:g} nm"),
-        (reflectance > 1, "reflectance {r:g} above 1 at {w:g} nm"),
-        (transmittance > 1, "transmittance {t:g} above 1 at {w:g} nm"),
-        (reflectance + transmittance > 1 + R_PLUS_T_TOLERANCE,
-         f"R + T = {{s:g}} above 1 + {R_PLUS_T_TOLERANCE:g} at {{w:g}} nm"),
-    ]
-    for bad, problem in checks:
-        if bad.any():
-            i = int(np.argmax(bad))
-            w, r, t = values[i]
-            prev = wavelength[i - 1] if i else math.nan
-            raise _error(path, problem.format(w=w, r=r, t=t, s=r + t, prev=prev), lines[i])
-    for array in (wavelength, reflectance, transmittance):
-        array.flags.writeable = False
-    return Spectra(wavelength, reflectance, transmittance, str(sample_id), str(path),
-                   MappingProxyType(dict(metadata)))
+    _refuse_first(path, lines, wavelength <= 0, lambda i: f"wavelength {wavelength[i]:g} nm is not positive")
+    _refuse_first(path, lines, step == 0, lambda i: f"duplicate wavelength {wavelength[i]:g} nm")
+    _refuse_first(path, lines, step < 0, lambda i: f"wavelength {wavelength[i]:g} nm follows "
+                  f"{wavelength[i - 1]:g} nm: not increasing")
+    _refuse_first(path, lines, (wavelength < low) | (wavelength > high), lambda i: f"wavelength {wavelength[i]:g} "
+                  f"nm is outside the coefficient table's {low:g}-{high:g} nm")
+    replicates = (("reflectance", reflectance, names[0] if names else None),
+                  ("transmittance", transmittance, names[1] if names else None))
+    for bad, problem in (
+        (lambda v: v < 0, lambda q, v, i: f"negative {q} {v[i]:g} at {wavelength[i]:g} nm"),
+        (lambda v: v > 1, lambda q, v, i: f"{q} {v[i]:g} above 1 at {wavelength[i]:g} nm{_percent_hint(v)}"),
+    ):
+        for quantity, values, columns in replicates:
+            for j in range(values.shape[1]):
+                where = f"column {columns[j]!r}: " if columns and values.shape[1] > 1 else ""
+                _refuse_first(path, lines, bad(values[:, j]),
+                              lambda i: where + problem(quantity, values[:, j], i))
+    (r, r_std, r_sem), (t, t_std, t_sem) = _replicate_mean(reflectance), _replicate_mean(transmittance)
+    _refuse_first(path, lines, r + t > 1 + R_PLUS_T_TOLERANCE, lambda i: f"R + T = {r[i] + t[i]:g} above "
+                  f"1 + {R_PLUS_T_TOLERANCE:g} at {wavelength[i]:g} nm")
+    wavelength, r, t, r_std, t_std, r_sem, t_sem = map(_frozen, (wavelength, r, t, r_std, t_std, r_sem, t_sem))
+    return Spectra(wavelength, r, t, str(sample_id), str(path), MappingProxyType(dict(metadata)),
+                   reflectance_std=r_std, transmittance_std=t_std, reflectance_sem=r_sem, transmittance_sem=t_sem,
+                   n_reflectance=reflectance.shape[1], n_transmittance=transmittance.shape[1])
+
+
+def _frozen(array: np.ndarray | None) -> np.ndarray | None:
+    """A read-only contiguous copy of ``array`` (None stays None)."""
+    if array is None:
+        return None
+    array = np.array(array, dtype=np.float64, order="C")
+    array.flags.writeable = False
+    return array
+
+
+def _refuse_first(path, lines, bad: np.ndarray, problem) -> None:
+    """Raise at the first row where ``bad`` holds, with the message ``problem(row index)``."""
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise _error(path, problem(i), lines[i])
+
+
+def _percent_hint(values: np.ndarray) -> str:
+    """Message tail for a value above 1 where the column's values fit percent (largest at most 100)."""
+    top = float(np.nanmax(values))
+    return (f"; if the file is in percent (largest value {top:g}), divide by 100 or read it with scale=0.01"
+            if 1 < top <= 100 else "")
+
+
+def _replicate_mean(values: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """(mean, sample std, standard error) over the replicates (axis 1) of (n, k) ``values``, ignoring NaN.
+
+    The mean is NaN where every replicate is; std and standard error are NaN
+    where fewer than two are filled, and None altogether when k == 1.
+    """
+    if values.shape[1] == 1:
+        return values[:, 0], None, None
+    filled = np.isfinite(values)
+    count = filled.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(count > 0, np.where(filled, values, 0.0).sum(axis=1) / count, np.nan)
+        squares = np.where(filled, (values - mean[:, None]) ** 2, 0.0).sum(axis=1)
+        std = np.where(count > 1, np.sqrt(squares / (count - 1)), np.nan)
+        sem = std / np.sqrt(count)
+    return mean, std, sem
 
 
 def _wavelength_range(wavelength_range_nm) -> tuple[float, float] | None:
@@ -522,6 +771,32 @@ def _wavelength_range(wavelength_range_nm) -> tuple[float, float] | None:
     if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
         raise ValueError(f"wavelength_range_nm must be finite with 0 < low <= high, got {wavelength_range_nm!r}")
     return low, high
+
+
+def _scale(scale) -> float:
+    """Check a caller's ``scale`` for R and T (ValueError if unusable); None -> 1."""
+    if scale is None:
+        return 1.0
+    try:
+        value = float(scale)
+    except (TypeError, ValueError):
+        raise ValueError(f"scale must be a number, got {scale!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"scale must be finite and > 0, got {scale!r}")
+    return value
+
+
+def _column_map(columns) -> dict[str, str]:
+    """Check a caller's ``columns`` mapping (role -> header name); ValueError if unusable."""
+    if not isinstance(columns, Mapping):
+        raise ValueError(f"columns must be a mapping of {list(_CSV_COLUMNS)} to header names, got {columns!r}")
+    unknown = [role for role in columns if role not in _CSV_COLUMNS]
+    if unknown:
+        raise ValueError(f"columns: unknown role(s) {unknown}; expected some of {list(_CSV_COLUMNS)}")
+    bad = [role for role, name in columns.items() if not isinstance(name, str) or not name.strip()]
+    if bad:
+        raise ValueError(f"columns: header name of {bad} must be a non-empty string")
+    return dict(columns)
 
 
 def _toml_number(value: int | float) -> float:

@@ -1,4 +1,4 @@
-"""Closing the loop with measured spectra (issue 5): fit, diagnose, add effects, repeat.
+"""Closing the loop with measured spectra: fit, diagnose, add effects, repeat, judge.
 
 1. :func:`fit_leaf` -- least squares of a spectrally constrained leaf
    (:mod:`harness.model.biochemistry`: six PROSPECT-D concentrations, a scattering
@@ -17,20 +17,18 @@
    residual projected on the Jacobian columns of the effect's parameters, or on
    the change the effect makes when it has none).
 3. :func:`score_candidate` -- BIC and blocked cross-validation of a model with one
-   more effect.  Spectral residuals are correlated, so the BIC uses an effective
-   number of points ``n (1 - rho) / (1 + rho)`` from the lag-1 autocorrelation
-   ``rho`` of the residuals (a first-order autoregressive correction), taken
-   from the candidate's fit, the larger model, as an F-test takes the error
-   variance from the full model: residual structure that the effect explains
-   is not counted as correlated noise.  (With the current model's rho, the
-   smooth misfit of a model that lacks an effect, rho ~ 0.98, left 2-10
-   effective points, and the loop stopped on 13 of 40 ANGERS leaves whose best
-   candidate cut the cross-validated error by a median 42%.)  Blocked CV: the wavelengths are cut into contiguous 25 nm
-   blocks dealt to ``cv_blocks`` folds; each fold in turn is left out of the
-   fit and predicted (:func:`cv_folds`).
-4. :func:`closed_loop` -- start from a base model, score every candidate effect,
-   accept the best when it lowers the BIC by more than ``bic_threshold`` *and*
-   lowers the CV error by more than ``cv_min_gain`` (relative); stop when none does.
+   more effect.  Spectral residuals are correlated, so the BIC counts one
+   independent point per :data:`CORRELATION_LENGTH_NM` of fitted spectrum in each
+   of R and T (:func:`effective_points`), which is the same for a leaf sampled at
+   1 nm or 10 nm; an effective number from the residuals' lag-1 autocorrelation
+   changes with the step and with the instrument's smoothing.  Blocked CV: the
+   wavelengths are cut into contiguous 25 nm blocks dealt to ``cv_blocks``
+   folds; each fold in turn is left out of the fit and predicted (:func:`cv_folds`).
+4. :func:`closed_loop` -- start from a base model; stop when its fit is explained
+   within the measurement noise (:mod:`harness.loop.verdict`); else score every
+   candidate effect and accept the best when it lowers the BIC by more than
+   ``bic_threshold`` *and* lowers the CV error by more than ``cv_min_gain``
+   (relative); stop when none does.  The final fit gets a verdict.
 
 Nothing here reads or writes files; the results are typed dataclasses.
 """
@@ -46,12 +44,14 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from harness.model.biochemistry import BOUNDS, DEFAULT_FREE, SCALES, LeafBiochemistry
+from harness.model.regions import region_masks
+from harness.tools import rmse
 from harness.loop.effects import EFFECTS, effect_parameters, simulate
+from harness.loop.noise import NoiseEstimate, estimate_noise
+from harness.loop.verdict import VERDICT_RATIO, Verdict, judge
 
 #: Effects the loop may add, in the order they are tried.
 CANDIDATE_EFFECTS = ("multiple_scattering", "sphere_detection", "surface", "bandpass", "two_layer")
-#: Spectral regions of the diagnosis, nm.
-REGIONS = {"visible": (400, 700), "red_edge": (700, 760), "nir": (760, 1300), "swir": (1300, 2500)}
 
 
 @dataclass(frozen=True)
@@ -186,7 +186,7 @@ def fit_leaf(
     return FitResult(
         effects=problem.effects, leaf=leaf, effect_params=ep, free=tuple(free), wavelength_nm=wl,
         model_r=sim.reflectance, model_t=sim.transmittance, residual_r=res_r, residual_t=res_t,
-        rmse_r=float(np.sqrt(np.nanmean(res_r**2))), rmse_t=float(np.sqrt(np.nanmean(res_t**2))),
+        rmse_r=rmse(res_r), rmse_t=rmse(res_t),
         rss=rss, n_points=int(2 * use.sum()), n_params=len(problem.names),
         seconds=time.perf_counter() - start_time, evaluations=counter[0],
         success=bool(solution.success), message=str(solution.message), engine=engine,
@@ -306,11 +306,10 @@ def diagnose(fit: FitResult, candidates: Sequence[str] = CANDIDATE_EFFECTS) -> D
     """Residual diagnosis of ``fit`` (see :class:`Diagnosis`)."""
     wl = fit.wavelength_nm
     regions = {}
-    for name, (lo, hi) in REGIONS.items():
-        sel = (wl >= lo) & (wl < hi) & np.isfinite(fit.residual_r)
+    for name, in_region in region_masks(wl).items():
+        sel = in_region & np.isfinite(fit.residual_r)
         if sel.any():
-            regions[name] = (float(np.sqrt(np.mean(fit.residual_r[sel] ** 2))),
-                             float(np.sqrt(np.mean(fit.residual_t[sel] ** 2))))
+            regions[name] = (rmse(fit.residual_r[sel]), rmse(fit.residual_t[sel]))
     use = np.isfinite(fit.residual_r)
     rr, tt = fit.residual_r[use], fit.residual_t[use]
     residual = np.concatenate([rr, tt])
@@ -326,8 +325,8 @@ def diagnose(fit: FitResult, candidates: Sequence[str] = CANDIDATE_EFFECTS) -> D
         rss_base = float(np.sum((residual + jac @ base_coef) ** 2))
         explained[effect] = max(0.0, 1.0 - rss_effect / rss_base) if rss_base > 0 else 0.0
     explained = dict(sorted(explained.items(), key=lambda kv: -kv[1]))
-    return Diagnosis(regions, float(rr.mean()), float(tt.mean()), float(np.sqrt(np.mean((rr + tt) ** 2))),
-                     float(np.sqrt(np.mean((rr - tt) ** 2))), lag1_autocorrelation(fit), explained)
+    return Diagnosis(regions, float(rr.mean()), float(tt.mean()), rmse(rr + tt), rmse(rr - tt),
+                     lag1_autocorrelation(fit), explained)
 
 
 # --------------------------------------------------------------------------- scoring and the loop
@@ -382,10 +381,34 @@ def blocked_cv_rmse(wavelength_nm, reflectance, transmittance, effects, *, block
     return float(np.sqrt(sq / count))
 
 
-def effective_points(fit: FitResult) -> float:
-    """n (1 - rho) / (1 + rho), rho the lag-1 autocorrelation of ``fit``'s residuals (clipped at 0)."""
-    rho = max(0.0, lag1_autocorrelation(fit))
-    return max(float(fit.n_params + 2), fit.n_points * (1.0 - rho) / (1.0 + rho))
+#: Spectral correlation length of a fit's residuals, nm: the BIC counts one independent point
+#: per this many nm of each of R and T, whatever the sampling step (up to this length) or the
+#: instrument's smoothing.  Calibrated on null leaves of engines other than the fit model
+#: (``python -m harness generalise``).
+CORRELATION_LENGTH_NM = 10.0
+
+
+def effective_points(fit: FitResult, correlation_length_nm: float = CORRELATION_LENGTH_NM) -> float:
+    """Independent residuals of ``fit``: one per ``correlation_length_nm`` of fitted spectrum, R and T.
+
+    Parameters
+    ----------
+    fit : FitResult
+        The fit whose fitted wavelengths are counted.
+    correlation_length_nm : float
+        Width of one independent spectral element, nm.
+
+    Returns
+    -------
+    float
+        Twice the number of ``correlation_length_nm`` bins that hold a fitted point,
+        at most the number of residuals and at least ``n_params + 2``.  Counting bins
+        rather than points keeps the BIC of one leaf the same at 1, 2, 5 or 10 nm
+        sampling; the lag-1 autocorrelation, which it replaces, depends on the step.
+    """
+    wl = fit.wavelength_nm[np.isfinite(fit.residual_r)]
+    bins = np.unique(np.floor((wl - wl.min()) / float(correlation_length_nm))).size if wl.size else 0
+    return float(max(fit.n_params + 2, min(fit.n_points, 2 * bins)))
 
 
 def score_candidate(current: FitResult, effect: str, wavelength_nm, reflectance, transmittance, *,
@@ -449,6 +472,7 @@ class LoopResult:
     steps: tuple[LoopStep, ...]
     seconds: float
     initial: FitResult | None = None
+    verdict: Verdict | None = None  # the final fit against the noise
 
     @property
     def effects(self) -> tuple[str, ...]:
@@ -470,16 +494,29 @@ def closed_loop(
     max_steps: int = 5,
     mask=None,
     engine=None,
+    noise: NoiseEstimate | None = None,
+    verdict_ratio: float = VERDICT_RATIO,
 ) -> LoopResult:
     """Greedy forward selection of effects (module docstring).
 
     ``engine``: the multiple-scattering slab engine of every fit (default: the
     adding-doubling table; :class:`harness.loop.effects.RenderedSlabTable` for POV-Ray).
+    ``noise``: the measurement's noise (:mod:`harness.loop.noise`; default
+    :func:`harness.loop.noise.estimate_noise` of the spectrum).
 
-    A candidate is accepted when ``delta_bic < -bic_threshold`` and (with
-    ``cv_blocks`` > 0) ``cv_gain > cv_min_gain``; among those the lowest BIC wins.
+    The loop stops as soon as the current fit is explained within the noise
+    (:func:`harness.loop.verdict.judge` with ``verdict_ratio``): an effect cannot
+    be needed where nothing is left to explain.  Otherwise a candidate is accepted
+    when ``delta_bic < -bic_threshold`` and (with ``cv_blocks`` > 0)
+    ``cv_gain > cv_min_gain``; among those the lowest BIC wins.
     """
     t0 = time.perf_counter()
+    if noise is None:
+        noise = estimate_noise(wavelength_nm, reflectance, transmittance)
+
+    def judged(fit: FitResult) -> Verdict:
+        return judge(fit.wavelength_nm, fit.residual_r, fit.residual_t, noise, threshold=verdict_ratio)
+
     current = fit_leaf(wavelength_nm, reflectance, transmittance, base_effects, free=free,
                        start=start, mask=mask, engine=engine)
     initial = current
@@ -495,7 +532,7 @@ def closed_loop(
     steps, added = [], []
     for _ in range(max_steps):
         remaining = [e for e in candidates if e not in current.effects]
-        if not remaining:
+        if not remaining or judged(current).explained:
             break
         diagnosis = diagnose(current, remaining)
         # the cross-validation (cv_blocks refits) only where the BIC test passes: it cannot
@@ -521,7 +558,7 @@ def closed_loop(
         current = best.fit
         cv_of[current.effects] = best.cv_rmse
     return LoopResult(tuple(base_effects), tuple(added), current, tuple(steps), time.perf_counter() - t0,
-                      initial)
+                      initial, judged(current))
 
 
 def retrieval_summary(estimated: Sequence[float], measured: Sequence[float]) -> dict[str, float]:
@@ -533,7 +570,7 @@ def retrieval_summary(estimated: Sequence[float], measured: Sequence[float]) -> 
     ss_tot = float(np.sum((m - m.mean()) ** 2))
     return {
         "n": int(ok.sum()),
-        "rmse": float(np.sqrt(np.mean((e - m) ** 2))),
+        "rmse": rmse(e - m),
         "bias": float(np.mean(e - m)),
         "r2": float(1.0 - np.sum((e - m) ** 2) / ss_tot) if ss_tot > 0 else float("nan"),
         "r2_corr": float(np.corrcoef(e, m)[0, 1] ** 2) if ok.sum() > 2 else float("nan"),

@@ -17,27 +17,28 @@ larger model's, the base's, residuals, as in the loop); it
 has no CV score because it is declared, not selected.
 
 Everything here but :func:`loop_engine` (which renders, or reads the render cache)
-is pure: :func:`analyse_leaf` and :func:`run_leaves` compute,
-:func:`tables`, :func:`markdown` and :func:`figures` assemble (rows, text,
-matplotlib figures); :mod:`harness.cli` writes the files.
+is pure: :func:`analyse_leaf` and :func:`run_leaves` compute; the report (rows,
+text, figures, files) is :mod:`harness.report.loop`'s.
 """
 
 from __future__ import annotations
 
 import functools
+import logging
 import time
-from collections import Counter
 from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
-from harness.loop.closed_loop import CANDIDATE_EFFECTS, FitResult, LoopResult, closed_loop, effective_points, fit_leaf, \
-    lag1_autocorrelation, retrieval_summary
+from harness.loop.closed_loop import CANDIDATE_EFFECTS, FitResult, LoopResult, closed_loop, effective_points, fit_leaf
+from harness.progress import NO_PROGRESS, Progress
 
-#: Regions of the report, nm: [lo, hi) except the last, which includes hi.
-REPORT_REGIONS = {"VIS": (400.0, 700.0), "red_edge": (700.0, 750.0), "NIR": (750.0, 1300.0),
-                  "SWIR": (1300.0, 2450.0)}
+_log = logging.getLogger(__name__)
+
+__all__ = ["BASE_EFFECTS", "BASELINE_EFFECTS", "ENGINES", "QUANTITIES", "LeafInput", "LeafLoop", "LoopConfig",
+           "analyse_leaf", "every_kth", "loop_engine", "run_leaves", "select_wavelengths"]
+
 #: Retrieved quantity -> (LeafBiochemistry field, PROSPECT parameter, ANGERS column, unit).
 QUANTITIES = {
     "Cab": ("chlorophyll", "cab", "leaf_chltot_per_area", "ug/cm2"),
@@ -174,490 +175,48 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
     return LeafLoop(leaf, wl, r, t, baseline, loop, anchor, note, time.perf_counter() - t0)
 
 
-def loop_engine(name: str, g: float = 0.5, **forward_kwargs):
-    """The multiple-scattering slab engine called ``name``: "povray" renders (or reads from
-    the render cache) a :class:`harness.loop.effects.RenderedSlabTable` at the loop's g;
-    "adding-doubling" is None (the default :class:`harness.loop.effects.AddingDoublingTable`)."""
+def loop_engine(name: str, **forward_kwargs):
+    """The multiple-scattering slab engine called ``name``.
+
+    "povray": POV-Ray's rendered slab tables (:class:`harness.render.slab_table.RenderedSlabTable`,
+    rendered or read from the render cache) at every g of
+    :data:`harness.physics.asymmetry_interpolation.G_NODES`, interpolated in g (g is fitted);
+    "adding-doubling": None (the default engine of :func:`harness.loop.effects.simulate`:
+    the adding-doubling tables, interpolated the same way).
+    """
     if name not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {name!r}")
     if name == "adding-doubling":
         return None
-    from harness.loop.effects import RenderedSlabTable
+    from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
+    from harness.render.slab_table import RenderedSlabTable
 
-    return RenderedSlabTable.build(g, **forward_kwargs)
+    return AsymmetryInterpolated({g: RenderedSlabTable.build(g, **forward_kwargs) for g in G_NODES})
 
 
 def run_leaves(leaves: Sequence[LeafInput], config: LoopConfig, *, workers: int = 1, scheduler: str | None = None,
-               engine=None, progress: Callable[[str], None] | None = None) -> list[LeafLoop]:
+               engine=None, progress: Progress = NO_PROGRESS) -> list[LeafLoop]:
     """:func:`analyse_leaf` for each leaf, in input order, one Dask task per leaf.
 
     ``workers`` <= 1 and no ``scheduler`` (nor ``$POVLEAF_SCHEDULER``): in this process,
     one leaf after the other.  Otherwise :func:`harness.render.backend.get_backend` with one
     task per worker process at a time (a fit is CPU-bound Python): a LocalCluster of
-    ``workers`` processes, or the cluster at ``scheduler``.
+    ``workers`` processes, or the cluster at ``scheduler``.  ``progress`` counts the
+    finished leaves; each leaf's outcome is logged (INFO) to this module's logger.
     """
     from harness.render.backend import get_backend
 
-    say = progress or (lambda message: None)
     start = time.perf_counter()
-
-    def tick(done, total):
-        say(f"{done}/{total} leaves, {time.perf_counter() - start:.0f} s")
-
     workers = max(workers, 1)
-    with get_backend(scheduler, workers, threads=1, cluster=workers > 1 and len(leaves) > 1) as backend:
-        results = backend.map(functools.partial(analyse_leaf, config=config, engine=engine), list(leaves),
-                              labels=[leaf.sample_id for leaf in leaves], progress=tick)
+    progress.start(len(leaves), "leaves")
+    try:
+        with get_backend(scheduler, workers, threads=1, cluster=workers > 1 and len(leaves) > 1) as backend:
+            results = backend.map(functools.partial(analyse_leaf, config=config, engine=engine), list(leaves),
+                                  labels=[leaf.sample_id for leaf in leaves], progress=progress)
+    finally:
+        progress.close()
+    _log.info(f"{len(results)} leaves, {time.perf_counter() - start:.0f} s")
     for result in results:
-        say(f"{result.leaf.sample_id}: added {', '.join(result.loop.added) or 'nothing'}; RMSE R "
-            f"{result.loop.final.rmse_r:.4f} T {result.loop.final.rmse_t:.4f}; {result.seconds:.1f} s")
+        _log.info(f"{result.leaf.sample_id}: added {', '.join(result.loop.added) or 'nothing'}; RMSE R "
+                  f"{result.loop.final.rmse_r:.4f} T {result.loop.final.rmse_t:.4f}; {result.seconds:.1f} s")
     return results
-
-
-# --------------------------------------------------------------------------- numbers
-
-
-def _rmse(x) -> float:
-    x = np.asarray(x, dtype=float)
-    x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(x**2))) if x.size else float("nan")
-
-
-def region_rmse(wavelength_nm, residual_r, residual_t) -> dict[str, tuple[float, float]]:
-    """{"all" and each REPORT_REGIONS name: (RMSE R, RMSE T)}."""
-    wl = np.asarray(wavelength_nm)
-    out = {"all": (_rmse(residual_r), _rmse(residual_t))}
-    last = list(REPORT_REGIONS)[-1]
-    for name, (lo, hi) in REPORT_REGIONS.items():
-        sel = (wl >= lo) & ((wl <= hi) if name == last else (wl < hi))
-        out[name] = (_rmse(np.asarray(residual_r)[sel]), _rmse(np.asarray(residual_t)[sel]))
-    return out
-
-
-def _residuals_of(result: LeafLoop, what) -> tuple[np.ndarray, np.ndarray]:
-    if isinstance(what, FitResult):
-        return what.model_r - result.reflectance, what.model_t - result.transmittance
-    return what.model_r - result.reflectance, what.model_t - result.transmittance  # ProspectFit
-
-
-def _anchor_values(result: LeafLoop) -> dict[str, float]:
-    if result.anchor is None:
-        return {q: float("nan") for q in QUANTITIES}
-    return {q: float(result.anchor.values[p]) for q, (_, p, _, _) in QUANTITIES.items()}
-
-
-def _slab_values(fit: FitResult) -> dict[str, float]:
-    return {q: float(getattr(fit.leaf, f)) for q, (f, _, _, _) in QUANTITIES.items()}
-
-
-def _region_columns() -> list[str]:
-    cols = ["rmse_R", "rmse_T"]
-    for name in REPORT_REGIONS:
-        cols += [f"rmse_R_{name}", f"rmse_T_{name}"]
-    return cols
-
-
-def _region_values(regions: Mapping[str, tuple[float, float]]) -> list[float]:
-    vals = list(regions["all"])
-    for name in REPORT_REGIONS:
-        vals += list(regions[name])
-    return vals
-
-
-def before_after_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
-    """Median over leaves of the RMSE, overall and by region, R and T apart, per stage.
-
-    Stages: baseline (single scattering + sphere), declared base (+ multiple
-    scattering), after loop step 1, 2, ... (a leaf whose loop stopped earlier
-    keeps its last model), final, and the PROSPECT-D anchor.
-    """
-    header = ["stage", "effects", "leaves", *_region_columns()]
-    per_leaf_stages = [r.stages() for r in results]
-    n_steps = max(len(s) for s in per_leaf_stages) - 2
-    rows = []
-
-    def row(label, effects_text, region_dicts):
-        values = np.array([_region_values(d) for d in region_dicts])
-        rows.append([label, effects_text, len(region_dicts), *np.nanmedian(values, axis=0)])
-
-    row("baseline: single scattering", "+".join(BASELINE_EFFECTS),
-        [region_rmse(r.wavelength_nm, *_residuals_of(r, r.baseline)) for r in results])
-    row("declared base: + multiple_scattering", "+".join(BASE_EFFECTS),
-        [region_rmse(r.wavelength_nm, *_residuals_of(r, r.base)) for r in results])
-    for k in range(1, n_steps + 1):
-        fits, added = [], Counter()
-        for r, stages in zip(results, per_leaf_stages):
-            index = min(k + 1, len(stages) - 1)
-            fits.append(region_rmse(r.wavelength_nm, *_residuals_of(r, stages[index][1])))
-            if len(stages) > k + 1:
-                added[stages[k + 1][0]] += 1
-        text = ", ".join(f"+{e} ({n} leaves)" for e, n in added.most_common()) or "nothing added"
-        row(f"after loop step {k}", text, fits)
-    finals = Counter("+".join(r.loop.added) or "(nothing)" for r in results)
-    row("final", "; ".join(f"{e} ({n})" for e, n in finals.most_common()),
-        [region_rmse(r.wavelength_nm, *_residuals_of(r, r.loop.final)) for r in results])
-    anchored = [r for r in results if r.anchor is not None]
-    if anchored:
-        row("PROSPECT-D anchor", "N, Cab, Car, Cbrown, Cw, Cm, Anth",
-            [region_rmse(r.wavelength_nm, *_residuals_of(r, r.anchor)) for r in anchored])
-    return header, rows
-
-
-def step_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
-    """Every candidate scored at every step of every leaf: the evidence."""
-    header = ["leaf", "step", "current", "candidate", "delta_bic", "cv_rmse", "cv_gain", "explained_fraction",
-              "accepted", "rmse_R_after", "rmse_T_after"]
-    rows = []
-    for r in results:
-        rows.append([r.leaf.sample_id, 0, "+".join(BASELINE_EFFECTS), "multiple_scattering",
-                     r.multiple_scattering_delta_bic(), float("nan"), float("nan"), float("nan"),
-                     "declared", r.base.rmse_r, r.base.rmse_t])
-        for k, step in enumerate(r.loop.steps, start=1):
-            for s in step.scores:
-                e = s.effects[-1]
-                rows.append([r.leaf.sample_id, k, "+".join(step.current), e, s.delta_bic, s.cv_rmse, s.cv_gain,
-                             step.diagnosis.explained.get(e, float("nan")), "yes" if step.accepted == e else "no",
-                             s.fit.rmse_r, s.fit.rmse_t])
-    return header, rows
-
-
-def effect_rows(results: Sequence[LeafLoop], candidates: Sequence[str]) -> tuple[list[str], list[list]]:
-    """Per effect: leaves that added it, and median evidence and RMSE change when it was added."""
-    header = ["effect", "leaves_added", "leaves_scored", "median_step", "median_delta_bic_accepted",
-              "median_cv_gain_accepted", "median_delta_bic_all", "median_cv_gain_cross_validated",
-              "median_rmse_R_before", "median_rmse_R_after", "median_rmse_T_before", "median_rmse_T_after"]
-    rows = []
-    ms = [r.multiple_scattering_delta_bic() for r in results]
-    rows.append(["multiple_scattering (declared)", len(results), len(results), 0, float(np.median(ms)),
-                 float("nan"), float(np.median(ms)), float("nan"),
-                 float(np.median([r.baseline.rmse_r for r in results])), float(np.median([r.base.rmse_r for r in results])),
-                 float(np.median([r.baseline.rmse_t for r in results])), float(np.median([r.base.rmse_t for r in results]))])
-    for e in candidates:
-        acc, every, steps, before, after = [], [], [], [], []
-        for r in results:
-            stages = r.stages()
-            for k, step in enumerate(r.loop.steps, start=1):
-                for s in step.scores:
-                    if s.effects[-1] != e:
-                        continue
-                    every.append((s.delta_bic, s.cv_gain))
-                    if step.accepted == e:
-                        acc.append((s.delta_bic, s.cv_gain))
-                        steps.append(k)
-                        before.append(stages[k][1])
-                        after.append(s.fit)
-        med = lambda xs: float(np.nanmedian(xs)) if np.isfinite(xs).any() else float("nan")  # noqa: E731
-        scored = sum(any(s.effects[-1] == e for st in r.loop.steps for s in st.scores) for r in results)
-        rows.append([e, len(acc), scored, med(steps), med([a[0] for a in acc]), med([a[1] for a in acc]),
-                     med([a[0] for a in every]), med([a[1] for a in every]),
-                     med([f.rmse_r for f in before]), med([f.rmse_r for f in after]),
-                     med([f.rmse_t for f in before]), med([f.rmse_t for f in after])])
-    return header, rows
-
-
-def retrieval_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
-    """RMSE, bias, R^2 (1 - SS_res/SS_tot) and squared correlation against ANGERS metadata."""
-    header = ["quantity", "unit", "model", "n", "rmse", "bias", "r2", "r2_corr"]
-    rows = []
-    for q, (_, _, column, unit) in QUANTITIES.items():
-        truth = [r.leaf.truth.get(q) for r in results]
-        truth = np.array([np.nan if v is None else v for v in truth], dtype=float)
-        if not np.isfinite(truth).any():
-            continue
-        models = {"baseline (single scattering)": [_slab_values(r.baseline)[q] for r in results],
-                  "declared base (multiple scattering)": [_slab_values(r.base)[q] for r in results],
-                  "final (loop)": [_slab_values(r.loop.final)[q] for r in results],
-                  "PROSPECT-D anchor": [_anchor_values(r)[q] for r in results]}
-        grown = np.array([bool(r.loop.added) for r in results])
-        if grown.any() and not grown.all():
-            final = np.array(models["final (loop)"], dtype=float)
-            anchor = np.array(models["PROSPECT-D anchor"], dtype=float)
-            models[f"final, {grown.sum()} leaves where the loop added effects"] = np.where(grown, final, np.nan)
-            models[f"PROSPECT-D, the same {grown.sum()} leaves"] = np.where(grown, anchor, np.nan)
-            models[f"final (= declared base), {(~grown).sum()} leaves where it added nothing"] = np.where(
-                ~grown, final, np.nan)
-        for model, est in models.items():
-            s = retrieval_summary(est, truth)
-            if s["n"] == 0:
-                continue
-            rows.append([q, unit, model, s["n"], s["rmse"], s["bias"], s["r2"], s["r2_corr"]])
-    return header, rows
-
-
-def leaf_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
-    """One row per leaf: effects added, RMSE of each model, retrieved values, time.
-
-    The measured biochemistry stays in the dataset's own metadata (join on ``leaf``):
-    the project does not copy data it reads from ../shared."""
-    header = ["leaf", "points", "added", "rmse_R_baseline", "rmse_T_baseline", "rmse_R_base", "rmse_T_base",
-              "rmse_R_final", "rmse_T_final", "rmse_R_anchor", "rmse_T_anchor"]
-    for q in QUANTITIES:
-        header += [f"{q}_baseline", f"{q}_final", f"{q}_anchor"]
-    header += ["base_lag1", "base_n_effective", "n_effective_floor", "final_params", "seconds"]
-    rows = []
-    for r in results:
-        a = r.anchor
-        row = [r.leaf.sample_id, r.wavelength_nm.size, "+".join(r.loop.added) or "-",
-               r.baseline.rmse_r, r.baseline.rmse_t, r.base.rmse_r, r.base.rmse_t,
-               r.loop.final.rmse_r, r.loop.final.rmse_t,
-               a.rmse_r if a else float("nan"), a.rmse_t if a else float("nan")]
-        b, f, an = _slab_values(r.baseline), _slab_values(r.loop.final), _anchor_values(r)
-        for q in QUANTITIES:
-            row += [b[q], f[q], an[q]]
-        params = {**{k: round(v, 6) for k, v in r.loop.final.leaf.as_dict().items()},
-                  **{k: round(v, 4) for k, v in r.loop.final.effect_params.items()}}
-        row += [lag1_autocorrelation(r.base), effective_points(r.base), float(r.base.n_params + 2),
-                " ".join(f"{k}={v:g}" for k, v in params.items()), r.seconds]
-        rows.append(row)
-    return header, rows
-
-
-def tables(results: Sequence[LeafLoop], config: LoopConfig) -> dict[str, tuple[list[str], list[list]]]:
-    """File name -> (header, rows) of every CSV table of the report."""
-    out = {"before_after.csv": before_after_rows(results), "effects.csv": effect_rows(results, config.candidates),
-           "steps.csv": step_rows(results), "leaves.csv": leaf_rows(results)}
-    header, rows = retrieval_rows(results)
-    if rows:
-        out["retrieval.csv"] = (header, rows)
-    return out
-
-
-def format_cell(value) -> str:
-    """CSV/markdown text of a cell: floats with 6 significant digits, NaN as empty/'-'."""
-    if isinstance(value, (float, np.floating)):
-        return "" if not np.isfinite(value) else f"{float(value):.6g}"
-    return str(value)
-
-
-def markdown_table(header, rows, digits: int = 4) -> str:
-    def cell(v):
-        if isinstance(v, (float, np.floating)):
-            return "-" if not np.isfinite(v) else f"{float(v):.{digits}g}"
-        return str(v)
-
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"
-
-
-def _comparison_sentences(results: Sequence[LeafLoop]) -> list[str]:
-    """Where the final slab model does not match or beat the anchor, from the numbers."""
-    anchored = [r for r in results if r.anchor is not None]
-    if not anchored:
-        return ["PROSPECT-D was not run (wavelengths not whole nm, or --no-anchor): no comparison."]
-    worse = []
-    final = [region_rmse(r.wavelength_nm, *_residuals_of(r, r.loop.final)) for r in anchored]
-    anchor = [region_rmse(r.wavelength_nm, *_residuals_of(r, r.anchor)) for r in anchored]
-    for name in ["all", *REPORT_REGIONS]:
-        for k, q in enumerate("RT"):
-            f = float(np.median([d[name][k] for d in final]))
-            a = float(np.median([d[name][k] for d in anchor]))
-            if f > a:
-                worse.append(f"spectral RMSE of {q} in {name} ({f:.4f} vs {a:.4f})")
-    header, rows = retrieval_rows(anchored)
-    by = {(row[0], row[2]): row for row in rows}
-    for q in QUANTITIES:
-        f, a = by.get((q, "final (loop)")), by.get((q, "PROSPECT-D anchor"))
-        if f and a and f[4] > a[4]:
-            worse.append(f"{q} retrieval (RMSE {f[4]:.3g} vs {a[4]:.3g}, R^2 {f[6]:.2f} vs {a[6]:.2f})")
-    idle = [r for r in anchored if not r.loop.added]
-    split = []
-    if idle and len(idle) < len(anchored):
-        split = [
-            f"Part of the gap is the loop's, not the slab's: on the {len(idle)} leaves where the loop added "
-            "nothing, the final model is the declared base (no surface, one layer), whose retrievals are "
-            "biased (see the rows by subset in the retrieval table); on the leaves where it added effects the "
-            "slab's numbers are the ones to compare with PROSPECT-D."]
-    if not worse:
-        return ["On these leaves the final slab model matches or beats PROSPECT-D on every spectral-RMSE "
-                "figure and every retrieval RMSE in the tables above."]
-    return [
-        "The final slab model does not match or beat PROSPECT-D in: " + "; ".join(worse) + ".",
-        "Why (what the models differ in; the numbers above do not separate these causes): the specific "
-        "absorption coefficients K_i used by both were calibrated by Feret et al. (2017) *inside* PROSPECT's "
-        "plate model (N plates, alpha = 40 deg), on leaves including ANGERS, so a different transport model "
-        "inherits coefficients tuned to another path-length distribution; the slab's scattering is one "
-        "depth with a power law in wavelength and a fixed g = 0.5, while PROSPECT's comes from the refractive "
-        "index n(lambda) and N, so in the SWIR, where water and dry matter absorb and the photon path length "
-        "sets the depth of the bands, the slab trades scattering against EWT and LMA; and the loop's "
-        "effects add reflection at the faces and a vertical asymmetry, not the intercellular air-cell "
-        "interfaces that PROSPECT's N stands for.",
-        *split,
-    ]
-
-
-def nothing_added_sentences(results: Sequence[LeafLoop], config: LoopConfig) -> list[str]:
-    """Why the loop added nothing on some leaves, from the evidence of their first step."""
-    idle = [r for r in results if not r.loop.added and r.loop.steps]
-    if not idle:
-        return []
-    best = [min(r.loop.steps[0].scores, key=lambda s: s.delta_bic) for r in idle]
-    bic_ok = sum(b.delta_bic < -config.bic_threshold for b in best)
-    cv_ok = sum(b.cv_gain > config.cv_min_gain for b in best)
-    n_eff = np.median([effective_points(b.fit) for b in best])
-    return [
-        f"On {len(idle)} of {len(results)} leaves the loop added nothing.  The best candidate of each such leaf "
-        f"(lowest BIC) had median delta-BIC {np.median([b.delta_bic for b in best]):.1f} ({bic_ok} of {len(idle)} "
-        f"below -{config.bic_threshold:g}), with a median effective number of points of {n_eff:.0f} from its "
-        f"residuals' lag-1 autocorrelation, and median CV gain {np.median([b.cv_gain for b in best]):.2f} "
-        f"({cv_ok} of {len(idle)} above {config.cv_min_gain:g}); every score is in `steps.csv`.",
-        "",
-    ]
-
-
-def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str, tuple], *, source: str,
-             command: str, outputs: Sequence[str], wall_seconds: float, workers: int) -> str:
-    """The report.md text."""
-    n = len(results)
-    anchored = sum(r.anchor is not None for r in results)
-    points = sorted({r.wavelength_nm.size for r in results})
-    per_leaf = np.median([r.seconds for r in results])
-    loop_s = np.median([r.loop.seconds for r in results])
-    anchor_s = np.median([r.anchor.seconds for r in results if r.anchor is not None]) if anchored else float("nan")
-    added = Counter("+".join(r.loop.added) or "(nothing)" for r in results)
-    lines = [
-        "# Closed loop on measured leaves",
-        "",
-        f"{n} leaves from {source}.  Wavelengths {config.wl_min:g}-{config.wl_max:g} nm every "
-        f"{config.step_nm:g} nm ({', '.join(map(str, points))} points per leaf, R and T each); the step was "
-        "chosen so that the whole run stays within about 20 minutes on a shared 2-core machine.",
-        "",
-        "Same settings for every leaf (no per-dataset tuning): baseline = single-scattering slab seen by an "
-        "integrating sphere; the loop starts from the declared base `multiple_scattering + sphere_detection` "
-        f"and may add {', '.join(config.candidates)}; an effect is accepted when it lowers the BIC (with the "
-        f"effective n from the lag-1 autocorrelation of the candidate's residuals) by more than {config.bic_threshold:g} and lowers the blocked-CV "
-        f"RMSE ({config.cv_blocks} folds of 25 nm blocks) by more than {config.cv_min_gain:.0%}; the lowest "
-        f"BIC among those wins; at most {config.max_steps} steps.  Biochemistry free in every fit: Cab, Car, "
-        "Anth, Cbrown, EWT, LMA, scattering depth and its exponent; g = 0.5 and thickness fixed.  Multiple "
-        + ("scattering of the slabs: POV-Ray's successive orders with an integrating sphere's detector, rendered "
-           "once on 16 x 12 slabs and interpolated (`harness.loop.effects.RenderedSlabTable`; diffuse-incidence fluxes "
-           "for the interfaces and the two layers by adding-doubling)." if config.engine == "povray" else
-           "scattering of the slabs: adding-doubling (iadpython), tabulated."),
-        "",
-        f"Rerun: `{command}`",
-        "",
-        f"Time: {wall_seconds:.0f} s wall for the run ({workers} worker process{'es' if workers > 1 else ''}); "
-        f"per leaf median {per_leaf:.1f} s (the loop {loop_s:.1f} s, the PROSPECT-D anchor {anchor_s:.2f} s).",
-        "",
-        "## Effects chosen",
-        "",
-        "Final effect sets (loop additions to the declared base), leaves: "
-        + "; ".join(f"{e}: {k}" for e, k in added.most_common()) + ".",
-        "",
-        "Evidence per effect (delta-BIC < 0 favours the effect; CV gain = 1 - CV RMSE with / without; "
-        "medians over the leaves where it was accepted, and over every time it was scored); `steps.csv` has "
-        "every candidate at every step of every leaf.  The multiple-scattering row is declared, not selected: "
-        "its delta-BIC is against the baseline and it has no CV score.",
-        "",
-        markdown_table(*tabs["effects.csv"]),
-        *nothing_added_sentences(results, config),
-        "## Error before and after",
-        "",
-        "Median over leaves of the per-leaf RMSE (reflectance units), overall and by region (VIS 400-700, "
-        "red edge 700-750, NIR 750-1300, SWIR 1300-2450 nm), R and T apart.  Rows: the baseline, the declared "
-        "base, after each loop step (leaves whose loop stopped earlier keep their last model), final, and "
-        "the PROSPECT-D anchor on the same points.",
-        "",
-        markdown_table(*tabs["before_after.csv"]),
-    ]
-    if "retrieval.csv" in tabs:
-        lines += [
-            "## Retrieved biochemistry against ANGERS metadata",
-            "",
-            "Cab = leaf_chltot_per_area, Car = leaf_cartot_per_area (ug/cm2), EWT = leaf_water_thickness, "
-            "LMA = leaf_mass_per_area (g/cm2).  r2 = 1 - SS_res/SS_tot (can be negative: a biased estimate), "
-            "r2_corr = squared Pearson correlation.  Before = baseline and declared base; after = final.",
-            "",
-            markdown_table(*tabs["retrieval.csv"]),
-        ]
-    else:
-        lines += ["## Retrieved biochemistry", "", "No measured biochemistry in the inputs (no ANGERS metadata): "
-                  "retrieval not scored; the retrieved values are in `leaves.csv`.", ""]
-    lines += ["## Slab model against the PROSPECT-D anchor", "", *(s + "\n" for s in _comparison_sentences(results))]
-    lines += [
-        "## Files",
-        "",
-        "`before_after.csv`, `effects.csv`, `steps.csv`, `leaves.csv`"
-        + (", `retrieval.csv`" if "retrieval.csv" in tabs else "")
-        + ": the tables; `residuals.png`: median and interquartile residual spectra (model - measured) "
-        "before and after; `retrieval.png`: retrieved against measured; `manifest.json`: software, inputs, "
-        "the rerun command.  All outputs: " + ", ".join(f"`{o}`" for o in outputs) + ".",
-        "",
-    ]
-    return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------- figures
-
-
-def figures(results: Sequence[LeafLoop]) -> dict[str, object]:
-    """File name -> matplotlib Figure: residual spectra before/after, retrieval scatter plots."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out = {}
-    grids = {r.wavelength_nm.size for r in results}
-    wl = results[0].wavelength_nm
-    same_grid = len(grids) == 1 and all(np.array_equal(r.wavelength_nm, wl) for r in results)
-    fig, axes = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True, constrained_layout=True)
-    models = [("baseline (single scattering)", lambda r: r.baseline, "tab:gray"),
-              ("declared base (multiple scattering)", lambda r: r.base, "tab:blue"),
-              ("final (loop)", lambda r: r.loop.final, "tab:red")]
-    if all(r.anchor is not None for r in results):
-        models.append(("PROSPECT-D anchor", lambda r: r.anchor, "tab:green"))
-    for k, (q, ax) in enumerate(zip("RT", axes)):
-        for label, get, colour in models:
-            if same_grid:
-                res = np.array([_residuals_of(r, get(r))[k] for r in results])
-                med = np.nanmedian(res, axis=0)
-                lo, hi = np.nanpercentile(res, [25, 75], axis=0)
-                ax.fill_between(wl, lo, hi, color=colour, alpha=0.2, lw=0)
-                ax.plot(wl, med, color=colour, lw=1.2, label=label)
-            else:
-                for i, r in enumerate(results):
-                    ax.plot(r.wavelength_nm, _residuals_of(r, get(r))[k], color=colour, lw=0.6,
-                            alpha=0.6, label=label if i == 0 else None)
-        ax.axhline(0, color="k", lw=0.6)
-        for lo_nm, _ in list(REPORT_REGIONS.values())[1:]:
-            ax.axvline(lo_nm, color="k", ls=":", lw=0.6)
-        ax.set_ylabel(f"{q}: model - measured")
-        lim = np.nanpercentile(np.abs(np.concatenate(
-            [_residuals_of(r, r.base)[k] for r in results])), 99) * 1.5
-        ax.set_ylim(-max(lim, 0.01), max(lim, 0.01))
-        ax.set_title(f"{'reflectance' if q == 'R' else 'transmittance'} residuals, {len(results)} leaves "
-                     + ("(median, interquartile band)" if same_grid else "(each leaf)"), fontsize=9)
-    axes[0].legend(fontsize=8, ncol=2)
-    axes[1].set_xlabel("wavelength (nm)")
-    out["residuals.png"] = fig
-
-    have_truth = [q for q in QUANTITIES if any(r.leaf.truth.get(q) is not None for r in results)]
-    if have_truth:
-        fig, axes = plt.subplots(1, len(have_truth), figsize=(4.2 * len(have_truth), 4.2), constrained_layout=True,
-                                 squeeze=False)
-        for ax, q in zip(axes[0], have_truth):
-            truth = np.array([np.nan if r.leaf.truth.get(q) is None else r.leaf.truth[q] for r in results])
-            series = [("baseline", [_slab_values(r.baseline)[q] for r in results], "tab:gray", "x"),
-                      ("final (loop)", [_slab_values(r.loop.final)[q] for r in results], "tab:red", "o"),
-                      ("PROSPECT-D", [_anchor_values(r)[q] for r in results], "tab:green", "^")]
-            values = [truth]
-            for label, est, colour, marker in series:
-                est = np.asarray(est, dtype=float)
-                s = retrieval_summary(est, truth)
-                if s["n"] == 0:
-                    continue
-                ax.scatter(truth, est, s=14, color=colour, marker=marker, alpha=0.75,
-                           label=f"{label}: RMSE {s['rmse']:.3g}, R2 {s['r2']:.2f}")
-                values.append(est)
-            v = np.concatenate(values)
-            v = v[np.isfinite(v)]
-            lo, hi = float(v.min()), float(np.percentile(v, 99.5))
-            ax.plot([lo, hi], [lo, hi], "k:", lw=0.8)
-            ax.set_xlim(lo, hi * 1.05)
-            ax.set_ylim(lo, hi * 1.05)
-            ax.set_xlabel(f"measured {q} ({QUANTITIES[q][3]}), ANGERS {QUANTITIES[q][2]}", fontsize=8)
-            ax.set_ylabel(f"retrieved {q}")
-            ax.legend(fontsize=7)
-        out["retrieval.png"] = fig
-    return out

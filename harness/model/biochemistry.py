@@ -24,9 +24,15 @@ they are tied together by physics, PROSPECT-style:
   the slab is written with ``sigma = tau / d`` and ``thickness = d`` so that its
   optical depths do not depend on ``d`` (default 1, fixed in fits).
 
-Also ``g`` is close to degenerate with ``scattering`` for hemispherical fluxes
-(similarity: the reduced scattering ``(1 - g) tau_s`` decides nearly all of R and
-T of an optically thick slab); fits hold it fixed (default 0.5) unless told otherwise.
+``g`` is nearly degenerate with ``scattering`` for hemispherical fluxes of an
+optically thick slab (similarity: the reduced scattering ``(1 - g) tau_s``
+decides most of R and T), but not for the thin, weakly absorbing slab of a leaf
+in the near infrared, where the share of forward-scattered light sets T / R.  A
+fixed g (it was 0.5) left a mismatch on leaves made with another g that the
+loop then absorbed with a spurious effect; fits therefore vary g in [0, 0.95]
+(:data:`DEFAULT_FREE`), read from slab tables interpolated in g
+(:mod:`harness.physics.asymmetry_interpolation`).  The thickness is not free: it
+cannot change R or T at fixed optical depths.
 
 :func:`leaf_params` returns a :class:`harness.model.params.LeafParams` with one slab per
 wavelength, the input of every slab model (:mod:`harness.loop.effects`).
@@ -54,12 +60,12 @@ BOUNDS = {
     "dry_matter": (0.0, 0.04),        # g/cm2
     "scattering": (0.05, 15.0),       # optical depth at 800 nm, unitless
     "scattering_exponent": (-4.0, 4.0),  # unitless
-    "g": (-0.9, 0.95),                # unitless
+    "g": (0.0, 0.95),                 # unitless: leaves scatter forward; the slab tables' range
     "thickness": (1e-3, 1e3),         # any length unit
 }
 #: Fields a fit varies by default; the rest stay at their given value.
 DEFAULT_FREE = ("chlorophyll", "carotenoids", "anthocyanins", "brown", "water", "dry_matter",
-                "scattering", "scattering_exponent")
+                "scattering", "scattering_exponent", "g")
 #: Typical magnitudes, used to scale the fit's variables.
 SCALES = {
     "chlorophyll": 30.0, "carotenoids": 8.0, "anthocyanins": 2.0, "brown": 0.3, "water": 0.01,

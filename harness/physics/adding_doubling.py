@@ -48,16 +48,17 @@ How iadpython is used, and three corrections to it:
 * Quadrature.  iadpython 0.5.3's Radau rule (``iadpython.quadrature.radau``)
   evaluates Legendre polynomials in the monomial basis; its weights are wrong by
   3e-4 at 32 points (polynomial moments off by 5e-5) and useless at 64 (moments
-  off by 0.5; NaN at 128).  :func:`radau_quadrature` computes the same rule in the
-  Legendre basis (moments exact to 1e-14 up to 256 points) and replaces it.
+  off by 0.5; NaN at 128).  :func:`harness.physics.quadrature.radau_quadrature`
+  computes the same rule in the Legendre basis (moments exact to 1e-14 up to 256
+  points) and replaces it.
   Radau includes ``nu = 1``, so the normal is a quadrature direction.
 * Delta-M.  iadpython truncates the phase function at ``quad_pts`` Legendre terms
   and moves the rest, ``f = g**quad_pts``, into a forward peak (Wiscombe).  That is
   right for ``g > 0`` only; for ``g < 0`` the remainder is a *backward* peak, and a
   forward one of weight ``0.9**32 = 0.034`` at ``g = -0.9`` made the transmittance
-  of thin, weakly scattering slabs 21% high (11% without it, below).  Here
-  ``g < 0`` is truncated without a peak (plain Legendre series), ``g > 0`` keeps
-  delta-M.
+  of thin, weakly scattering slabs 21% high (11% without it, below).  Here the
+  truncation is :mod:`harness.physics.phase`'s, the one the successive orders use:
+  ``g <= 0`` without a peak (plain Legendre series), ``g > 0`` with delta-M.
 * Unscattered beam.  The doubling carries the direct beam with a small error of
   its own (the starting layer is a rational approximation of ``exp(-d)``: 3e-8
   absolute at 32 points).  The diffuse transmittance subtracts exactly that
@@ -65,11 +66,11 @@ How iadpython is used, and three corrections to it:
   ``exp(-(1 - omega f) tau) - exp(-tau)`` in closed form, so that it stays
   accurate relative to itself when it is tiny (thick back-scattering slabs).
 
-Convergence (``OPENBLAS_NUM_THREADS=1 python -m harness.physics.adding_doubling``, which
-prints this; 150 slabs: g in {-0.9, -0.5, 0, 0.5, 0.9, 0.99} x tau in {0.01, 0.1,
-1, 5, 20} x omega in {0.1, 0.5, 0.9, 0.99, 1}): the largest absolute change of the
-hemispherical R and diffuse T over the 25 slabs of each g when the quadrature
-doubles, measured 2026-12-13 with iadpython 0.5.3:
+Convergence (``python benchmarks/adding_doubling_convergence.py`` prints it; 150
+slabs: g in {-0.9, -0.5, 0, 0.5, 0.9, 0.99} x tau in {0.01, 0.1, 1, 5, 20} x omega
+in {0.1, 0.5, 0.9, 0.99, 1}): the largest absolute change of the hemispherical R
+and diffuse T over the 25 slabs of each g when the quadrature doubles, with
+iadpython 0.5.3:
 
     g        16 -> 32 points       32 -> 64 points
     -0.9     R 5.3e-4  T 5.7e-4    R 3.5e-5  T 4.2e-5
@@ -94,13 +95,12 @@ and tau = 1e-3 (``T ~ 2e-5 omega``), 1% at tau = 1; within 5e-4 for g >= -0.5.
 
 Time: one ``n x n`` matrix doubling per factor of 2 in ``tau`` (twice: with and
 without scattering), in a Python loop over the slabs (iadpython is not
-vectorised).  On a 2-core x86_64 VM: 1.1 ms per slab at 32 points and 5.3 ms at
-64 on the grid above (many thin slabs); 3.7-4.0 ms per slab at 32 points, and
-17-27 ms for the nadir function (64 and 32 points), for 200 random slabs (tau up
-to 20, every g distinct).  That is with OpenBLAS on one thread, which the solver
-sets for itself (:func:`single_threaded_blas`): with OpenBLAS's default two
-threads on the same busy machine the 200 slabs took 108 ms each, 27x longer (the
-matrices are small, and threads only contend).
+vectorised): 1-4 ms per slab at 32 points, 4-8x that at 64, and 17-27 ms for the
+nadir function (which solves at 32 and 64 points) on two cores; the benchmark
+prints its own.  That is with OpenBLAS on one thread, which the solver sets for
+itself (:func:`single_threaded_blas`): with OpenBLAS's default two threads on a
+busy 2-core machine the same slabs took 27x longer (the matrices are small, and
+threads only contend).
 """
 
 from __future__ import annotations
@@ -112,10 +112,25 @@ from dataclasses import dataclass
 
 import iadpython
 import numpy as np
-from numpy.polynomial import legendre
 
 from harness.model.params import LeafParams
 from harness.model.result import ReflectanceTransmittance
+from harness.physics.phase import delta_m_fraction, delta_m_moments, delta_m_scaling, phase_matrix
+from harness.physics.quadrature import radau_quadrature
+from harness.physics.single_scattering import slab_single_scattering
+
+__all__ = [
+    "DEFAULT_QUAD_PTS",
+    "MAX_QUAD_PTS",
+    "MIN_QUAD_PTS",
+    "AddingDoublingResult",
+    "NadirAddingDoublingResult",
+    "index_matched_fluxes",
+    "single_threaded_blas",
+    "slab_adding_doubling",
+    "slab_nadir_adding_doubling",
+    "truncated_first_order_nadir",
+]
 
 #: Quadrature points used unless told otherwise (convergence in the module docstring).
 DEFAULT_QUAD_PTS = 32
@@ -176,59 +191,6 @@ class NadirAddingDoublingResult(ReflectanceTransmittance):
     quad_pts: int
 
 
-def radau_quadrature(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Radau nodes ``nu`` (ascending, the last one 1) and weights on [0, 1].
-
-    Exact for polynomials of degree <= 2n - 2.  Computed in the Legendre basis:
-    on [-1, 1] with the fixed node -1 the free nodes are the roots of
-    ``(P_{n-1} + P_n) / (1 + x)`` and their weights ``1 / ((1 - x) P'_{n-1}(x)**2)``,
-    the fixed node's ``2 / n**2``; then ``nu = (1 - x) / 2``.
-    """
-    if n < 2:
-        raise ValueError(f"Radau quadrature needs n >= 2 points, got {n}")
-    coef = np.zeros(n + 1)
-    coef[n - 1] = coef[n] = 1.0
-    roots = np.sort(legendre.legroots(coef).real)
-    free = np.delete(roots, np.argmin(np.abs(roots + 1.0)))
-    slope = legendre.legval(free, legendre.legder(np.eye(n)[n - 1]))
-    x = np.concatenate(([-1.0], free))
-    weight = np.concatenate(([2.0 / n**2], 1.0 / ((1.0 - free) * slope**2)))
-    nu, weight = 0.5 * (1.0 - x), 0.5 * weight
-    order = np.argsort(nu)
-    return nu[order], weight[order]
-
-
-def forward_peak(g: float, n_terms: int) -> float:
-    """Delta-M forward-peak fraction ``g**n_terms`` for ``g > 0``, else 0 (unitless)."""
-    return g**n_terms if g > 0.0 else 0.0
-
-
-def legendre_coefficients(g: float, n_terms: int) -> np.ndarray:
-    """Delta-M Legendre coefficients ``(2k + 1) (g**k - f) / (1 - f)``, k < n_terms.
-
-    ``f = forward_peak(g, n_terms)``; the truncated phase function is
-    ``sum_k coef_k P_k(cos) / (4 pi)`` (1/sr) plus ``f`` times a forward delta.
-    """
-    peak = forward_peak(g, n_terms)
-    k = np.arange(n_terms)
-    return (2 * k + 1) * (float(g) ** k - peak) / (1.0 - peak)
-
-
-def hg_redistribution(nu, g: float, n_terms: int) -> tuple[np.ndarray, np.ndarray]:
-    """Azimuth-averaged HG phase function on the quadrature, as iadpython wants it.
-
-    Returns ``(hp, hm)``, ``hp[i, j] = h(nu_i, nu_j)`` and ``hm[i, j] = h(nu_i, -nu_j)``,
-    with ``h = 4 pi`` times the phase function (1 for isotropic scattering),
-    truncated to ``n_terms`` Legendre terms (:func:`legendre_coefficients`).  The
-    same as ``iadpython.hg_legendre`` for ``g >= 0``, vectorised (that one is an
-    O(n**3) Python loop: 30 ms per g at 32 points).
-    """
-    chi = legendre_coefficients(g, n_terms)
-    p = legendre.legvander(np.asarray(nu, dtype=float), n_terms - 1)
-    sign = (-1.0) ** np.arange(n_terms)
-    return (p * chi) @ p.T, (p * (chi * sign)) @ p.T
-
-
 class _IndexMatchedSlab(iadpython.Sample):
     """iadpython's Sample with the corrected quadrature and delta-M (module docstring)."""
 
@@ -240,20 +202,23 @@ class _IndexMatchedSlab(iadpython.Sample):
 
     def a_delta_M(self):
         """Delta-M albedo (the peak is taken out of the scattering), unitless."""
-        scaled = self.a * forward_peak(self.g, self.quad_pts)
-        return (self.a - scaled) / (1.0 - scaled)
+        return delta_m_scaling(self.a, self.b, delta_m_fraction(self.g, self.quad_pts))[0]
 
     def b_delta_M(self):
         """Delta-M optical thickness, unitless."""
-        return (1.0 - self.a * forward_peak(self.g, self.quad_pts)) * self.b
+        return delta_m_scaling(self.a, self.b, delta_m_fraction(self.g, self.quad_pts))[1]
 
     def set_optics(self, albedo: float, optical_thickness: float, g: float):
         """Set omega, tau and g; the redistribution matrices are rebuilt when g changes."""
         self.a = float(albedo)
         self.b = float(optical_thickness)
         if self.hp is None or float(g) != self.g:
+            # iadpython's redistribution matrices h(nu_i, +-nu_j), 4 pi times the
+            # truncated phase function (iadpython.hg_legendre for g >= 0, vectorised)
             self.g = float(g)
-            self.hp, self.hm = hg_redistribution(self.nu, self.g, self.quad_pts)
+            moments = delta_m_moments(self.g, self.quad_pts)[1]
+            self.hp = phase_matrix(moments, self.nu, self.nu)
+            self.hm = phase_matrix(moments, self.nu, -self.nu)
 
 
 def _collimated_columns(slab: _IndexMatchedSlab):
@@ -368,14 +333,32 @@ def _evaluate(params: LeafParams, quad_pts: int) -> np.ndarray:
 
 
 def index_matched_fluxes(g: float, tau, albedo, quad_pts: int = DEFAULT_QUAD_PTS) -> np.ndarray:
-    """(N, 4) hemispherical fluxes of index-matched slabs of one asymmetry ``g`` (unitless).
+    """Hemispherical fluxes of index-matched slabs of one asymmetry, normal and diffuse light.
 
-    Columns: reflectance and *total* transmittance (diffuse + unscattered beam) for
-    a normal collimated beam, then reflectance and total transmittance for
-    diffuse (isotropic-radiance) incidence, i.e. the R and T matrices weighted
-    by ``2 nu w`` over the incidence cosines.  The corrected slab of this module
-    (Radau quadrature, delta-M), ``quad_pts`` points per hemisphere; ``tau`` and
-    ``albedo`` are arrays of equal length; a slab with tau <= 0 gives [0, 1, 0, 1].
+    The corrected slab of this module (Radau quadrature, delta-M).
+
+    Parameters
+    ----------
+    g : float
+        Henyey-Greenstein asymmetry of every slab, unitless.
+    tau, albedo : array_like, shape (N,)
+        Optical thickness and single-scattering albedo, unitless.
+    quad_pts : int
+        Radau points per hemisphere (2 to 64).
+
+    Returns
+    -------
+    ndarray, shape (N, 4)
+        Unitless.  Columns: reflectance and *total* transmittance (diffuse +
+        unscattered beam) for a normal collimated beam, then reflectance and
+        total transmittance for diffuse (isotropic-radiance) incidence, i.e. the
+        R and T matrices weighted by ``2 nu w`` over the incidence cosines.  A
+        slab with tau <= 0 gives [0, 1, 0, 1].
+
+    Raises
+    ------
+    ValueError
+        If ``tau`` and ``albedo`` differ in shape, or ``quad_pts`` is out of range.
     """
     tau = np.atleast_1d(np.asarray(tau, dtype=float))
     albedo = np.atleast_1d(np.asarray(albedo, dtype=float))
@@ -399,10 +382,23 @@ def index_matched_fluxes(g: float, tau, albedo, quad_pts: int = DEFAULT_QUAD_PTS
 def slab_adding_doubling(
     params: LeafParams, quad_pts: int = DEFAULT_QUAD_PTS
 ) -> AddingDoublingResult:
-    """Hemispherical reflectance, diffuse and unscattered transmittance (unitless).
+    """Hemispherical reflectance, diffuse and unscattered transmittance, all orders.
 
-    All orders of scattering, for the N slabs of ``params`` in the geometry of the
-    module docstring; ``quad_pts`` Radau points per hemisphere (2 to 64).
+    Parameters
+    ----------
+    params : LeafParams
+        N slabs in the geometry of the module docstring.
+    quad_pts : int
+        Radau points per hemisphere (2 to 64).
+
+    Returns
+    -------
+    AddingDoublingResult
+        Unitless fractions of the incident flux, shape (N,).
+
+    References
+    ----------
+    Prahl, van Gemert and Welch (1993); Wiscombe (1977) (module docstring).
     """
     values = _evaluate(params, quad_pts)
     return AddingDoublingResult(
@@ -416,23 +412,39 @@ def slab_adding_doubling(
 def truncated_first_order_nadir(params: LeafParams, n_terms: int) -> ReflectanceTransmittance:
     """First-order nadir factors of the delta-M slab that the adding-doubling solves.
 
-    The closed form of :mod:`harness.physics.single_scattering` with the truncated phase
-    function (``4 pi p*(+-1) = sum_k coef_k (+-1)**k``, :func:`legendre_coefficients`),
-    the delta-M albedo ``omega (1 - f) / (1 - omega f)`` and thickness
-    ``(1 - omega f) tau``.  Compared with the exact first order it measures the
-    error that the truncation makes in the nadir radiance (unitless).
+    The closed form of :mod:`harness.physics.single_scattering` with the truncated
+    phase function (:func:`harness.physics.phase.delta_m_moments`, ``4 pi p*`` at
+    +-1 from :func:`harness.physics.phase.phase_matrix`) and the delta-M albedo and
+    thickness (:func:`harness.physics.phase.delta_m_scaling`).  Compared with the
+    exact first order it measures the error that the truncation makes in the
+    nadir radiance.
+
+    Parameters
+    ----------
+    params : LeafParams
+        N slabs.
+    n_terms : int
+        Legendre terms of the truncation (the quadrature points).
+
+    Returns
+    -------
+    ReflectanceTransmittance
+        Nadir factors ``pi L / E`` of the first order, unitless, shape (N,).
+
+    References
+    ----------
+    Wiscombe (1977).
     """
     albedo, tau = params.albedo, params.optical_thickness
     r = np.empty(len(params))
     t = np.empty(len(params))
     for i, g in enumerate(params.g):
-        peak = forward_peak(g, n_terms)
-        chi = legendre_coefficients(g, n_terms)
-        a = albedo[i] * (1.0 - peak) / (1.0 - albedo[i] * peak)
-        b = (1.0 - albedo[i] * peak) * tau[i]
-        backward = np.sum(chi * (-1.0) ** np.arange(n_terms)) / 4.0
+        peak, moments = delta_m_moments(g, n_terms)
+        a, b = delta_m_scaling(albedo[i], tau[i], peak)
+        # 4 pi p*(mu_out, mu_in) for straight back (+1, -1) and straight through (-1, -1)
+        backward, forward = phase_matrix(moments, [1.0, -1.0], [-1.0])[:, 0] / 4.0
         r[i] = backward * a * -math.expm1(-2.0 * b) / 2.0
-        t[i] = np.sum(chi) / 4.0 * a * b * math.exp(-b)
+        t[i] = forward * a * b * math.exp(-b)
     return ReflectanceTransmittance(reflectance=r, transmittance=t)
 
 
@@ -442,7 +454,7 @@ def slab_nadir_adding_doubling(
     rtol: float = 1e-3,
     atol: float = 1e-8,
 ) -> NadirAddingDoublingResult:
-    """Nadir reflectance and transmittance factors ``pi L(mu = 1) / E`` (unitless).
+    """Nadir reflectance and transmittance factors ``pi L(mu = 1) / E``, where converged.
 
     What the POV-Ray detectors see: radiance scattered straight up out of the lit
     face and straight down out of the far face (unscattered beam excluded), over
@@ -472,9 +484,21 @@ def slab_nadir_adding_doubling(
     left by subtracting the direct beam (of order ``quad_pts**2``) from ``T[-1, -1]``.
     The default ``rtol`` of 1e-3 is 5x inside the project's 0.5% tolerance; thin
     slabs (tau 1e-3) change by 3e-4 from 32 to 64 points even for g = 0.
-    """
-    from harness.physics.single_scattering import slab_single_scattering
 
+    Parameters
+    ----------
+    params : LeafParams
+        N slabs.
+    quad_pts : int
+        Radau points per hemisphere of the values (4 to 64); the check runs at half.
+    rtol, atol : float
+        Relative and absolute (unitless) tolerances of both checks above.
+
+    Returns
+    -------
+    NadirAddingDoublingResult
+        Unitless, shape (N,); NaN where not converged.
+    """
     quad_pts = _check_quad_pts(quad_pts)
     fine = _evaluate(params, quad_pts)[:, 2:]
     coarse = _evaluate(params, _check_quad_pts(quad_pts // 2))[:, 2:]
@@ -501,46 +525,3 @@ def slab_nadir_adding_doubling(
         transmittance_change=change[:, 1],
         quad_pts=quad_pts,
     )
-
-
-def convergence_study(
-    quad_pts=(8, 16, 32, 64),
-    g=(-0.9, -0.5, 0.0, 0.5, 0.9, 0.99),
-    tau=(0.01, 0.1, 1.0, 5.0, 20.0),
-    albedo=(0.1, 0.5, 0.9, 0.99, 1.0),
-):
-    """Largest absolute change of [R, T, R_nadir, T_nadir] per g when quad_pts doubles.
-
-    Returns ``{g: {(n, 2n): array of 4 changes}}`` and the seconds per slab for each n.
-    """
-    gg, tt, aa = (a.ravel() for a in np.meshgrid(g, tau, albedo, indexing="ij"))
-    params = LeafParams(sigma_a=(1.0 - aa) * tt, sigma_s=aa * tt, g=gg)
-    import time
-
-    values, seconds = {}, {}
-    for n in quad_pts:
-        start = time.perf_counter()
-        values[n] = _evaluate(params, n)
-        seconds[n] = (time.perf_counter() - start) / len(params)
-    changes = {
-        float(gv): {
-            (a, b): np.abs(values[a] - values[b])[gg == gv].max(axis=0)
-            for a, b in zip(quad_pts[:-1], quad_pts[1:])
-        }
-        for gv in g
-    }
-    return changes, seconds
-
-
-def _print_convergence_study():
-    changes, seconds = convergence_study()
-    print("max |change| on doubling quad_pts: R, T_diffuse, R_nadir, T_nadir")
-    for g, rows in changes.items():
-        for (a, b), c in rows.items():
-            print(f"g={g:+.2f} {a:3d}->{b:3d}  " + "  ".join(f"{x:.1e}" for x in c))
-    for n, s in seconds.items():
-        print(f"quad_pts {n:3d}: {1e3 * s:.1f} ms per slab")
-
-
-if __name__ == "__main__":
-    _print_convergence_study()

@@ -28,31 +28,44 @@ albedo ``omega = sigma_s / sigma_t`` and the Henyey-Greenstein values
 
 These are radiance (bidirectional) factors, not hemispherical ones: for strongly
 peaked phase functions they can exceed 1.
+
+:func:`single_scattering_optics` gives the hemispherical fluxes of the first
+order instead (normal and diffuse incidence), for the slab engines of
+:mod:`harness.loop.effects`.
+
+References
+----------
+S. Chandrasekhar (1960), Radiative Transfer, Dover (the formal solution of the
+transfer equation in a plane-parallel slab; the exponential integrals E_n).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.special import expn
 
 from harness.model.params import LeafParams
-from harness.model.result import ReflectanceTransmittance
+from harness.model.result import ReflectanceTransmittance, SlabOptics
+from harness.physics.phase import azimuth_averaged_henyey_greenstein, henyey_greenstein
 
-
-def henyey_greenstein(cos_theta, g):
-    """Henyey-Greenstein phase function normalised to 1 over the sphere, in 1/sr.
-
-    ``cos_theta`` is the cosine of the scattering angle (1 = forward), ``g`` the
-    asymmetry parameter (mean cosine), -1 < g < 1.
-    """
-    cos_theta = np.asarray(cos_theta, dtype=float)
-    g = np.asarray(g, dtype=float)
-    return (1.0 - g**2) / (4.0 * np.pi * (1.0 + g**2 - 2.0 * g * cos_theta) ** 1.5)
+__all__ = ["single_scattering_optics", "slab_single_scattering"]
 
 
 def slab_single_scattering(params: LeafParams) -> ReflectanceTransmittance:
-    """Nadir reflectance and transmittance factors of single scattering (unitless).
+    """Nadir reflectance and transmittance factors of single scattering.
 
-    Exact for the geometry in the module docstring; ``params`` holds N slabs.
+    Exact for the geometry in the module docstring.
+
+    Parameters
+    ----------
+    params : LeafParams
+        N slabs (coefficients in 1/length, thickness in that length).
+
+    Returns
+    -------
+    ReflectanceTransmittance
+        ``R = pi L_R / E`` and ``T = pi L_T / E`` (unitless, shape (N,)), the
+        unscattered beam excluded.
     """
     sigma_t = params.sigma_a + params.sigma_s
     tau = sigma_t * params.thickness
@@ -71,3 +84,59 @@ def _one_minus_exp_over_x(x):
     x = np.asarray(x, dtype=float)
     safe = np.where(x > 1e-12, x, 1.0)
     return np.where(x > 1e-12, -np.expm1(-safe) / safe, 1.0 - x / 2.0)
+
+
+def single_scattering_optics(params: LeafParams, n_mu: int = 32) -> SlabOptics:
+    """First-order hemispherical fluxes of index-matched slabs.
+
+    For incidence cosine mu0 (irradiance E on a plane normal to the beam) the
+    once-scattered fluxes over the incident flux E mu0 are::
+
+        R(mu0) = 2 pi omega int_0^1 pbar(-mu, mu0) mu / (mu + mu0) (1 - exp(-tau (1/mu0 + 1/mu))) dmu
+        T(mu0) = 2 pi omega int_0^1 pbar(mu, mu0) mu (exp(-tau/mu) - exp(-tau/mu0)) / (mu - mu0) dmu
+
+    (the integrand of T is ``tau exp(-tau/mu0) / mu0**2`` times ``mu`` at
+    mu = mu0), with the azimuth-averaged Henyey-Greenstein phase function pbar
+    (1/sr, :func:`harness.physics.phase.azimuth_averaged_henyey_greenstein`).
+    Diffuse (isotropic-radiance) incidence: ``2 int R(mu0) mu0 dmu0``, likewise T.
+    The "multiple scattering off" slab engine of the closed loop.
+
+    Parameters
+    ----------
+    params : LeafParams
+        N slabs.
+    n_mu : int
+        Gauss-Legendre nodes on (0, 1) for the exit and entrance cosines.
+
+    Returns
+    -------
+    SlabOptics
+        Unitless, shape (N,).  ``transmittance`` includes the unscattered beam
+        ``exp(-tau)``; ``diffuse_transmittance`` its diffuse-incidence
+        counterpart ``2 E3(tau)``.
+    """
+    tau, omega = params.optical_thickness, params.albedo
+    out = np.zeros((4, tau.size))
+    for g in np.unique(params.g):
+        sel = np.flatnonzero(params.g == g)
+        mu, weight, same, opposite = azimuth_averaged_henyey_greenstein(round(float(g), 6), n_mu)
+        mu0 = np.append(mu, 1.0)
+        t = tau[sel][:, None, None]
+        m = mu[None, :, None]
+        m0 = mu0[None, None, :]
+        reflect = m / (m + m0) * -np.expm1(-t * (1.0 / m0 + 1.0 / m))
+        diff = m - m0
+        close = np.abs(diff) < 1e-9
+        e_mu, e_mu0 = np.exp(-t / m), np.exp(-t / m0)
+        safe = np.where(close, 1.0, diff)
+        trans = m * np.where(close, t * e_mu0 / m0**2, (e_mu - e_mu0) / safe)
+        r_mu0 = 2 * np.pi * np.einsum("i,kij,ij->kj", weight, reflect, opposite)
+        t_mu0 = 2 * np.pi * np.einsum("i,kij,ij->kj", weight, trans, same)
+        om = omega[sel]
+        out[0, sel] = om * r_mu0[:, -1]
+        out[1, sel] = om * t_mu0[:, -1]
+        out[2, sel] = om * 2.0 * (r_mu0[:, :-1] @ (weight * mu))
+        out[3, sel] = om * 2.0 * (t_mu0[:, :-1] @ (weight * mu))
+    direct = np.exp(-tau)
+    diffuse_direct = 2.0 * expn(3, tau)  # unscattered part of diffuse incidence
+    return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3] + diffuse_direct)

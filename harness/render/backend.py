@@ -59,6 +59,7 @@ import uuid
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from typing import Any, Callable, Sequence
 
+from harness.progress import NO_PROGRESS, Progress
 from harness.render import povray
 
 #: Environment variable naming a Dask scheduler to connect to, e.g. tcp://10.0.0.5:8786.
@@ -69,9 +70,6 @@ RENDERS_PER_WORKER = 3
 WORKER_WAIT_S = 60.0
 #: Seconds to wait for a connection to a remote scheduler.
 CONNECT_TIMEOUT_S = 30.0
-
-Progress = Callable[[int, int], None]
-
 
 class TaskError(RuntimeError):
     """A task of :meth:`Backend.map` failed; ``error`` is the task's own exception."""
@@ -97,12 +95,13 @@ class Backend:
         items: Sequence[Any],
         *,
         labels: Sequence[str] | None = None,
-        progress: Progress | None = None,
+        progress: Progress = NO_PROGRESS,
     ) -> list:
         """``[fn(item) for item in items]``, run where this backend runs things.
 
         ``labels[i]`` names item i in a :class:`TaskError` (default: its index
-        and a short repr); ``progress(done, total)`` is called as tasks finish.
+        and a short repr); ``progress.advance()`` is called as each task finishes (the
+        caller starts and closes the task, :mod:`harness.progress`).
         """
         raise NotImplementedError
 
@@ -130,7 +129,7 @@ class InProcessBackend(Backend):
     def __repr__(self) -> str:
         return f"InProcessBackend(slots={self.slots})"
 
-    def map(self, fn, items, *, labels=None, progress=None) -> list:
+    def map(self, fn, items, *, labels=None, progress=NO_PROGRESS) -> list:
         items = list(items)
         labels = _labels(items, labels)
         if self.slots == 1 or len(items) <= 1:
@@ -145,8 +144,7 @@ class InProcessBackend(Backend):
                 results.append(fn(item))
             except Exception as err:
                 raise TaskError(label, err) from err
-            if progress is not None:
-                progress(len(results), len(items))
+            progress.advance()
         return results
 
     def _threaded(self, fn, items, labels, progress) -> list:
@@ -159,7 +157,7 @@ class InProcessBackend(Backend):
         with ThreadPoolExecutor(max_workers=min(self.slots, len(items))) as pool:
             futures = {pool.submit(run, item): i for i, item in enumerate(items)}
             try:
-                for done, future in enumerate(as_completed(futures), start=1):
+                for future in as_completed(futures):
                     i = futures[future]
                     try:
                         results[i] = future.result()
@@ -167,8 +165,7 @@ class InProcessBackend(Backend):
                         for other in futures:
                             other.cancel()  # those not started yet
                         raise TaskError(labels[i], err) from err
-                    if progress is not None:
-                        progress(done, len(items))
+                    progress.advance()
             except KeyboardInterrupt:
                 # stop at once: drop queued renders and end the running ones (their
                 # results were never cached, so a rerun renders them again)
@@ -194,7 +191,7 @@ class DaskBackend(Backend):
         """Addresses of the workers connected now."""
         return sorted(self.client.scheduler_info(n_workers=-1)["workers"])
 
-    def map(self, fn, items, *, labels=None, progress=None) -> list:
+    def map(self, fn, items, *, labels=None, progress=NO_PROGRESS) -> list:
         from distributed import as_completed as dask_completed
 
         items = list(items)
@@ -207,14 +204,13 @@ class DaskBackend(Backend):
         futures = self.client.map(functools.partial(_on_worker, fn), items, key=keys, pure=False)
         index = {future.key: i for i, future in enumerate(futures)}
         try:
-            for done, future in enumerate(dask_completed(futures), start=1):
+            for future in dask_completed(futures):
                 if future.status == "error":
                     error = future.exception()
                     where = getattr(error, "povleaf_worker", None)
                     label = labels[index[future.key]] + (f" on worker {where}" if where else "")
                     raise TaskError(label, error) from error
-                if progress is not None:
-                    progress(done, len(items))
+                progress.advance()
             return self.client.gather(futures)
         finally:
             self.client.cancel(futures)
@@ -236,7 +232,7 @@ class DaskBackend(Backend):
             self.cluster.close()
 
 
-def map_renders(backend: Backend, fn, items, *, labels=None, progress=None) -> list:
+def map_renders(backend: Backend, fn, items, *, labels=None, progress: Progress = NO_PROGRESS) -> list:
     """``backend.map`` of renders: a failed POV-Ray render stays a
     :class:`harness.render.povray.PovrayError` (naming the render), other failures a TaskError."""
     try:

@@ -86,6 +86,7 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.io.exr import read_exr_rgb
 from harness.model.params import LeafParams
 from harness.model.result import ReflectanceTransmittance
 
@@ -551,19 +552,11 @@ class _Renderer:
 
 
 def _read_float_exr(path: Path, side: int) -> np.ndarray:
-    """One radiance value per pixel from a grey 32-bit float RGB EXR, float64."""
-    import OpenEXR
-
-    with OpenEXR.File(str(path)) as exr:
-        channels = exr.channels()
-        if "RGB" in channels:
-            rgb = np.asarray(channels["RGB"].pixels)
-        elif all(c in channels for c in "RGB"):
-            rgb = np.stack([np.asarray(channels[c].pixels) for c in "RGB"], axis=-1)
-        else:
-            raise CyclesError(f"{path.name} has channels {sorted(channels)}, expected R, G, B")
-    if rgb.dtype != np.float32:
-        raise CyclesError(f"{path.name} holds {rgb.dtype} pixels, expected 32-bit float")
+    """One radiance value per pixel from a grey 32-bit float RGB EXR, float64 (side, side)."""
+    try:
+        rgb = read_exr_rgb(path, pixel_type=np.float32)
+    except ValueError as error:
+        raise CyclesError(str(error)) from error
     if rgb.shape != (side, side, 3):
         raise CyclesError(f"{path.name} has shape {rgb.shape}, expected {(side, side, 3)}")
     if not np.isfinite(rgb).all():
@@ -571,7 +564,7 @@ def _read_float_exr(path: Path, side: int) -> np.ndarray:
     # Grey media, grey lights: the three channels must be the same numbers.
     if not (np.array_equal(rgb[..., 0], rgb[..., 1]) and np.array_equal(rgb[..., 0], rgb[..., 2])):
         raise CyclesError(f"{path.name}: R, G and B differ in a grey scene")
-    return rgb[..., 1].astype(np.float64)
+    return rgb[..., 1]
 
 
 @contextlib.contextmanager

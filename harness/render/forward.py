@@ -17,10 +17,10 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
+from harness.progress import NO_PROGRESS, Progress
 from harness.render import povray
 from harness.render.backend import Backend, get_backend, map_renders
 from harness.render.cache import RenderCache, cache_key, default_cache_dir
@@ -87,7 +87,7 @@ def forward(
     cache: RenderCache | None = None,
     workers: int | None = None,
     timeout_s: float = 600.0,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Progress = NO_PROGRESS,
     scheduler: str | None = None,
     backend: Backend | None = None,
     scattering: str = "single",
@@ -117,7 +117,8 @@ def forward(
         :data:`harness.render.backend.RENDERS_PER_WORKER` POV-Ray processes at once;
         default the number of CPUs.
     timeout_s : wall-clock limit of one POV-Ray process, s.
-    progress : called as ``progress(renders_done, renders_total)``.
+    progress : counts the first-order batch renders done, then the slabs whose
+        successive orders finished (:mod:`harness.progress`).
     scheduler : a Dask scheduler address, default ``$POVLEAF_SCHEDULER``; see
         :func:`harness.render.backend.get_backend`.
     backend : an open :class:`harness.render.backend.Backend` to run on (it stays open);
@@ -136,7 +137,11 @@ def forward(
     items = [tiles[sl] for sl in chunks]
     labels = [f"render {k + 1} of {len(chunks)} (tiles {sl.start}-{sl.stop - 1})" for k, sl in enumerate(chunks)]
     def run_on(on: Backend) -> ForwardResult:
-        parts = map_renders(on, task, items, labels=labels, progress=progress)
+        progress.start(len(items), "renders")
+        try:
+            parts = map_renders(on, task, items, labels=labels, progress=progress)
+        finally:
+            progress.close()
         reflectance = np.empty(len(params))
         transmittance = np.empty(len(params))
         for chunk, (values, _) in zip(chunks, parts):
@@ -147,7 +152,7 @@ def forward(
         records = tuple(record for _, record in parts)
         if scattering == "single":
             return ForwardResult(reflectance, transmittance, records)
-        higher = successive_orders(params, orders, cache=cache, timeout_s=timeout_s, backend=on)
+        higher = successive_orders(params, orders, cache=cache, timeout_s=timeout_s, backend=on, progress=progress)
         if detector == "hemispherical":
             return ForwardResult(higher.hemispherical.reflectance, higher.hemispherical.transmittance, records,
                                  higher)

@@ -47,20 +47,24 @@ Approximations, each measured (README, "Multiple scattering"):
 
 from __future__ import annotations
 
+import logging
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
-from numpy.polynomial import legendre
 
 from harness.render.backend import RENDERS_PER_WORKER, Backend, InProcessBackend, map_renders
 from harness.render.cache import RenderCache, default_cache_dir
 from harness.scene.transport import RAY_GAP, TransportBatch, render_transport
 from harness.model.params import LeafParams, ParameterError
 from harness.model.result import ReflectanceTransmittance
+from harness.physics.phase import delta_m_fraction, delta_m_moments, delta_m_scaling, phase_matrix
+from harness.physics.quadrature import hemisphere_quadrature
 from harness.scene.batch import CHANNELS, MediaQuality
+from harness.progress import NO_PROGRESS, Progress
+
+_log = logging.getLogger(__name__)
 
 #: Tiles (leaf triples) per transport render: fixed, so that renders and their
 #: cache keys do not depend on the number of workers.
@@ -154,37 +158,7 @@ class SuccessiveOrdersResult:
     order_hemispherical: np.ndarray = field(repr=False)  # (orders, N, 2): R and T of each order
 
 
-# --- physics: quadrature, phase function, scaling ------------------------------------
-
-
-def hemisphere_quadrature(streams: int) -> tuple[np.ndarray, np.ndarray]:
-    """Gauss-Legendre cosines on (0, 1) and weights summing to 1 (double Gauss)."""
-    x, w = legendre.leggauss(streams)
-    return 0.5 * (x + 1.0), 0.5 * w
-
-
-def delta_m_moments(g: float, streams: int) -> tuple[float, np.ndarray]:
-    """Delta-M truncation of Henyey-Greenstein: forward fraction f and 2M moments.
-
-    The HG Legendre moments are g**l; the delta takes ``f = g**(2M)`` (0 for
-    g <= 0, where there is no forward peak to take) and the rest is
-    ``(g**l - f) / (1 - f)`` for l < 2M.
-    """
-    f = g ** (2 * streams) if g > 0 else 0.0
-    moments = (g ** np.arange(2 * streams) - f) / (1.0 - f)
-    return f, moments
-
-
-def phase_matrix(moments: np.ndarray, mu_out: np.ndarray, mu_in: np.ndarray) -> np.ndarray:
-    """Azimuth-averaged phase function p(mu_out, mu_in) from its Legendre moments.
-
-    Normalised so that ``(1/2) integral p(mu, mu') dmu' = 1`` over (-1, 1);
-    ``p / (4 pi)`` is the per-steradian phase function.
-    """
-    degree = np.arange(moments.size)
-    p_out = legendre.legvander(np.asarray(mu_out, float), moments.size - 1)
-    p_in = legendre.legvander(np.asarray(mu_in, float), moments.size - 1)
-    return (p_out * ((2 * degree + 1) * moments)) @ p_in.T
+# --- depth discretisation ------------------------------------------------------------
 
 
 def height_nodes(count: int) -> np.ndarray:
@@ -230,7 +204,7 @@ def successive_orders(
     cache: RenderCache | None = None,
     timeout_s: float = 600.0,
     workers: int | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Progress = NO_PROGRESS,
     backend: Backend | None = None,
 ) -> SuccessiveOrdersResult:
     """Multiple scattering of N slabs: one POV-Ray render per order for all of them
@@ -240,7 +214,8 @@ def successive_orders(
     workers : with no ``backend``, an in-process backend of
         ``RENDERS_PER_WORKER * workers`` POV-Ray processes at once (default workers:
         the CPUs); results and cache keys do not depend on it.
-    progress : called as ``progress(order, slabs_still_iterating)``.
+    progress : counts the slabs whose orders stopped (converged, or ``max_orders``
+        reached); each convergence check is logged at DEBUG level.
     backend : an open :class:`harness.render.backend.Backend` (a Dask cluster, say) to render on.
     """
     cache = cache if cache is not None else RenderCache(default_cache_dir())
@@ -263,8 +238,12 @@ def successive_orders(
         return members, _successive_orders(params[members], streams, nodes, media, quality, cache, timeout_s,
                                            backend, progress)
 
-    with ThreadPoolExecutor(max_workers=max(1, len(classes))) as pool:
-        results = list(pool.map(iterate, classes))
+    progress.start(len(params), "slabs (successive orders)")
+    try:
+        with ThreadPoolExecutor(max_workers=max(1, len(classes))) as pool:
+            results = list(pool.map(iterate, classes))
+    finally:
+        progress.close()
     return _merge(len(params), results)
 
 
@@ -309,7 +288,7 @@ def _successive_orders(
     cache: RenderCache,
     timeout_s: float,
     backend: Backend,
-    progress: Callable[[int, int], None] | None,
+    progress: Progress,
 ) -> SuccessiveOrdersResult:
     """The successive orders of N slabs: ``streams`` per hemisphere, ``depth_nodes`` heights,
     ``media`` sampling along each transport ray."""
@@ -322,8 +301,8 @@ def _successive_orders(
 
     tau = params.optical_thickness
     omega = np.divide(params.sigma_s * params.thickness, tau, out=np.zeros(n), where=tau > 0)
-    f = np.array([delta_m_moments(g, m)[0] for g in params.g])
-    ext = tau * (1.0 - omega * f)  # sigma_t* per unit thickness
+    f = np.array([delta_m_fraction(g, 2 * m) for g in params.g])  # 2M Legendre terms
+    ext = delta_m_scaling(omega, tau, f)[1]  # sigma_t* per unit thickness
     sca = tau * omega * (1.0 - f)  # sigma_s* per unit thickness
 
     layout = pack_orders_tiles(params.g, ext, quality.max_channel_ratio)
@@ -335,7 +314,7 @@ def _successive_orders(
     phase = np.empty((tiles, out_mu.size, quad_mu.size))
     beam = np.empty((tiles, out_mu.size))
     for t, g in enumerate(layout.g):
-        moments = delta_m_moments(g, m)[1]
+        moments = delta_m_moments(g, 2 * m)[1]
         phase[t] = phase_matrix(moments, out_mu, quad_mu)
         beam[t] = phase_matrix(moments, out_mu, [-1.0])[:, 0]
     wq = np.concatenate([w, w])
@@ -353,6 +332,7 @@ def _successive_orders(
     orders = np.zeros(tiles, dtype=int)
     renders = 0
     node_weight = np.sqrt(wq[:, None] * np.gradient(heights)[None, :]).ravel()
+    left = n  # slabs still iterating, as last counted
 
     for order in range(1, quality.max_orders + 1):
         sources.append(source[:, : 2 * m].reshape(tiles, -1, CHANNELS) * node_weight[None, :, None])
@@ -389,10 +369,13 @@ def _successive_orders(
                     + exits_per_order[-1][t] * (ratio / (1.0 - ratio))[:, None]
                 if (change[t][filled[t]] < quality.tolerance).all():
                     active[t] = False
-            if progress is not None:
-                progress(order, int(filled[active].sum()))
+            iterating = int(filled[active].sum())
+            progress.advance(left - iterating)
+            left = iterating
+            _log.debug("order %d: %d of %d slabs iterating", order, iterating, n)
             if not active.any():
                 break
+    progress.advance(left)  # those still iterating at max_orders stop here
     change = np.where(np.isfinite(change), change, np.inf)
     first = exits_per_order[0]
     unscattered_gain = np.where(filled, np.exp(-t_ext) - np.exp(-np.where(filled, tau[leaf], 0.0)), 0.0)

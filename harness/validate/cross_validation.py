@@ -10,7 +10,7 @@ Four answers for the same physical slab (sigma_a, sigma_s, g, d):
 * Blender Cycles (:mod:`harness.render.cycles`), nadir, with its Monte Carlo standard
   error.
 
-Agreement criteria (issue 3): POV-Ray multiple scattering within ``AD_TOLERANCE``
+Agreement criteria: POV-Ray multiple scattering within ``AD_TOLERANCE``
 of adding-doubling in the same (hemispherical) detector geometry, and within
 ``CYCLES_SIGMAS`` standard errors plus ``CYCLES_TOLERANCE`` of Cycles (nadir).
 """
@@ -27,6 +27,7 @@ from harness.render.cycles import MULTIPLE_SCATTERING, render_cycles
 from harness.render.forward import forward
 from harness.render.multiple_scattering import OrdersQuality, successive_orders
 from harness.model.params import LeafParams
+from harness.progress import NO_PROGRESS, Progress
 
 AD_TOLERANCE = 0.005
 CYCLES_SIGMAS = 3.0
@@ -46,7 +47,7 @@ COLUMNS = (
 
 
 def crossval_grid(fast: bool = False) -> LeafParams:
-    """The issue's grid: albedo 0.3-0.999, optical thickness 0.1-20, g 0-0.9 (unit thickness).
+    """The cross-validation grid: albedo 0.3-0.999, optical thickness 0.1-20, g 0-0.9 (unit thickness).
 
     ``fast`` is the subset the test command renders (two of each).
     """
@@ -99,7 +100,7 @@ def cross_validate(
     cache: RenderCache | None = None,
     cycles_samples: int = 65536,
     seed: int = 1,
-    progress=None,
+    progress: Progress = NO_PROGRESS,
 ) -> CrossValidation:
     """Render and compute all four answers for ``params``."""
     single = forward(params, cache=cache)
@@ -132,57 +133,3 @@ def cross_validate(
         "truncation": orders.truncation,
     }
     return CrossValidation(params, values, len(single.renders) + orders.renders, cycles.samples)
-
-
-def summary_markdown(cv: CrossValidation, quality: OrdersQuality) -> str:
-    """The report: agreement table, worst cases, single-scattering deficit."""
-    v = cv.values
-    ad = np.abs(cv.ad_error)
-    ratio = cv.cycles_error_ratio
-    nadir_ok = np.isfinite(v["R_ad_nadir"])
-    deficit_r = v["R_pov_multiple"] - v["R_pov_single"]
-    deficit_t = v["T_pov_multiple"] - v["T_pov_single"]
-    geometric = np.abs(np.stack([v["R_geometric_tail"] - v["R_ad_hemispherical"],
-                                 v["T_geometric_tail"] - v["T_ad_hemispherical"]], axis=1))
-    worst_ad = int(np.argmax(ad.max(axis=1)))
-    worst_cy = int(np.argmax(ratio.max(axis=1)))
-
-    def slab(i):
-        return f"tau {v['tau'][i]:.3g}, albedo {v['albedo'][i]:.4g}, g {v['g'][i]:.2g}"
-
-    lines = [
-        "# Multiple scattering: POV-Ray against adding-doubling and Blender Cycles",
-        "",
-        f"{len(cv.params)} slabs (unit thickness), optical thickness {v['tau'].min():.3g}-{v['tau'].max():.3g}, "
-        f"albedo {v['albedo'].min():.3g}-{v['albedo'].max():.4g}, g {v['g'].min():.2g}-{v['g'].max():.2g}. "
-        f"Successive orders: {quality.streams} streams per hemisphere ({quality.forward_streams} for "
-        f"g >= {quality.forward_g}), {quality.depth_nodes} height nodes ({quality.thick_depth_nodes} above "
-        f"tau* {quality.thick_optical_depth:g}), tail by minimal polynomial extrapolation, tolerance "
-        f"{quality.tolerance:g}; orders rendered {int(v['orders'].min())}-{int(v['orders'].max())}; "
-        f"{cv.renders} POV-Ray renders. Cycles: {cv.cycles_samples} paths per value, volume bounces 1024.",
-        "",
-        "| check | criterion | worst | result |",
-        "|---|---|---|---|",
-        f"| POV-Ray multiple vs adding-doubling, hemispherical R, T | abs <= {AD_TOLERANCE} | "
-        f"{ad.max():.4f} ({slab(worst_ad)}) | {'PASS' if (ad <= AD_TOLERANCE).all() else 'FAIL'} |",
-        f"| POV-Ray multiple vs Cycles, nadir R, T | <= {CYCLES_SIGMAS:g} SE + {CYCLES_TOLERANCE} | "
-        f"{ratio.max():.3f} of the allowance ({slab(worst_cy)}) | {'PASS' if (ratio <= 1).all() else 'FAIL'} |",
-        f"| POV-Ray multiple vs adding-doubling, nadir (where it converges, {int(nadir_ok.sum())} slabs) | "
-        f"reported | R {np.nanmax(np.abs(v['R_pov_multiple'] - v['R_ad_nadir'])):.4f}, "
-        f"T {np.nanmax(np.abs(v['T_pov_multiple'] - v['T_ad_nadir'])):.4f} | - |",
-        f"| truncation (last change of the extrapolated sum) | < {quality.tolerance:g} where converged | "
-        f"{np.nanmax(v['truncation']):.2g} | - |",
-        f"| same orders, tail as one geometric series instead, vs adding-doubling | reported | "
-        f"{geometric.max():.4f} ({slab(int(np.argmax(geometric.max(axis=1))))}) | - |",
-        "",
-        "## Single-scattering deficit (nadir; what POV-Ray's media miss on their own)",
-        "",
-        f"Multiple minus single scattering: R up to {deficit_r.max():.4f}, T up to {deficit_t.max():.4f}; "
-        f"at albedo >= 0.99 and tau >= 1 the single-scattering R is "
-        f"{np.nanmedian((v['R_pov_single'] / v['R_pov_multiple'])[(v['albedo'] >= 0.99) & (v['tau'] >= 1)]):.2f} "
-        "of the multiple-scattering R (median).",
-        "",
-        "Full table: crossval.csv; figure: crossval.png.",
-        "",
-    ]
-    return "\n".join(lines)

@@ -1,0 +1,129 @@
+"""The report of ``python -m harness crossval``: multiple scattering, POV-Ray against adding-doubling and Cycles.
+
+:func:`write_crossval` writes the run folder: ``crossval.csv`` (every renderer's
+R and T per slab), ``summary.md`` (the agreement table, :func:`crossval_summary`),
+``crossval.png`` (:func:`plot_crossval`) and ``manifest.json``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from harness.model.params import LeafParams
+from harness.render.forward import ForwardResult
+from harness.render.multiple_scattering import OrdersQuality
+from harness.report.figures import pyplot, save_figure
+from harness.report.manifest import build_manifest, package_versions, write_manifest
+from harness.report.tables import markdown_lines, write_csv
+from harness.validate.cross_validation import (
+    AD_TOLERANCE,
+    COLUMNS,
+    CYCLES_SIGMAS,
+    CYCLES_TOLERANCE,
+    CrossValidation,
+)
+
+__all__ = ["crossval_summary", "plot_crossval", "write_crossval"]
+
+def write_crossval(folder, cv: CrossValidation, quality: OrdersQuality, argv: list[str],
+                   params: LeafParams) -> list[str]:
+    """``crossval.csv``, ``summary.md``, ``crossval.png`` and ``manifest.json`` into ``folder``; the names."""
+    folder = Path(folder)
+    write_csv(folder / "crossval.csv", COLUMNS, [[row[c] for c in COLUMNS] for row in cv.rows()])
+    (folder / "summary.md").write_text(crossval_summary(cv, quality))
+    plot_crossval(folder / "crossval.png", cv)
+    outputs = ["crossval.csv", "summary.md", "crossval.png"]
+    empty = ForwardResult(np.zeros(0), np.zeros(0))
+    manifest = build_manifest(argv, params, quality.media, empty, outputs)
+    manifest.update(orders_quality=asdict(quality), cycles_samples=cv.cycles_samples, cycles_seed=1,
+                    renders=cv.renders, packages_crossval=package_versions(("iadpython", "bpy")))
+    write_manifest(folder / "manifest.json", manifest)
+    return outputs + ["manifest.json"]
+
+
+def crossval_summary(cv: CrossValidation, quality: OrdersQuality) -> str:
+    """The report: agreement table, worst cases, single-scattering deficit."""
+    v = cv.values
+    ad = np.abs(cv.ad_error)
+    ratio = cv.cycles_error_ratio
+    nadir_ok = np.isfinite(v["R_ad_nadir"])
+    deficit_r = v["R_pov_multiple"] - v["R_pov_single"]
+    deficit_t = v["T_pov_multiple"] - v["T_pov_single"]
+    geometric = np.abs(np.stack([v["R_geometric_tail"] - v["R_ad_hemispherical"],
+                                 v["T_geometric_tail"] - v["T_ad_hemispherical"]], axis=1))
+    worst_ad = int(np.argmax(ad.max(axis=1)))
+    worst_cy = int(np.argmax(ratio.max(axis=1)))
+
+    def slab(i):
+        return f"tau {v['tau'][i]:.3g}, albedo {v['albedo'][i]:.4g}, g {v['g'][i]:.2g}"
+
+    lines = [
+        "# Multiple scattering: POV-Ray against adding-doubling and Blender Cycles",
+        "",
+        f"{len(cv.params)} slabs (unit thickness), optical thickness {v['tau'].min():.3g}-{v['tau'].max():.3g}, "
+        f"albedo {v['albedo'].min():.3g}-{v['albedo'].max():.4g}, g {v['g'].min():.2g}-{v['g'].max():.2g}. "
+        f"Successive orders: {quality.streams} streams per hemisphere ({quality.forward_streams} for "
+        f"g >= {quality.forward_g}), {quality.depth_nodes} height nodes ({quality.thick_depth_nodes} above "
+        f"tau* {quality.thick_optical_depth:g}), tail by minimal polynomial extrapolation, tolerance "
+        f"{quality.tolerance:g}; orders rendered {int(v['orders'].min())}-{int(v['orders'].max())}; "
+        f"{cv.renders} POV-Ray renders. Cycles: {cv.cycles_samples} paths per value, volume bounces 1024.",
+        "",
+        *markdown_lines(["check", "criterion", "worst", "result"], [
+            ["POV-Ray multiple vs adding-doubling, hemispherical R, T", f"abs <= {AD_TOLERANCE}",
+             f"{ad.max():.4f} ({slab(worst_ad)})", "PASS" if (ad <= AD_TOLERANCE).all() else "FAIL"],
+            ["POV-Ray multiple vs Cycles, nadir R, T", f"<= {CYCLES_SIGMAS:g} SE + {CYCLES_TOLERANCE}",
+             f"{ratio.max():.3f} of the allowance ({slab(worst_cy)})", "PASS" if (ratio <= 1).all() else "FAIL"],
+            [f"POV-Ray multiple vs adding-doubling, nadir (where it converges, {int(nadir_ok.sum())} slabs)",
+             "reported", f"R {np.nanmax(np.abs(v['R_pov_multiple'] - v['R_ad_nadir'])):.4f}, "
+             f"T {np.nanmax(np.abs(v['T_pov_multiple'] - v['T_ad_nadir'])):.4f}", "-"],
+            ["truncation (last change of the extrapolated sum)", f"< {quality.tolerance:g} where converged",
+             f"{np.nanmax(v['truncation']):.2g}", "-"],
+            ["same orders, tail as one geometric series instead, vs adding-doubling", "reported",
+             f"{geometric.max():.4f} ({slab(int(np.argmax(geometric.max(axis=1))))})", "-"],
+        ]),
+        "",
+        "## Single-scattering deficit (nadir; what POV-Ray's media miss on their own)",
+        "",
+        f"Multiple minus single scattering: R up to {deficit_r.max():.4f}, T up to {deficit_t.max():.4f}; "
+        f"at albedo >= 0.99 and tau >= 1 the single-scattering R is "
+        f"{np.nanmedian((v['R_pov_single'] / v['R_pov_multiple'])[(v['albedo'] >= 0.99) & (v['tau'] >= 1)]):.2f} "
+        "of the multiple-scattering R (median).",
+        "",
+        "Full table: crossval.csv; figure: crossval.png.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def plot_crossval(path, cv: CrossValidation) -> None:
+    """Rows: hemispherical R, T (POV-Ray multiple vs adding-doubling); nadir R, T
+    (POV-Ray single and multiple vs Cycles).  Columns: g."""
+    plt = pyplot()
+    v = cv.values
+    gs = np.unique(v["g"])
+    albedos = np.unique(v["albedo"])
+    colours = plt.cm.viridis(np.linspace(0, 0.9, albedos.size))
+    fig, axes = plt.subplots(4, gs.size, figsize=(4.2 * gs.size, 12), constrained_layout=True, squeeze=False)
+    for column, g in enumerate(gs):
+        for albedo, colour in zip(albedos, colours):
+            sel = np.flatnonzero((v["g"] == g) & (v["albedo"] == albedo))
+            sel = sel[np.argsort(v["tau"][sel])]
+            tau = v["tau"][sel]
+            for row, q in enumerate("RT"):
+                ax = axes[row, column]
+                ax.plot(tau, v[f"{q}_pov_hemispherical"][sel], "-", color=colour, label=f"albedo {albedo:g}")
+                ax.plot(tau, v[f"{q}_ad_hemispherical"][sel], "o", mfc="none", color=colour)
+                ax.set_title(f"hemispherical {q}, g {g:g}: POV-Ray (lines), adding-doubling (o)", fontsize=8)
+                ax = axes[row + 2, column]
+                ax.plot(tau, v[f"{q}_pov_multiple"][sel], "-", color=colour, label=f"albedo {albedo:g}")
+                ax.plot(tau, v[f"{q}_pov_single"][sel], ":", color=colour)
+                ax.errorbar(tau, v[f"{q}_cycles"][sel], yerr=3 * v[f"{q}_cycles_se"][sel], fmt="x", color=colour)
+                ax.set_title(f"nadir {q}, g {g:g}: POV-Ray multiple (-), single (:), Cycles (x)", fontsize=8)
+    for ax in axes.ravel():
+        ax.set_xscale("log")
+        ax.set_xlabel("optical thickness tau")
+    axes[0, 0].legend(fontsize=7)
+    save_figure(fig, path, dpi=90)

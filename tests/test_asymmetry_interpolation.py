@@ -1,0 +1,46 @@
+"""harness.physics.asymmetry_interpolation against exact adding-doubling at g between the nodes."""
+
+import numpy as np
+import pytest
+
+from harness.model.params import LeafParams
+from harness.model.result import SlabOptics
+from harness.physics.adding_doubling import index_matched_fluxes
+from harness.physics.asymmetry_interpolation import G_MAX, G_NODES, AsymmetryInterpolated, lagrange_weights
+
+
+def _exact(params: LeafParams) -> SlabOptics:
+    """iadpython adding-doubling of index-matched slabs of one g (the oracle)."""
+    (g,) = np.unique(params.g)
+    f = index_matched_fluxes(float(g), params.optical_thickness, params.albedo, 32)
+    return SlabOptics(f[:, 0], f[:, 1], np.exp(-params.optical_thickness), f[:, 2], f[:, 3])
+
+
+def test_weights_reproduce_cubics_in_x_and_nodes_exactly():
+    x = lambda g: -np.log1p(-g)  # noqa: E731
+    for g in (0.1, 0.55, 0.9, 0.94):
+        idx, w = lagrange_weights(g)
+        assert w.sum() == pytest.approx(1.0, abs=1e-12)
+        xn = x(np.asarray(G_NODES)[idx])
+        assert w @ xn**3 == pytest.approx(x(g) ** 3, rel=1e-10)
+    idx, w = lagrange_weights(0.55)
+    assert list(w) == [1.0] and G_NODES[idx[0]] == 0.55
+    with pytest.raises(ValueError, match="outside"):
+        lagrange_weights(G_MAX + 0.01)
+
+
+def test_interpolated_fluxes_match_adding_doubling_between_nodes():
+    rng = np.random.default_rng(11)
+    n = 40
+    tau = np.exp(rng.uniform(np.log(0.05), np.log(20.0), n))
+    albedo = 1.0 - 0.999 * rng.uniform(0.0, 1.0, n) ** 2
+    engine = AsymmetryInterpolated({g: _exact for g in G_NODES})
+    worst = 0.0
+    for g in (0.12, 0.58, 0.83, 0.885, 0.94):
+        p = LeafParams(tau * (1 - albedo), tau * albedo, g)
+        got, want = engine(p), _exact(p)
+        for name in ("reflectance", "transmittance", "diffuse_reflectance", "diffuse_transmittance"):
+            worst = max(worst, float(np.max(np.abs(getattr(got, name) - getattr(want, name)))))
+        np.testing.assert_allclose(got.unscattered_transmittance, np.exp(-tau), rtol=1e-12)
+    # measured on these slabs: 1.6e-4 (the docstring's figure); the budget adds 25% for the rounding of another BLAS
+    assert worst < 2e-4

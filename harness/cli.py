@@ -155,6 +155,9 @@ def _parser() -> argparse.ArgumentParser:
     loop.add_argument("--engine", choices=("povray", "adding-doubling"), default="povray",
                       help="multiple-scattering slab engine: povray = a table of POV-Ray renders (cached), "
                       "adding-doubling = iadpython's exact solution (default povray)")
+    loop.add_argument("--model", choices=("fixed-g", "free-g"), default="fixed-g",
+                      help="leaf model: fixed-g = g 0.5 and PROSPECT-D's refractive index (default); free-g = g "
+                      "and the index scale fitted per leaf, a BIC that does not change with the sampling step")
     loop.add_argument("--cache", type=Path, default=None, help="render cache folder (default: $POVLEAF_CACHE "
                       "or ~/.cache/povleaf)")
     loop.add_argument("--jobs", type=int, default=1, help="leaves at once: Dask worker processes on this machine "
@@ -200,7 +203,7 @@ def _loop(args, argv) -> int:
 
     try:
         config = LoopConfig(step_nm=args.step, wl_min=args.wl_min, wl_max=args.wl_max, cv_blocks=args.cv_blocks,
-                            anchor=not args.no_anchor, engine=args.engine,
+                            anchor=not args.no_anchor, engine=args.engine, model=args.model,
                             **({"candidates": tuple(args.candidates)} if args.candidates else {}))
         if args.angers is not None and args.spectra:
             raise InputError("give spectra files or --angers DIR, not both")
@@ -220,9 +223,10 @@ def _loop(args, argv) -> int:
         run_id = args.run_id or ("loop-angers" if args.angers is not None else f"loop-{args.spectra[0].stem}")
         start = time.perf_counter()
         if config.engine == "povray":
-            print("POV-Ray slab tables (multiple scattering, integrating sphere, 10 values of g): rendering what "
-                  "the render cache lacks (about 25 min on 2 cores the first time)...", file=sys.stderr)
-        engine = loop_engine(config.engine, cache=RenderCache(args.cache) if args.cache else None,
+            tables = "g 0.5, about 3 min" if config.model == "fixed-g" else "11 values of g, about 30 min"
+            print(f"POV-Ray slab tables (multiple scattering, integrating sphere, {tables} on 2 cores the first "
+                  "time): rendering what the render cache lacks...", file=sys.stderr)
+        engine = loop_engine(config.engine, config.model, cache=RenderCache(args.cache) if args.cache else None,
                              scheduler=args.scheduler)
         results = run_leaves(leaves, config, workers=args.jobs, scheduler=args.scheduler, engine=engine,
                              progress=terminal_progress())

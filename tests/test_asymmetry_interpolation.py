@@ -23,8 +23,8 @@ def test_weights_reproduce_cubics_in_x_and_nodes_exactly():
         assert w.sum() == pytest.approx(1.0, abs=1e-12)
         xn = x(np.asarray(G_NODES)[idx])
         assert w @ xn**3 == pytest.approx(x(g) ** 3, rel=1e-10)
-    idx, w = lagrange_weights(0.55)
-    assert list(w) == [1.0] and G_NODES[idx[0]] == 0.55
+    idx, w = lagrange_weights(0.5)
+    assert list(w) == [1.0] and G_NODES[idx[0]] == 0.5
     with pytest.raises(ValueError, match="outside"):
         lagrange_weights(G_MAX + 0.01)
 

@@ -86,7 +86,7 @@ def test_custom_engine_is_used():
 
 
 @pytest.mark.requires_povray
-@pytest.mark.slow  # about 30 s: every order of scattering of two slabs is a render
+@pytest.mark.slow  # 16-28 s on 2 cores: every order of scattering of two slabs is a render
 def test_povray_engine_agrees_with_adding_doubling(tmp_path):
     from harness.render.cache import RenderCache
 

@@ -17,13 +17,14 @@
    residual projected on the Jacobian columns of the effect's parameters, or on
    the change the effect makes when it has none).
 3. :func:`score_candidate` -- BIC and blocked cross-validation of a model with one
-   more effect.  Spectral residuals are correlated, so the BIC counts one
-   independent point per :data:`CORRELATION_LENGTH_NM` of fitted spectrum in each
-   of R and T (:func:`effective_points`), which is the same for a leaf sampled at
-   1 nm or 10 nm; an effective number from the residuals' lag-1 autocorrelation
-   changes with the step and with the instrument's smoothing.  Blocked CV: the
-   wavelengths are cut into contiguous 25 nm blocks dealt to ``cv_blocks``
-   folds; each fold in turn is left out of the fit and predicted (:func:`cv_folds`).
+   more effect.  Spectral residuals are correlated, so the BIC uses an effective
+   number of points (:func:`effective_points`): by default ``n (1 - rho) / (1 + rho)``
+   from the lag-1 autocorrelation ``rho`` of the candidate's residuals (the larger
+   model's, as an F-test takes the error variance from the full model), or, with
+   ``correlation_length_nm``, one point per that many nm of R and T, which does
+   not change with the sampling step.  Blocked CV: the wavelengths are cut into
+   contiguous 25 nm blocks dealt to ``cv_blocks`` folds; each fold in turn is
+   left out of the fit and predicted (:func:`cv_folds`).
 4. :func:`closed_loop` -- start from a base model; stop when its fit is explained
    within the measurement noise (:mod:`harness.loop.verdict`); else score every
    candidate effect and accept the best when it lowers the BIC by more than
@@ -43,13 +44,15 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 from scipy.optimize import least_squares
 
-from harness.model.biochemistry import BOUNDS, DEFAULT_FREE, SCALES, LeafBiochemistry
+from harness.model.biochemistry import BOUNDS, DEFAULT_FREE, FREE_G, SCALES, LeafBiochemistry
 from harness.model.regions import region_masks
 from harness.tools import rmse
-from harness.loop.effects import EFFECTS, effect_parameters, simulate
+from harness.loop.effects import EFFECTS, HELD_PARAMETERS, effect_parameters, simulate
 from harness.loop.noise import NoiseEstimate, estimate_noise
 from harness.loop.verdict import VERDICT_RATIO, Verdict, judge
 
+#: What the adaptive model fits: the biochemistry, g, and the surface's refractive-index scale.
+ADAPTIVE_FREE = FREE_G + ("surface.n_scale",)
 #: Effects the loop may add, in the order they are tried.
 CANDIDATE_EFFECTS = ("multiple_scattering", "sphere_detection", "surface", "bandpass", "two_layer")
 
@@ -99,15 +102,20 @@ class FitResult:
 
 
 class _Problem:
-    """Maps the scaled variable vector to a leaf and effect parameters."""
+    """Maps the scaled variable vector to a leaf and effect parameters.
+
+    ``free`` names the biochemistry fields fitted and any of the effects'
+    :data:`harness.loop.effects.HELD_PARAMETERS` to fit as well; every other
+    parameter of a switched-on effect is fitted, and held ones stay at their start.
+    """
 
     def __init__(self, effects, free, start: LeafBiochemistry, effect_start: Mapping[str, float]):
         self.effects = tuple(effects)
-        self.free = tuple(free)
+        self.free = tuple(f for f in free if "." not in f)
         self.start = start
         self.effect_start = dict(effect_parameters(self.effects))
         self.effect_start.update(effect_start)
-        self.effect_names = tuple(self.effect_start)
+        self.effect_names = tuple(k for k in self.effect_start if k not in HELD_PARAMETERS or k in free)
         names, lo, hi, scale, x0 = [], [], [], [], []
         for name in self.free:
             b = BOUNDS[name]
@@ -128,7 +136,9 @@ class _Problem:
         values = np.clip(x, self.lower, self.upper) * self.scale
         k = len(self.free)
         leaf = self.start.replace(**{name: float(v) for name, v in zip(self.free, values[:k])})
-        return leaf, {key: float(v) for key, v in zip(self.effect_names, values[k:])}
+        params = {key: float(v) for key, v in self.effect_start.items()}
+        params.update({key: float(v) for key, v in zip(self.effect_names, values[k:])})
+        return leaf, params
 
 
 def _measurement(wavelength_nm, reflectance, transmittance, mask):
@@ -381,39 +391,44 @@ def blocked_cv_rmse(wavelength_nm, reflectance, transmittance, effects, *, block
     return float(np.sqrt(sq / count))
 
 
-#: Spectral correlation length of a fit's residuals, nm: the BIC counts one independent point
-#: per this many nm of each of R and T, whatever the sampling step (up to this length) or the
-#: instrument's smoothing.  Calibrated on null leaves of engines other than the fit model
-#: (``python -m harness generalise``).
+#: Spectral correlation length of a fit's residuals, nm, for the sampling-invariant count of
+#: independent points (:func:`effective_points` with ``correlation_length_nm``).
 CORRELATION_LENGTH_NM = 10.0
 
 
-def effective_points(fit: FitResult, correlation_length_nm: float = CORRELATION_LENGTH_NM) -> float:
-    """Independent residuals of ``fit``: one per ``correlation_length_nm`` of fitted spectrum, R and T.
+def effective_points(fit: FitResult, correlation_length_nm: float | None = None) -> float:
+    """Independent residuals of ``fit``, for the BIC.
 
     Parameters
     ----------
     fit : FitResult
-        The fit whose fitted wavelengths are counted.
-    correlation_length_nm : float
-        Width of one independent spectral element, nm.
+        The fit whose residuals are counted.
+    correlation_length_nm : float, optional
+        None: ``n (1 - rho) / (1 + rho)`` with rho the lag-1 autocorrelation of the
+        residuals (clipped at 0), a first-order autoregressive correction that
+        depends on the sampling step and the instrument's smoothing.  A length
+        (nm): one point per ``correlation_length_nm`` of fitted spectrum in each
+        of R and T (twice the number of such bins holding a fitted point), the
+        same for a leaf sampled at 1, 2, 5 or 10 nm.
 
     Returns
     -------
     float
-        Twice the number of ``correlation_length_nm`` bins that hold a fitted point,
-        at most the number of residuals and at least ``n_params + 2``.  Counting bins
-        rather than points keeps the BIC of one leaf the same at 1, 2, 5 or 10 nm
-        sampling; the lag-1 autocorrelation, which it replaces, depends on the step.
+        At most the number of residuals and at least ``n_params + 2``.
     """
-    wl = fit.wavelength_nm[np.isfinite(fit.residual_r)]
-    bins = np.unique(np.floor((wl - wl.min()) / float(correlation_length_nm))).size if wl.size else 0
-    return float(max(fit.n_params + 2, min(fit.n_points, 2 * bins)))
+    if correlation_length_nm is None:
+        rho = max(0.0, lag1_autocorrelation(fit))
+        n = fit.n_points * (1.0 - rho) / (1.0 + rho)
+    else:
+        wl = fit.wavelength_nm[np.isfinite(fit.residual_r)]
+        n = 2 * np.unique(np.floor((wl - wl.min()) / float(correlation_length_nm))).size if wl.size else 0
+    return float(max(fit.n_params + 2, min(fit.n_points, n)))
 
 
 def score_candidate(current: FitResult, effect: str, wavelength_nm, reflectance, transmittance, *,
                     current_cv: float | Callable[[], float] | None = None, cv_blocks: int = 5, mask=None,
-                    n_effective: float | None = None, cv_if_bic_below: float | None = None) -> CandidateScore:
+                    n_effective: float | None = None, cv_if_bic_below: float | None = None,
+                    correlation_length_nm: float | None = None) -> CandidateScore:
     """Fit ``current.effects + (effect,)`` (started from ``current``) and score it.
 
     ``current_cv``: the current model's blocked-CV RMSE, or a callable returning it
@@ -427,7 +442,7 @@ def score_candidate(current: FitResult, effect: str, wavelength_nm, reflectance,
                      start=leaf, effect_start=current.effect_params, mask=mask, engine=current.engine)
             for leaf in (current.leaf, LeafBiochemistry(g=current.leaf.g, thickness=current.leaf.thickness))]
     fit = min(fits, key=lambda f: f.rss)
-    n_eff = effective_points(fit) if n_effective is None else n_effective
+    n_eff = effective_points(fit, correlation_length_nm) if n_effective is None else n_effective
     score = CandidateScore(effects, fit, float(fit.bic(n_eff) - current.bic(n_eff)), float("nan"), float("nan"))
     if cv_blocks and (cv_if_bic_below is None or score.delta_bic < cv_if_bic_below):
         if current_cv is None:
@@ -496,6 +511,7 @@ def closed_loop(
     engine=None,
     noise: NoiseEstimate | None = None,
     verdict_ratio: float = VERDICT_RATIO,
+    correlation_length_nm: float | None = None,
 ) -> LoopResult:
     """Greedy forward selection of effects (module docstring).
 
@@ -503,6 +519,8 @@ def closed_loop(
     adding-doubling table; :class:`harness.loop.effects.RenderedSlabTable` for POV-Ray).
     ``noise``: the measurement's noise (:mod:`harness.loop.noise`; default
     :func:`harness.loop.noise.estimate_noise` of the spectrum).
+    ``correlation_length_nm``: how the BIC counts independent points
+    (:func:`effective_points`; None: the lag-1 autocorrelation).
 
     The loop stops as soon as the current fit is explained within the noise
     (:func:`harness.loop.verdict.judge` with ``verdict_ratio``): an effect cannot
@@ -539,7 +557,8 @@ def closed_loop(
         # change the outcome elsewhere
         scores = [
             score_candidate(current, e, wavelength_nm, reflectance, transmittance, current_cv=current_cv,
-                            cv_blocks=cv_blocks, mask=mask, cv_if_bic_below=-bic_threshold)
+                            cv_blocks=cv_blocks, mask=mask, cv_if_bic_below=-bic_threshold,
+                            correlation_length_nm=correlation_length_nm)
             for e in remaining
         ]
         if cv_blocks and not steps:  # ... and, at the first step, for the lowest BIC: the report's

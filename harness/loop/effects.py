@@ -65,7 +65,7 @@ from harness.physics.single_scattering import single_scattering_optics
 from harness.physics.slab_table import AddingDoublingTable
 from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
 
-__all__ = ["EFFECTS", "Effect", "Simulation", "bandpass", "effect_parameters", "simulate"]
+__all__ = ["EFFECTS", "HELD_PARAMETERS", "Effect", "Simulation", "bandpass", "effect_parameters", "simulate"]
 
 
 def bandpass(spectrum: np.ndarray, grid_nm: np.ndarray, wavelength_nm: np.ndarray,
@@ -117,6 +117,12 @@ EFFECTS: Mapping[str, Effect] = MappingProxyType({
         {"absorption_share": (0.02, 0.98), "scattering_share": (0.02, 0.98)},
         {"absorption_share": 0.2, "scattering_share": 0.2}),
 })
+
+
+#: Effect parameters a fit holds at their defaults unless its ``free`` names them
+#: (:func:`harness.loop.closed_loop.fit_leaf`): the surface's index scale is 1 (PROSPECT-D's
+#: n(lambda)) for the declared model, free in the adaptive one.
+HELD_PARAMETERS = frozenset({"surface.n_scale"})
 
 
 def effect_parameters(effects) -> dict[str, float]:

@@ -31,12 +31,15 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from harness.loop.closed_loop import CANDIDATE_EFFECTS, FitResult, LoopResult, closed_loop, effective_points, fit_leaf
+from harness.loop.closed_loop import ADAPTIVE_FREE, CANDIDATE_EFFECTS, CORRELATION_LENGTH_NM, FitResult, LoopResult, \
+    closed_loop, effective_points, fit_leaf
+from harness.loop.noise import NOISE_FLOOR, NoiseEstimate, estimate_noise
+from harness.model.biochemistry import DEFAULT_FREE, FREE_G
 from harness.progress import NO_PROGRESS, Progress
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["BASE_EFFECTS", "BASELINE_EFFECTS", "ENGINES", "QUANTITIES", "LeafInput", "LeafLoop", "LoopConfig",
+__all__ = ["BASE_EFFECTS", "BASELINE_EFFECTS", "ENGINES", "MODELS", "QUANTITIES", "LeafInput", "LeafLoop", "LoopConfig",
            "analyse_leaf", "every_kth", "loop_engine", "run_leaves", "select_wavelengths"]
 
 #: Retrieved quantity -> (LeafBiochemistry field, PROSPECT parameter, ANGERS column, unit).
@@ -52,6 +55,11 @@ BASE_EFFECTS = ("multiple_scattering", "sphere_detection")
 
 #: Slab engines of the loop (``--engine``): POV-Ray's rendered table, or the adding-doubling table.
 ENGINES = ("povray", "adding-doubling")
+#: Leaf models of the loop (``--model``).  "fixed-g": g = 0.5, PROSPECT-D's refractive index,
+#: the BIC's effective points from the lag-1 autocorrelation (the committed results).
+#: "free-g": g and the surface's index scale fitted per leaf, one effective point per
+#: :data:`harness.loop.closed_loop.CORRELATION_LENGTH_NM` (the same at any sampling step).
+MODELS = ("fixed-g", "free-g")
 
 
 @dataclass(frozen=True)
@@ -68,8 +76,11 @@ class LoopConfig:
     max_steps: int = 5
     anchor: bool = True
     engine: str = "povray"  # multiple-scattering slab engine: "povray" (rendered table) or "adding-doubling"
+    model: str = "fixed-g"  # leaf model, one of MODELS
 
     def __post_init__(self):
+        if self.model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
         if not self.step_nm > 0:
             raise ValueError(f"step must be > 0 nm, got {self.step_nm}")
         if not 400.0 <= self.wl_min < self.wl_max <= 2500.0:
@@ -90,6 +101,8 @@ class LeafInput:
     reflectance: np.ndarray
     transmittance: np.ndarray
     truth: Mapping[str, float | None] = field(default_factory=dict)  # QUANTITIES keys
+    sigma_r: np.ndarray | None = None  # standard error of the replicate mean, where the file has replicates
+    sigma_t: np.ndarray | None = None
 
     @classmethod
     def from_spectra(cls, spectra) -> "LeafInput":
@@ -98,8 +111,19 @@ class LeafInput:
         for q, (_, _, column, _) in QUANTITIES.items():
             value = md.get(column)
             truth[q] = None if value is None else float(value)
+        sem_r, sem_t = getattr(spectra, "reflectance_sem", None), getattr(spectra, "transmittance_sem", None)
+        replicated = sem_r is not None and sem_t is not None
         return cls(spectra.sample_id, np.asarray(spectra.wavelength_nm, float),
-                   np.asarray(spectra.reflectance, float), np.asarray(spectra.transmittance, float), truth)
+                   np.asarray(spectra.reflectance, float), np.asarray(spectra.transmittance, float), truth,
+                   np.asarray(sem_r, float) if replicated else None, np.asarray(sem_t, float) if replicated else None)
+
+    def noise(self) -> NoiseEstimate:
+        """The measurement's noise: replicate standard errors (never below the floor, since a
+        few replicates can agree by chance), else :func:`harness.loop.noise.estimate_noise`."""
+        if self.sigma_r is not None and self.sigma_t is not None:
+            floor = lambda s: np.where(np.isfinite(s), np.maximum(s, NOISE_FLOOR), NOISE_FLOOR)  # noqa: E731
+            return NoiseEstimate(floor(self.sigma_r), floor(self.sigma_t), "replicates")
+        return estimate_noise(self.wavelength_nm, self.reflectance, self.transmittance)
 
 
 def select_wavelengths(wavelength_nm, config: LoopConfig) -> np.ndarray:
@@ -131,6 +155,7 @@ class LeafLoop:
     anchor: object | None  # harness.fit.prospect_anchor.ProspectFit
     anchor_note: str
     seconds: float
+    correlation_length_nm: float | None = None  # how the BIC counted points (None: lag-1)
 
     @property
     def base(self) -> FitResult:
@@ -146,7 +171,7 @@ class LeafLoop:
         return out
 
     def multiple_scattering_delta_bic(self) -> float:
-        n_eff = effective_points(self.base)
+        n_eff = effective_points(self.base, self.correlation_length_nm)
         return float(self.base.bic(n_eff) - self.baseline.bic(n_eff))
 
 
@@ -160,10 +185,16 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
         raise ValueError(f"{leaf.sample_id}: only {int(use.sum())} finite points on the {config.step_nm:g} nm grid "
                          f"{config.wl_min:g}-{config.wl_max:g} nm (need >= 20)")
     wl, r, t = leaf.wavelength_nm[use], leaf.reflectance[use], leaf.transmittance[use]
-    baseline = fit_leaf(wl, r, t, BASELINE_EFFECTS)
+    full_noise = leaf.noise()
+    noise = NoiseEstimate(full_noise.sigma_r[use], full_noise.sigma_t[use], full_noise.source)
+    adaptive = config.model == "free-g"
+    free = ADAPTIVE_FREE if adaptive else DEFAULT_FREE
+    length = CORRELATION_LENGTH_NM if adaptive else None
+    baseline = fit_leaf(wl, r, t, BASELINE_EFFECTS, free=FREE_G if adaptive else DEFAULT_FREE)
     loop = closed_loop(wl, r, t, base_effects=BASE_EFFECTS, candidates=config.candidates,
                        bic_threshold=config.bic_threshold, cv_blocks=config.cv_blocks,
-                       cv_min_gain=config.cv_min_gain, max_steps=config.max_steps, engine=engine)
+                       cv_min_gain=config.cv_min_gain, max_steps=config.max_steps, engine=engine,
+                       free=free, noise=noise, correlation_length_nm=length)
     anchor, note = None, "not run"
     if config.anchor:
         if np.all(np.abs(wl - np.rint(wl)) < 1e-9):
@@ -172,25 +203,29 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
             anchor, note = invert_prospect(wl, r, t, leaf.sample_id), "ok"
         else:
             note = "wavelengths are not whole nm: PROSPECT-D not run"
-    return LeafLoop(leaf, wl, r, t, baseline, loop, anchor, note, time.perf_counter() - t0)
+    return LeafLoop(leaf, wl, r, t, baseline, loop, anchor, note, time.perf_counter() - t0, length)
 
 
-def loop_engine(name: str, **forward_kwargs):
-    """The multiple-scattering slab engine called ``name``.
+def loop_engine(name: str, model: str = "fixed-g", **forward_kwargs):
+    """The multiple-scattering slab engine called ``name`` for the leaf ``model``.
 
-    "povray": POV-Ray's rendered slab tables (:class:`harness.render.slab_table.RenderedSlabTable`,
-    rendered or read from the render cache) at every g of
-    :data:`harness.physics.asymmetry_interpolation.G_NODES`, interpolated in g (g is fitted);
+    "povray": POV-Ray's rendered slab table (:class:`harness.render.slab_table.RenderedSlabTable`,
+    rendered or read from the render cache) at g = 0.5 for "fixed-g"; for "free-g" one at every
+    g of :data:`harness.physics.asymmetry_interpolation.G_NODES`, interpolated in g.
     "adding-doubling": None (the default engine of :func:`harness.loop.effects.simulate`:
-    the adding-doubling tables, interpolated the same way).
+    adding-doubling tables interpolated the same way, exact at g = 0.5).
     """
     if name not in ENGINES:
         raise ValueError(f"engine must be one of {ENGINES}, got {name!r}")
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}, got {model!r}")
     if name == "adding-doubling":
         return None
     from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
     from harness.render.slab_table import RenderedSlabTable
 
+    if model == "fixed-g":
+        return RenderedSlabTable.build(0.5, **forward_kwargs)
     return AsymmetryInterpolated({g: RenderedSlabTable.build(g, **forward_kwargs) for g in G_NODES})
 
 

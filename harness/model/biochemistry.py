@@ -27,12 +27,13 @@ they are tied together by physics, PROSPECT-style:
 ``g`` is nearly degenerate with ``scattering`` for hemispherical fluxes of an
 optically thick slab (similarity: the reduced scattering ``(1 - g) tau_s``
 decides most of R and T), but not for the thin, weakly absorbing slab of a leaf
-in the near infrared, where the share of forward-scattered light sets T / R.  A
-fixed g (it was 0.5) left a mismatch on leaves made with another g that the
-loop then absorbed with a spurious effect; fits therefore vary g in [0, 0.95]
-(:data:`DEFAULT_FREE`), read from slab tables interpolated in g
-(:mod:`harness.physics.asymmetry_interpolation`).  The thickness is not free: it
-cannot change R or T at fixed optical depths.
+in the near infrared, where the share of forward-scattered light sets T / R.
+The declared model holds g at 0.5 (:data:`DEFAULT_FREE`); a leaf made with
+another g then leaves a mismatch that the closed loop can absorb with a
+spurious effect, so the adaptive model fits g in [0, 0.95] (:data:`FREE_G`),
+read from slab tables interpolated in g
+(:mod:`harness.physics.asymmetry_interpolation`).  The thickness is never free:
+it cannot change R or T at fixed optical depths.
 
 :func:`leaf_params` returns a :class:`harness.model.params.LeafParams` with one slab per
 wavelength, the input of every slab model (:mod:`harness.loop.effects`).
@@ -65,7 +66,10 @@ BOUNDS = {
 }
 #: Fields a fit varies by default; the rest stay at their given value.
 DEFAULT_FREE = ("chlorophyll", "carotenoids", "anthocyanins", "brown", "water", "dry_matter",
-                "scattering", "scattering_exponent", "g")
+                "scattering", "scattering_exponent")
+#: The adaptive model's fitted fields: g as well (the effects' held parameters are named
+#: in :data:`harness.loop.closed_loop.ADAPTIVE_FREE`).
+FREE_G = DEFAULT_FREE + ("g",)
 #: Typical magnitudes, used to scale the fit's variables.
 SCALES = {
     "chlorophyll": 30.0, "carotenoids": 8.0, "anthocyanins": 2.0, "brown": 0.3, "water": 0.01,

@@ -11,7 +11,7 @@ evenly (the forward peak sharpens as g -> 1; the similarity parameter
 
 Measured against exact adding-doubling (iadpython, 32 quadrature points) at 40
 random slabs (tau 0.05-20, albedo 0-0.999) and g 0.12, 0.58, 0.83, 0.885, 0.94,
-with exact values at the nodes: the largest error of the 10-node interpolation
+with exact values at the nodes: the largest error of the 11-node interpolation
 is 1.6e-4 in R and T for a normal beam, 6e-5 for diffuse incidence (8 nodes:
 7.5e-4; interpolating in g itself instead of x: about 2 times worse).
 """
@@ -27,8 +27,9 @@ from harness.model.result import SlabOptics
 
 __all__ = ["G_NODES", "G_MAX", "lagrange_weights", "AsymmetryInterpolated"]
 
-#: Asymmetries at which the engines are tabulated (unitless), denser where x = -ln(1 - g) grows fast.
-G_NODES = (0.0, 0.2, 0.4, 0.55, 0.67, 0.77, 0.85, 0.9, 0.93, 0.95)
+#: Asymmetries at which the engines are tabulated (unitless), denser where x = -ln(1 - g) grows
+#: fast; 0.5, the declared model's fixed g, is a node, so that model reads one table exactly.
+G_NODES = (0.0, 0.2, 0.4, 0.5, 0.6, 0.7, 0.78, 0.85, 0.9, 0.93, 0.95)
 #: Largest g the interpolation covers (the fit's bound; extrapolation is refused).
 G_MAX = G_NODES[-1]
 

@@ -17,7 +17,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from harness.loop.closed_loop import FitResult, effective_points, lag1_autocorrelation, retrieval_summary
+from harness.loop.closed_loop import CORRELATION_LENGTH_NM, FitResult, effective_points, lag1_autocorrelation, \
+    retrieval_summary
+from harness.loop.verdict import EXPLAINED, UNEXPLAINED, VERDICT_RATIO
 from harness.loop.runner import BASE_EFFECTS, BASELINE_EFFECTS, QUANTITIES, LeafLoop, LoopConfig
 from harness.model.biochemistry import leaf_params
 from harness.model.params import PARAM_COLUMNS, LeafParams
@@ -214,7 +216,8 @@ def leaf_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
               "rmse_R_final", "rmse_T_final", "rmse_R_anchor", "rmse_T_anchor"]
     for q in QUANTITIES:
         header += [f"{q}_baseline", f"{q}_final", f"{q}_anchor"]
-    header += ["base_lag1", "base_n_effective", "n_effective_floor", "final_params", "seconds"]
+    header += ["base_lag1", "base_n_effective", "n_effective_floor", "verdict", "noise_ratio", "noise_rms",
+               "noise_source", "residual_where", "final_params", "seconds"]
     rows = []
     for r in results:
         a = r.anchor
@@ -227,7 +230,9 @@ def leaf_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
             row += [b[q], f[q], an[q]]
         params = {**{k: round(v, 6) for k, v in r.loop.final.leaf.as_dict().items()},
                   **{k: round(v, 4) for k, v in r.loop.final.effect_params.items()}}
-        row += [lag1_autocorrelation(r.base), effective_points(r.base), float(r.base.n_params + 2),
+        v = r.loop.verdict
+        row += [lag1_autocorrelation(r.base), effective_points(r.base, r.correlation_length_nm),
+                float(r.base.n_params + 2), v.label, v.ratio, v.noise_rms, v.noise_source, v.where or "-",
                 " ".join(f"{k}={v:g}" for k, v in params.items()), r.seconds]
         rows.append(row)
     return header, rows
@@ -335,12 +340,17 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
         "Same settings for every leaf (no per-dataset tuning): baseline = single-scattering slab seen by an "
         "integrating sphere; the loop starts from the declared base `multiple_scattering + sphere_detection` "
         f"and may add {', '.join(config.candidates)}; an effect is accepted when it lowers the BIC (with the "
-        f"effective n from the lag-1 autocorrelation of the candidate's residuals) by more than {config.bic_threshold:g} and lowers the blocked-CV "
+        f"effective n {_effective_n_text(config)}) by more than {config.bic_threshold:g} and lowers the blocked-CV "
         f"RMSE ({config.cv_blocks} folds of 25 nm blocks) by more than {config.cv_min_gain:.0%}; the lowest "
-        f"BIC among those wins; at most {config.max_steps} steps.  Biochemistry free in every fit: Cab, Car, "
-        "Anth, Cbrown, EWT, LMA, scattering depth and its exponent; g = 0.5 and thickness fixed.  Multiple "
+        f"BIC among those wins; at most {config.max_steps} steps; the loop stops as soon as a fit is explained "
+        "within the noise.  Biochemistry free in every fit: Cab, Car, Anth, Cbrown, EWT, LMA, scattering depth "
+        "and its exponent; "
+        + ("g = 0.5, PROSPECT-D's refractive index and thickness fixed (model fixed-g).  Multiple "
+           if config.model == "fixed-g" else
+           "g (0-0.95) and the surface's refractive-index scale fitted too, thickness fixed (model free-g).  "
+           "Multiple ")
         + ("scattering of the slabs: POV-Ray's successive orders with an integrating sphere's detector, rendered "
-           "once on 16 x 12 slabs and interpolated (`harness.loop.effects.RenderedSlabTable`; diffuse-incidence fluxes "
+           "once on 16 x 12 slabs and interpolated (`harness.render.slab_table.RenderedSlabTable`; diffuse-incidence fluxes "
            "for the interfaces and the two layers by adding-doubling)." if config.engine == "povray" else
            "scattering of the slabs: adding-doubling (iadpython), tabulated."),
         "",
@@ -384,6 +394,7 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
         lines += ["## Retrieved biochemistry", "", "No measured biochemistry in the inputs (no ANGERS metadata): "
                   "retrieval not scored; the retrieved values are in `leaves.csv`.", ""]
     lines += ["## Slab model against the PROSPECT-D anchor", "", *(s + "\n" for s in _comparison_sentences(results))]
+    lines += _verdict_lines(results)
     lines += [
         "## Files",
         "",
@@ -395,6 +406,33 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
         "",
     ]
     return "\n".join(lines)
+
+
+def _effective_n_text(config: LoopConfig) -> str:
+    if config.model == "fixed-g":
+        return "from the lag-1 autocorrelation of the candidate's residuals"
+    return f"one point per {CORRELATION_LENGTH_NM:g} nm of R and T"
+
+
+def _verdict_lines(results: Sequence[LeafLoop]) -> list[str]:
+    """The verdict section: how many leaves the final model explains within their noise."""
+    verdicts = [r.loop.verdict for r in results]
+    explained = sum(v.explained for v in verdicts)
+    sources = Counter(v.noise_source for v in verdicts)
+    where = Counter(v.where.split(",")[0] for v in verdicts if not v.explained)
+    lines = [
+        "## Verdict",
+        "",
+        f"Final fit against the measurement noise (`harness.loop.verdict`: noise-normalised residual RMS, "
+        f"'{EXPLAINED}' up to {VERDICT_RATIO:g}): {explained} of {len(verdicts)} leaves {EXPLAINED}, "
+        f"{len(verdicts) - explained} '{UNEXPLAINED}'; median ratio "
+        f"{np.median([v.ratio for v in verdicts]):.2f}, median noise RMS {np.median([v.noise_rms for v in verdicts]):.4f} "
+        f"(noise from: {', '.join(f'{k} {n}' for k, n in sources.most_common())}; `harness.loop.noise`).",
+    ]
+    if where:
+        lines[-1] += "  Where the unexplained residual is largest: " + ", ".join(
+            f"{k} {n}" for k, n in where.most_common()) + " (per leaf in `leaves.csv`, `residual_where`)."
+    return lines + [""]
 
 
 # --------------------------------------------------------------------------- figures

@@ -167,6 +167,30 @@ def _parser() -> argparse.ArgumentParser:
     loop.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
     loop.add_argument("--run-id", help="sub-folder of --results (default: loop-angers or loop-<first file stem>)")
     loop.set_defaults(run=_loop, default_run_id=None)
+    gen = sub.add_parser(
+        "generalise",
+        help="the closed loop on synthetic leaves from independent engines and on resampled/smoothed leaves",
+        description="Run synthetic leaves from iadpython and prosail (harness.validate.synthetic_leaves) through "
+        "the closed loop with each --models entry, score false claims, detections and verdicts, and check that "
+        "one leaf at 1-10 nm and after 2-10 nm bandpasses gets the same effects and verdict.  Writes "
+        "results/loop-generalisation/.")
+    gen.add_argument("--models", nargs="+", choices=("fixed-g", "free-g"), default=["fixed-g", "free-g"],
+                     help="leaf models to score (default both)")
+    gen.add_argument("--nulls", type=_positive, default=40, help="null cases (default 40)")
+    gen.add_argument("--in-library", type=_positive, default=36, help="cases with in-library effects (default 36)")
+    gen.add_argument("--out-of-library", type=_positive, default=36,
+                     help="cases with effects outside the library (default 36)")
+    gen.add_argument("--seed", type=int, default=0, help="seed of the synthetic suite (default 0)")
+    gen.add_argument("--angers", type=Path, default=None, help="ANGERS folder: its leaves for the sampling and "
+                     "smoothing check (default: synthetic iadpython leaves at 1 nm)")
+    gen.add_argument("--stability-leaves", type=_positive, default=3, help="leaves in the sampling/smoothing "
+                     "check (default 3)")
+    gen.add_argument("--engine", choices=("povray", "adding-doubling"), default="adding-doubling",
+                     help="multiple-scattering slab engine (default adding-doubling)")
+    gen.add_argument("--jobs", type=_positive, default=1, help="leaves at once: Dask worker processes")
+    gen.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
+    gen.add_argument("--run-id", default="loop-generalisation", help="sub-folder of --results")
+    gen.set_defaults(run=_generalise, default_run_id="loop-generalisation")
     return parser
 
 
@@ -240,6 +264,62 @@ def _loop(args, argv) -> int:
     for r in results:
         print(f"{r.leaf.sample_id}: added {', '.join(r.loop.added) or 'nothing'}", file=sys.stderr)
     print(f"{len(results)} leaves; wrote {args.results / run_id}")
+    return 0
+
+
+def _positive(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _generalise(args, argv) -> int:
+    """``generalise``: synthetic suites and the sampling/smoothing check through the loop, one report."""
+    from harness.io.spectra import read_angers
+    from harness.loop.generalisation import case_input, score_case, stability_variants
+    from harness.loop.runner import LeafInput, LoopConfig, every_kth, loop_engine, run_leaves
+    from harness.report.generalisation import write_generalisation
+    from harness.validate.synthetic_leaves import Instrument, make_case, draw_leaf, suite
+
+    import numpy as np
+
+    start = time.perf_counter()
+    cases = suite(seed=args.seed, n_null=args.nulls, n_in_library=args.in_library,
+                  n_out_of_library=args.out_of_library)
+    if args.angers is not None:
+        spectra = read_angers(args.angers)
+        ids = every_kth([s.sample_id for s in spectra], args.stability_leaves)
+        base_leaves = [LeafInput.from_spectra(s) for s in spectra if s.sample_id in ids]
+        source = f"{len(base_leaves)} ANGERS leaves ({', '.join(ids)})"
+    else:
+        rng = np.random.default_rng(args.seed + 1)
+        base_leaves = [case_input(make_case(f"iadpython-1nm-{k}", "iadpython", draw_leaf("iadpython", rng),
+                                            Instrument(step_nm=1.0), args.seed + k, f"iadpython-1nm-{k}"))
+                       for k in range(args.stability_leaves)]
+        source = f"{len(base_leaves)} synthetic iadpython leaves at 1 nm (noise 0.001)"
+    variants = [(label, leaf) for leaf in base_leaves for label, leaf in stability_variants(leaf)]
+    config_of = {m: LoopConfig(step_nm=5.0, engine=args.engine, model=m) for m in args.models}
+    outcomes, stability = {}, {}
+    for model in args.models:
+        engine = loop_engine(args.engine, model)
+        results = run_leaves([case_input(c) for c in cases], config_of[model], workers=args.jobs, engine=engine,
+                             progress=terminal_progress())
+        outcomes[model] = [score_case(c, r) for c, r in zip(cases, results)]
+        fine = LoopConfig(step_nm=1.0, engine=args.engine, model=model, anchor=False)
+        runs = run_leaves([leaf for _, leaf in variants], fine, workers=args.jobs, engine=engine,
+                          progress=terminal_progress())
+        stability[model] = [(label, r) for (label, _), r in zip(variants, runs)]
+    wall = time.perf_counter() - start
+    with _run_folder(args.results, args.run_id) as folder:
+        write_generalisation(folder, outcomes, stability, config=config_of[args.models[0]], argv=argv,
+                             seed=args.seed, wall_seconds=wall, workers=args.jobs, stability_source=source)
+    print(f"{len(cases)} cases x {len(args.models)} models, {len(variants)} stability runs; "
+          f"wrote {args.results / args.run_id}")
     return 0
 
 

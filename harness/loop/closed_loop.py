@@ -302,7 +302,7 @@ def _fit_jacobian(fit: FitResult) -> np.ndarray:
     wl_fit = fit.wavelength_nm[use]
     base = np.concatenate([fit.model_r[use], fit.model_t[use]])
     cols = []
-    for name in fit.free:
+    for name in (f for f in fit.free if "." not in f):  # the biochemistry; effect columns come from _signature
         lo, hi = BOUNDS[name]
         step = 0.01 * SCALES[name]
         value = getattr(fit.leaf, name)

@@ -1,0 +1,181 @@
+"""Tables, prose and manifest of the generalisation run (``python -m harness generalise``)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import asdict
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from harness.loop.closed_loop import retrieval_summary
+from harness.loop.generalisation import CaseOutcome, rates
+from harness.loop.runner import QUANTITIES, LeafLoop, LoopConfig
+from harness.loop.verdict import VERDICT_RATIO
+from harness.model.params import LeafParams
+from harness.render.forward import ForwardResult
+from harness.report.manifest import build_manifest, package_versions, write_manifest
+from harness.report.tables import markdown_table, write_tables
+from harness.scene.batch import MediaQuality
+
+__all__ = ["case_rows", "rate_rows", "stability_rows", "retrieval_rows", "write_generalisation"]
+
+_RATE_COLUMNS = ("cases", "nulls", "false_claim_nulls", "false_claim_all", "instrument_detection",
+                 "surface_detection", "explained_in_library", "unexplained_out_of_library", "median_ratio_in_library")
+
+
+def case_rows(outcomes: Mapping[str, Sequence[CaseOutcome]]) -> tuple[list[str], list[list]]:
+    """One row per model and case: what it had, what the loop added, the verdict."""
+    header = ["model", "case", "engine", "effects", "in_library", "expected", "added", "false_claims", "missed",
+              "verdict", "noise_ratio", "where", "g_true", "g_fit", "seconds"]
+    rows = []
+    for model, items in outcomes.items():
+        for o in items:
+            rows.append([model, o.name, o.engine, "+".join(o.effects) or "-", o.in_library,
+                         "+".join(o.expected) or "-", "+".join(o.added) or "-", "+".join(o.false_claims) or "-",
+                         "+".join(o.missed) or "-", o.verdict, o.ratio, o.where or "-", o.g_true, o.g_fit,
+                         o.seconds])
+    return header, rows
+
+
+def rate_rows(outcomes: Mapping[str, Sequence[CaseOutcome]]) -> tuple[list[str], list[list]]:
+    """Rates per model: over all cases, per engine (suite), and per effect kind."""
+    header = ["model", "group", *_RATE_COLUMNS]
+    rows = []
+    for model, items in outcomes.items():
+        groups: dict[str, list[CaseOutcome]] = defaultdict(list)
+        for o in items:
+            groups["all"].append(o)
+            groups[f"engine {o.engine}"].append(o)
+            groups[f"effect {'+'.join(o.effects) or 'null'}"].append(o)
+        for name, group in groups.items():
+            r = rates(group)
+            rows.append([model, name, *(r[c] for c in _RATE_COLUMNS)])
+    return header, rows
+
+
+def retrieval_rows(outcomes: Mapping[str, Sequence[CaseOutcome]]) -> tuple[list[str], list[list]]:
+    """Retrieval of the synthetic leaves' biochemistry: the loop's final fit beside the PROSPECT-D anchor,
+    per model and engine (on prospect-d cases the anchor is the generating model)."""
+    header = ["model", "engine", "quantity", "unit", "n", "rmse_loop", "r2_loop", "rmse_prospect_d", "r2_prospect_d"]
+    rows = []
+    for model, items in outcomes.items():
+        for engine in sorted({o.engine for o in items}):
+            group = [o for o in items if o.engine == engine]
+            for q, spec in QUANTITIES.items():
+                truth = [o.truth.get(q) for o in group]
+                truth = [np.nan if v is None else v for v in truth]
+                loop = retrieval_summary([o.retrieved[q] for o in group], truth)
+                anchor = retrieval_summary([o.anchor[q] for o in group], truth)
+                rows.append([model, engine, q, spec[3], loop["n"], loop["rmse"], loop["r2"], anchor["rmse"],
+                             anchor["r2"]])
+    return header, rows
+
+
+def stability_rows(stability: Mapping[str, Sequence[tuple[str, LeafLoop]]]) -> tuple[list[str], list[list]]:
+    """One row per model, leaf and variant: effects added and verdict, and whether both match the 1 nm run."""
+    header = ["model", "leaf", "variant", "points", "added", "physical_added", "verdict", "noise_ratio",
+              "same_physical_as_1nm", "same_verdict_as_1nm"]
+    rows = []
+    for model, runs in stability.items():
+        reference = {}
+        for label, result in runs:
+            physical = "+".join(sorted(e for e in result.loop.added if e != "bandpass")) or "-"
+            key = result.leaf.sample_id
+            if label == "step 1 nm":
+                reference[key] = (physical, result.loop.verdict.label)
+            ref = reference.get(key, (None, None))
+            rows.append([model, key, label, result.wavelength_nm.size, "+".join(result.loop.added) or "-", physical,
+                         result.loop.verdict.label, result.loop.verdict.ratio, physical == ref[0],
+                         result.loop.verdict.label == ref[1]])
+    return header, rows
+
+
+def _rate_sentence(model: str, r: Mapping[str, float]) -> str:
+    pct = lambda x: "n/a" if not np.isfinite(x) else f"{100 * x:.0f}%"  # noqa: E731
+    return (f"- **{model}**: {int(r['cases'])} cases ({int(r['nulls'])} nulls).  False claims on nulls "
+            f"{pct(r['false_claim_nulls'])} (target <= 5%), on all cases {pct(r['false_claim_all'])}; in-library "
+            f"instrument effects detected {pct(r['instrument_detection'])} (target >= 90%); surface detected "
+            f"{pct(r['surface_detection'])}; in-library cases explained within {VERDICT_RATIO:g} x the noise "
+            f"{pct(r['explained_in_library'])} (target 100%; median ratio {r['median_ratio_in_library']:.2f}); "
+            f"out-of-library cases ending 'unexplained residual' {pct(r['unexplained_out_of_library'])} "
+            "(target >= 90%).")
+
+
+def markdown(outcomes, stability, tabs, *, config: LoopConfig, command: str, seed: int, wall_seconds: float,
+             workers: int, stability_source: str) -> str:
+    """The report.md text."""
+    lines = [
+        "# The closed loop on leaves it was not developed on",
+        "",
+        "Synthetic leaves from engines other than the fit model (`harness.validate.synthetic_leaves`, seed "
+        f"{seed}): iadpython adding-doubling slabs with dielectric boundaries (n 1.35-1.55, g 0.4-0.85), "
+        "prosail's PROSPECT-D and PROSPECT-5 (PROSPECT-PRO is not in prosail 2.0.5); white noise 1 sigma = "
+        "0.001, given to the loop as the noise; nulls and null twins, in-library instrument effects (Gaussian "
+        "bandpass 5-15 nm FWHM, wavelength offsets 1-4 nm) and effects outside the library (stray light "
+        "0.005-0.02, a reflectance gain 0.93-0.97).  Right answers (`harness.loop.generalisation`): `surface` "
+        "where the leaf has an index step at its faces, `bandpass` where the case has a bandpass or offset, "
+        "`two_layer` never; out-of-library effects should end as 'unexplained residual'.",
+        "",
+        f"Loop settings: {config.step_nm:g} nm grid as sampled, engine {config.engine}, candidates "
+        f"{', '.join(config.candidates)}, BIC threshold {config.bic_threshold:g}, CV gain > "
+        f"{config.cv_min_gain:.0%}, {config.cv_blocks} CV folds.  Models: `fixed-g` (g 0.5, PROSPECT-D's index, "
+        "lag-1 effective n) and `free-g` (g and the index scale fitted, one effective point per 10 nm).",
+        "",
+        f"Rerun: `{command}`  ({wall_seconds:.0f} s wall, {workers} worker process{'es' if workers > 1 else ''}).",
+        "",
+        "## Rates",
+        "",
+        *(_rate_sentence(m, rates(items)) for m, items in outcomes.items()),
+        "",
+        "Per suite (engine) and per effect: `rates.csv`; every case: `cases.csv`.",
+        "",
+        markdown_table(*tabs["rates.csv"]),
+        "",
+        "## Sampling and smoothing",
+        "",
+        f"{stability_source}: each leaf at 1, 2, 5 and 10 nm, and after 2, 6 and 10 nm FWHM Gaussian bandpasses "
+        "sampled at 5 nm.  The same physical effects (surface, two_layer) and the same verdict as the 1 nm "
+        "run is the target; a bandpass may rightly be added to a smoothed variant.",
+        "",
+        markdown_table(*tabs["stability.csv"]),
+        "",
+        "## Retrieval of the synthetic biochemistry",
+        "",
+        "The loop's final fit beside a PROSPECT-D inversion (`prosail`) of the same spectra.  On prospect-d "
+        "cases PROSPECT-D is the generating model, so its figures there are a floor, not a rival.",
+        "",
+        markdown_table(*tabs["retrieval.csv"]),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def write_generalisation(folder, outcomes: Mapping[str, Sequence[CaseOutcome]],
+                         stability: Mapping[str, Sequence[tuple[str, LeafLoop]]], *, config: LoopConfig,
+                         argv: list[str], seed: int, wall_seconds: float, workers: int,
+                         stability_source: str) -> list[str]:
+    """cases.csv, rates.csv, stability.csv, retrieval.csv, report.md and manifest.json into ``folder``.
+
+    Returns
+    -------
+    list of str
+        The file names written, the manifest last.
+    """
+    folder = Path(folder)
+    tabs = {"cases.csv": case_rows(outcomes), "rates.csv": rate_rows(outcomes),
+            "stability.csv": stability_rows(stability), "retrieval.csv": retrieval_rows(outcomes)}
+    outputs = write_tables(folder, tabs) + ["report.md", "manifest.json"]
+    command = "python -m harness " + " ".join(argv)
+    (folder / "report.md").write_text(markdown(outcomes, stability, tabs, config=config, command=command, seed=seed,
+                                               wall_seconds=wall_seconds, workers=workers,
+                                               stability_source=stability_source))
+    manifest = build_manifest(argv, LeafParams(np.zeros(0), np.zeros(0)), MediaQuality(),
+                              ForwardResult(np.zeros(0), np.zeros(0)), outputs)
+    manifest.update(note="synthetic leaves from independent engines through the closed loop; no renders unless "
+                    "the engine is povray", loop_config=asdict(config), seed=seed, wall_seconds=round(wall_seconds, 1),
+                    jobs=workers, stability_source=stability_source,
+                    packages_loop=package_versions(("prosail", "iadpython")))
+    write_manifest(folder / "manifest.json", manifest)
+    return outputs

@@ -15,7 +15,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from harness.model.params import ParameterError, read_params_csv
+from harness.model.params import ParameterError
+from harness.io.params_csv import read_params_csv
 from harness.physics.single_scattering import slab_single_scattering
 from harness.progress import console, terminal_progress
 from harness.render.backend import TaskError

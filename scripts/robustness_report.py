@@ -40,7 +40,8 @@ from harness.render.cache import RenderCache  # noqa: E402
 from harness.cli import main  # noqa: E402
 from harness.report.tables import markdown_lines  # noqa: E402
 from harness.render.forward import forward  # noqa: E402
-from harness.model.params import LeafParams, ParameterError, read_params_csv  # noqa: E402
+from harness.io.params_csv import read_params_csv  # noqa: E402
+from harness.model.params import LeafParams, ParameterError  # noqa: E402
 from harness.io.spectra import SpectraError, read_spectra  # noqa: E402
 from test_single_scattering_render import NEGATIVE, NOT_FINITE_REAL_NUMBERS  # noqa: E402
 
@@ -127,7 +128,7 @@ def outcome_of(message: str) -> str:
 
 
 def parameter_files(r: Report, tmp: Path) -> None:
-    r.text("## Bad parameter files", "Each file is given to `harness.model.params.read_params_csv` and to "
+    r.text("## Bad parameter files", "Each file is given to `harness.io.params_csv.read_params_csv` and to "
            "`python -m harness forward FILE` (in process, `harness.cli.main`, which reads it with the "
            "same function); the last column shows what it left in `--results` and `--cache` (must be "
            "nothing).")

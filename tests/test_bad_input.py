@@ -16,9 +16,10 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from harness.model import params as params_module
+from harness.io import params_csv as params_module
 from harness.cli import main
-from harness.model.params import MAX_ABS_ASYMMETRY, LeafParams, ParameterError, read_params_csv
+from harness.io.params_csv import read_params_csv
+from harness.model.params import MAX_ABS_ASYMMETRY, LeafParams, ParameterError
 from harness.scene.batch import MediaQuality, batch_include, pack_tiles
 from harness.io.spectra import R_PLUS_T_TOLERANCE, SpectraError, read_spectra
 

@@ -9,7 +9,8 @@ import pytest
 from numpy.polynomial import legendre
 
 from harness.render.cache import RenderCache
-from harness.scene.transport import RAY_GAP, TransportBatch, render_transport
+from harness.render.transport import render_transport
+from harness.scene.transport import RAY_GAP, TransportBatch
 from harness.render.multiple_scattering import OrdersQuality, height_nodes, pack_orders_tiles
 from harness.model.params import ParameterError
 from harness.scene.batch import MediaQuality

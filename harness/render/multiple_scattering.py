@@ -56,7 +56,8 @@ import numpy as np
 
 from harness.render.backend import RENDERS_PER_WORKER, Backend, InProcessBackend, map_renders
 from harness.render.cache import RenderCache, default_cache_dir
-from harness.scene.transport import RAY_GAP, TransportBatch, render_transport
+from harness.render.transport import render_transport
+from harness.scene.transport import RAY_GAP, TransportBatch
 from harness.model.params import LeafParams, ParameterError
 from harness.model.result import ReflectanceTransmittance
 from harness.physics.phase import delta_m_fraction, delta_m_moments, delta_m_scaling, phase_matrix

@@ -1,7 +1,8 @@
 """Transport scene: emission slabs and detector rays for one order of scattering.
 
 The scene logic lives in ``povscenes/ms_transport.pov``; this module writes its
-``transport.inc``, a file of ``#declare`` lines of numbers only, and renders it.
+``transport.inc``, a file of ``#declare`` lines of numbers only
+(:func:`harness.render.transport.render_transport` renders it).
 A *tile* is one leaf slab (three leaves, one per colour channel) emitting the
 source of one propagation direction; a *ray* measures the radiance arriving at
 one depth node of one tile in that direction.
@@ -9,16 +10,12 @@ one depth node of one tile in that direction.
 
 from __future__ import annotations
 
-import tempfile
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from harness.render import povray
-from harness.render.cache import RenderCache, cache_key
 from harness.model.params import ParameterError
-from harness.scene.batch import SCENE_DIR, MediaQuality, number, scene_files_digest
+from harness.scene.batch import MediaQuality, number
 
 TRANSPORT_SCENE = "ms_transport.pov"
 #: Scene units between a detector ray's origin and the face of its slab.
@@ -88,38 +85,6 @@ def transport_include(batch: TransportBatch, quality: MediaQuality) -> str:
         vectors("RayDirection", batch.ray_direction),
     ]
     return "\n".join(lines) + "\n"
-
-
-def render_transport(
-    batch: TransportBatch, quality: MediaQuality, cache: RenderCache, timeout_s: float = 600.0
-) -> np.ndarray:
-    """(rays, 3) radiance each detector ray sees, from the cache when there."""
-    include = transport_include(batch, quality)
-    key = cache_key(
-        {
-            "scene": TRANSPORT_SCENE,
-            "scene_files": scene_files_digest(SCENE_DIR),
-            "transport_include": include,
-            "povray": povray.povray_version(),
-        }
-    )
-    values = cache.get(key)
-    if values is None:
-        with tempfile.TemporaryDirectory(prefix="povleaf-ms-") as workdir:
-            (Path(workdir) / "transport.inc").write_text(include)
-            image = povray.render(
-                povray.RenderJob(
-                    scene=SCENE_DIR / TRANSPORT_SCENE,
-                    workdir=Path(workdir),
-                    width=batch.ray_count,
-                    height=1,
-                    library_paths=(SCENE_DIR,),
-                    timeout_s=timeout_s,
-                )
-            )
-        values = {"radiance": image[0]}
-        cache.put(key, values)
-    return values["radiance"]
 
 
 def _vector(values) -> str:

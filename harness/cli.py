@@ -28,6 +28,8 @@ from harness.report.validation import write_validation
 from harness.scene.batch import MediaQuality
 from harness.validate.validation import Comparison, validation_grid
 
+__all__ = ["main"]
+
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""Bad input (issue 7): every case is refused with an error naming file, line and problem.
+"""Bad input: every case is refused with an error naming file, line and problem.
 
 The spectra readers' single-format cases are in tests/test_spectra.py; this file
 adds the parameter CSV reader, the coefficient-table wavelength range, the

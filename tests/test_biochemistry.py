@@ -125,7 +125,7 @@ def test_fit_of_one_angers_leaf(angers_dir):
     truth = angers_truth(leaf.metadata)
     fit = fit_leaf(leaf.wavelength_nm, leaf.reflectance, leaf.transmittance,
                    ("multiple_scattering", "sphere_detection", "surface", "two_layer"))
-    # measured 2026-12: RMSE R 0.010, T 0.017; Cab 15.8 vs 12.5, EWT 0.0127 vs 0.0122
+    # measured: RMSE R 0.010, T 0.017; Cab 15.8 vs 12.5, EWT 0.0127 vs 0.0122
     assert fit.rmse_r < 0.015 and fit.rmse_t < 0.025
     assert abs(fit.leaf.chlorophyll - truth["chlorophyll"]) < 8
     assert abs(fit.leaf.water - truth["water"]) < 0.003

@@ -1,4 +1,4 @@
-"""Issue 3's acceptance on the fast grid: POV-Ray multiple scattering against
+"""Cross-renderer acceptance on the fast grid: POV-Ray multiple scattering against
 adding-doubling (hemispherical detector) and Blender Cycles (nadir detector).
 
 The full grid (48 slabs: albedo 0.3-0.999, tau 0.1-20, g 0-0.9) runs in its own
@@ -39,7 +39,7 @@ def test_multiple_scattering_agrees_with_nadir_adding_doubling_where_it_converge
 
 
 def test_single_scattering_alone_misses_what_cycles_sees(fast_grid):
-    """The deficit the issue is about: at albedo 0.99 and tau 2 single scattering is far off."""
+    """The deficit multiple scattering is there to fill: at albedo 0.99 and tau 2 single scattering is far off."""
     v = fast_grid.values
     bright = (v["albedo"] == 0.99) & (v["tau"] == 2.0) & (v["g"] == 0.0)
     assert v["R_cycles"][bright] > 2 * v["R_pov_single"][bright]

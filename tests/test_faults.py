@@ -1,4 +1,4 @@
-"""Faults (issue 7): a failing POV-Ray, a damaged cache, interrupted and concurrent
+"""Faults: a failing POV-Ray, a damaged cache, interrupted and concurrent
 runs, and what a scene may read and write.
 
 Faults are injected by putting a shell script in POV-Ray's place ($POVRAY): the

@@ -1,4 +1,4 @@
-"""Reproducibility (issue 7): the same command twice gives byte-identical tables, and
+"""Reproducibility: the same command twice gives byte-identical tables, and
 the manifest records what is needed to repeat a run.
 
 tests/test_cli.py reruns a command from the cache; here both runs render.

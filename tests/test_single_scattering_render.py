@@ -19,7 +19,7 @@ test_half_float_error_is_rounding_plus_measured_discretisation for the method):
   4.9e-4 + 1.9e-4 = 6.8e-4 (measured worst: 6.4e-4 on a 1560-point grid), and
   the absolute error of subnormal values at most 3e-8 + 1.9e-4 * value.  Both
   are below the project's done-when tolerance max(5e-4 absolute, 0.5% relative)
-  with a margin of about 7x; that tolerance is the issue's and is used as is.
+  with a margin of about 7x; that tolerance is the project's and is used as is.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from harness.model.params import MAX_ABS_ASYMMETRY, MAX_OPTICAL_THICKNESS, LeafP
 from harness.scene.batch import MediaQuality, batch_include, pack_tiles
 from harness.physics.single_scattering import slab_single_scattering
 
-#: The issue's done-when tolerance.
+#: The project's done-when tolerance.
 ABS_TOL = 5e-4
 REL_TOL = 5e-3
 #: Half-float relative rounding bound (round to nearest, 11 significant bits).

@@ -3,8 +3,8 @@
 Error budget of a rendered node: half-float rounding 4.9e-4 plus media sampling
 5.5e-4 (tests of the single-scattering renders), so about 1e-3 relative; a
 cubic spline through nodes with that scatter overshoots it by up to ~1.5x, so
-held-out slabs must agree with the closed form within 2e-3 relative (measured
-2026-12-13: 1.5e-3 at most over 500 slabs).
+held-out slabs must agree with the closed form within 2e-3 relative (measured:
+1.5e-3 at most over 500 slabs).
 """
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""The anchor of issue 5: a PROSPECT-D inversion of measured leaves with ``prosail.run_prospect``.
+"""The PROSPECT anchor: a PROSPECT-D inversion of measured leaves with ``prosail.run_prospect``.
 
 PROSPECT-D (Féret et al. 2017, Remote Sens. Environ. 193, 204-215; the plate
 model of Jacquemoud & Baret 1990) is inverted per leaf by bounded least squares
@@ -16,6 +16,17 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
+
+__all__ = [
+    "BOUNDS",
+    "PARAMETERS",
+    "PROSPECT_WAVELENGTH_NM",
+    "ProspectFit",
+    "SCALES",
+    "START",
+    "invert_prospect",
+    "prospect_rt",
+]
 
 #: Parameter order, start values, bounds and scales of the inversion.
 PARAMETERS = ("n", "cab", "car", "cbrown", "cw", "cm", "ant")

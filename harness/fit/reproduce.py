@@ -23,8 +23,8 @@ Cost: single scattering renders about 5,000 evaluations a second, so a
 28-leaf, 5 nm reproduction takes minutes.  Multiple scattering
 (``scattering=("single", "multiple")``) costs about 1 s per evaluation on 2
 cores, so by default (``multiple_model="table"``) it is fitted on a
-:class:`harness.render.tabulated.TabulatedModel` of 630 rendered slabs (about 20 minutes
-once, then cached), checked against held-out renders and against fitted points
+:class:`harness.render.tabulated.TabulatedModel` of 630 rendered slabs (about 20 min
+on 2 cores from an empty cache, then cached), checked against held-out renders and against fitted points
 rendered for real; ``multiple_model="render"`` renders every evaluation.
 HyperBlend's own scene settings are rendered one by one on a few slabs
 (:mod:`harness.render.hyperblend_profile`).

@@ -19,6 +19,15 @@ import numpy as np
 
 from harness.io.spectra import Spectra
 
+__all__ = [
+    "LEAF_SET_RANGES",
+    "LEAF_SET_SEED",
+    "REFERENCE_LEAF",
+    "prospect_leaf",
+    "prospect_leaves",
+    "prospect_spectra",
+]
+
 #: The reference leaf: structure N, chlorophyll a+b (ug/cm2), carotenoids (ug/cm2),
 #: brown pigments (-), equivalent water thickness (cm), dry matter (g/cm2), anthocyanins (ug/cm2).
 REFERENCE_LEAF = {"n": 1.5, "cab": 40.0, "car": 8.0, "cbrown": 0.0, "cw": 0.01, "cm": 0.009, "ant": 1.0}

@@ -6,12 +6,14 @@
    effects (:mod:`harness.loop.effects`) to one leaf's R and T at all wavelengths at
    once.  The multiple-scattering slab engine is pluggable (``engine=``, kept in
    each :class:`FitResult`): POV-Ray's rendered slab table
-   (:class:`harness.loop.effects.RenderedSlabTable`, what ``python -m harness loop``
-   uses) or the tabulated adding-doubling (:class:`harness.loop.effects.AddingDoublingTable`,
-   the default here), each about a millisecond per spectrum;
+   (:class:`harness.render.slab_table.RenderedSlabTable`, what ``python -m harness loop``
+   uses by default) or the tabulated adding-doubling
+   (:class:`harness.physics.slab_table.AddingDoublingTable`; the default here, with
+   ``engine=None``, is such tables at the g nodes interpolated in g,
+   :mod:`harness.physics.asymmetry_interpolation`), each about a millisecond per spectrum;
    :func:`verify_fit` evaluates a fitted leaf again with any other engine -- the
    exact adding-doubling solver, or POV-Ray renders per slab
-   (:class:`harness.loop.effects.PovraySlabModel`, 0.5-3 s a slab: a few wavelengths).
+   (:class:`harness.render.slab_table.PovraySlabModel`, 0.5-3 s a slab: a few wavelengths).
 2. :func:`diagnose` -- where the residuals are (spectral regions, R vs T, sum vs
    difference) and how much of them each effect's signature explains (the
    residual projected on the Jacobian columns of the effect's parameters, or on
@@ -50,6 +52,29 @@ from harness.tools import rmse
 from harness.loop.effects import EFFECTS, HELD_PARAMETERS, effect_parameters, simulate
 from harness.loop.noise import NoiseEstimate, estimate_noise
 from harness.loop.verdict import VERDICT_RATIO, Verdict, judge
+
+__all__ = [
+    "ADAPTIVE_FREE",
+    "CANDIDATE_EFFECTS",
+    "CORRELATION_LENGTH_NM",
+    "CandidateScore",
+    "Diagnosis",
+    "FitResult",
+    "LoopResult",
+    "LoopStep",
+    "Verification",
+    "blocked_cv_rmse",
+    "closed_loop",
+    "cv_folds",
+    "diagnose",
+    "effective_points",
+    "fit_leaf",
+    "lag1_autocorrelation",
+    "retrieval_summary",
+    "score_candidate",
+    "verify_fit",
+    "with_cv",
+]
 
 #: What the adaptive model fits: the biochemistry, g, and the surface's refractive-index scale.
 ADAPTIVE_FREE = FREE_G + ("surface.n_scale",)
@@ -516,7 +541,8 @@ def closed_loop(
     """Greedy forward selection of effects (module docstring).
 
     ``engine``: the multiple-scattering slab engine of every fit (default: the
-    adding-doubling table; :class:`harness.loop.effects.RenderedSlabTable` for POV-Ray).
+    adding-doubling tables interpolated in g, :func:`harness.loop.effects.simulate`'s
+    default; :class:`harness.render.slab_table.RenderedSlabTable` for POV-Ray).
     ``noise``: the measurement's noise (:mod:`harness.loop.noise`; default
     :func:`harness.loop.noise.estimate_noise` of the spectrum).
     ``correlation_length_nm``: how the BIC counts independent points

@@ -11,8 +11,9 @@ hemispherical fluxes of index-matched slabs for normal collimated and for diffus
 * :class:`harness.render.slab_table.RenderedSlabTable` -- POV-Ray's successive
   orders rendered once on a table at one g (``python -m harness loop``'s default).
 * :class:`harness.physics.slab_table.AddingDoublingTable` -- tabulated exact
-  adding-doubling, the default here; :func:`harness.physics.slab_table.adding_doubling_optics`
-  the same solver slab by slab.
+  adding-doubling; the default here (``engine=None``) is such tables at the g
+  nodes interpolated in g (:mod:`harness.physics.asymmetry_interpolation`);
+  :func:`harness.physics.slab_table.adding_doubling_optics` the same solver slab by slab.
 * :func:`harness.physics.single_scattering.single_scattering_optics` -- first order
   only: the "multiple scattering off" position of the multiple-scattering switch.
 * :class:`harness.render.slab_table.PovraySlabModel` -- POV-Ray renders slab by slab,
@@ -159,7 +160,8 @@ def simulate(
 
     ``effect_params``: ``{"effect.parameter": value}``, defaults from :data:`EFFECTS`.
     ``engine``: the multiple-scattering slab model, used when ``multiple_scattering``
-    is on (default :class:`harness.physics.slab_table.AddingDoublingTable`; or
+    is on (default: :class:`harness.physics.slab_table.AddingDoublingTable` at the
+    :data:`harness.physics.asymmetry_interpolation.G_NODES`, interpolated in g; or
     :class:`harness.render.slab_table.RenderedSlabTable`, :class:`harness.render.slab_table.PovraySlabModel`);
     with it off the slab is :func:`harness.physics.single_scattering.single_scattering_optics`.
     """

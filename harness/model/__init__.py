@@ -1,0 +1,1 @@
+"""Types every stage shares: LeafParams, results, biochemistry, HyperBlend parameterisations, PROSPECT coefficients, spectral regions."""

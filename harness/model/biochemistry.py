@@ -48,6 +48,22 @@ import numpy as np
 from harness.model.params import MAX_OPTICAL_THICKNESS, LeafParams
 from harness.model.prospect_coefficients import CONSTITUENTS, ProspectCoefficients, read_prospect_d
 
+__all__ = [
+    "ANGERS_COLUMNS",
+    "BOUNDS",
+    "DEFAULT_FREE",
+    "FREE_G",
+    "LeafBiochemistry",
+    "REFERENCE_WAVELENGTH_NM",
+    "SCALES",
+    "absorption_depth",
+    "angers_truth",
+    "leaf_params",
+    "optical_depths",
+    "scattering_depth",
+    "slab_from_depths",
+]
+
 #: Reference wavelength of the scattering power law, nm.
 REFERENCE_WAVELENGTH_NM = 800.0
 

@@ -52,6 +52,26 @@ import numpy as np
 
 from harness.model.params import MAX_ABS_ASYMMETRY, LeafParams
 
+__all__ = [
+    "DENSITY_SCALE",
+    "Degeneracy",
+    "HYPERBLEND",
+    "HyperBlendParameterisation",
+    "LEAF_THICKNESS",
+    "MAX_DEPTH",
+    "MAX_G",
+    "PARAMETERISATIONS",
+    "PHYSICAL",
+    "PHYSICAL_SCALE",
+    "Parameterisation",
+    "PhysicalParameterisation",
+    "degeneracy",
+    "fibre",
+    "hyperblend_to_leaf",
+    "parameterisation",
+    "physical_to_leaf",
+]
+
 #: HyperBlend 0.2's density scale: sigma = density * 3000 (1/length).
 DENSITY_SCALE = 3000.0
 #: HyperBlend's leaf thickness (same length unit as 1/DENSITY_SCALE).

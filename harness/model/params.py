@@ -13,6 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = [
+    "LeafParams",
+    "MAX_ABS_ASYMMETRY",
+    "MAX_OPTICAL_THICKNESS",
+    "PARAM_COLUMNS",
+    "ParameterError",
+]
+
 #: Largest optical thickness (sigma_t * d, unitless) accepted.  With the default
 #: media sampling, R is 1.0e-3 low at tau 20 (benchmarks/media_convergence.py)
 #: and 4.6e-3 at tau 50, which with half-float rounding breaks the 0.5% budget;

@@ -40,6 +40,18 @@ from types import MappingProxyType
 
 import numpy as np
 
+__all__ = [
+    "COEFFICIENT_UNITS",
+    "CONCENTRATION_UNITS",
+    "CONSTITUENTS",
+    "ProspectCoefficients",
+    "REFERENCE",
+    "TABLE_NAME",
+    "parse_table",
+    "read_prospect_d",
+    "table_path",
+]
+
 #: Name of the table inside the ``prosail`` package.
 TABLE_NAME = "prospect_d_spectra.txt"
 #: Constituents in file order (columns 3-8), with their concentration units.

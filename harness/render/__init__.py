@@ -1,0 +1,1 @@
+"""Running renderers: POV-Ray (sandboxed), the Dask backend, the render cache, forward, successive orders, tables, Cycles."""

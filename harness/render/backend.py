@@ -62,6 +62,22 @@ from typing import Any, Callable, Sequence
 from harness.progress import NO_PROGRESS, Progress
 from harness.render import povray
 
+__all__ = [
+    "Backend",
+    "CONNECT_TIMEOUT_S",
+    "DaskBackend",
+    "InProcessBackend",
+    "RENDERS_PER_WORKER",
+    "SCHEDULER_ENV",
+    "TaskError",
+    "WORKER_WAIT_S",
+    "WorkerSetupError",
+    "connect",
+    "get_backend",
+    "local_cluster",
+    "map_renders",
+]
+
 #: Environment variable naming a Dask scheduler to connect to, e.g. tcp://10.0.0.5:8786.
 SCHEDULER_ENV = "POVLEAF_SCHEDULER"
 #: POV-Ray renders at once per worker (threads per Dask worker); see the module docstring.

@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+__all__ = ["RenderCache", "STALE_TEMPORARY_S", "cache_key", "default_cache_dir"]
+
 #: A temporary entry file older than this [s] belongs to a writer that died.
 STALE_TEMPORARY_S = 3600.0
 _KEY_FIELD = "__key__"

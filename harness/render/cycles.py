@@ -90,6 +90,20 @@ from harness.io.exr import read_exr_rgb
 from harness.model.params import LeafParams
 from harness.model.result import ReflectanceTransmittance
 
+__all__ = [
+    "CyclesError",
+    "CyclesResult",
+    "IDEAL_WHITE",
+    "MIN_WIDTH_RATIO",
+    "MULTIPLE_SCATTERING",
+    "PATCH_RATIO",
+    "SINGLE_SCATTERING",
+    "WHITE_SIDE",
+    "WIDTH_RATIO",
+    "bpy_available",
+    "render_cycles",
+]
+
 #: Lateral size of the leaf box over its thickness, as HyperBlend's 2 x 2 x 0.002.
 #: Multiple scattering at albedo 0.99 with one seed (the same paths until one
 #: reaches an edge; benchmarks/cycles_timing.py --leakage): against ratio 1000,

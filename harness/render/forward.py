@@ -38,6 +38,20 @@ from harness.scene.batch import (
     scene_files_digest,
 )
 
+__all__ = [
+    "DETECTORS",
+    "ForwardResult",
+    "RenderRecord",
+    "SCATTERING_MODELS",
+    "SPLIT_MIN_TILES",
+    "SPLIT_RENDERS",
+    "TILES_PER_RENDER",
+    "WHITE_TOLERANCE",
+    "calibrate",
+    "forward",
+    "render_batch_image",
+]
+
 #: Tiles (of up to three sets) per render, whatever the backend and worker count.
 #: A render costs about 0.65 s of POV-Ray start-up (mostly waiting) plus 0.4 ms of
 #: CPU per tile: 2000 tiles make the start-up under half of a render's wall time

@@ -44,6 +44,23 @@ from harness.model.params import LeafParams
 from harness.model.result import ReflectanceTransmittance
 from harness.scene.batch import SCENE_DIR, MediaQuality, number, scene_files_digest
 
+__all__ = [
+    "BLENDER_WORLD_RADIANCE",
+    "HYPERBLEND",
+    "IMAGE_PIXELS",
+    "PHYSICAL",
+    "PROFILE_DIR",
+    "PROFILE_SCENE",
+    "PROFILE_SLABS",
+    "ProfileSettings",
+    "SINGLE_SETTINGS",
+    "SettingEffect",
+    "effect_rows",
+    "profile_include",
+    "render_profile",
+    "setting_effects",
+]
+
 PROFILE_DIR = SCENE_DIR / "hyperblend"
 PROFILE_SCENE = "profile.pov"
 #: Pixels per side of each profile image.

@@ -65,6 +65,15 @@ from harness.physics.quadrature import hemisphere_quadrature
 from harness.scene.batch import CHANNELS, MediaQuality
 from harness.progress import NO_PROGRESS, Progress
 
+__all__ = [
+    "OrdersQuality",
+    "SuccessiveOrdersResult",
+    "TILES_PER_RENDER",
+    "height_nodes",
+    "pack_orders_tiles",
+    "successive_orders",
+]
+
 _log = logging.getLogger(__name__)
 
 #: Tiles (leaf triples) per transport render: fixed, so that renders and their

@@ -54,6 +54,23 @@ import numpy as np
 
 from harness.io.exr import read_exr_rgb
 
+__all__ = [
+    "INSTALL_HINT",
+    "PovrayError",
+    "RenderJob",
+    "SANDBOX_ENV",
+    "SYSTEM_DEVICES",
+    "SYSTEM_PATHS",
+    "cancel_running",
+    "command_line",
+    "confined_command",
+    "landlock_abi",
+    "povray_binary",
+    "povray_version",
+    "render",
+    "sandbox_status",
+]
+
 INSTALL_HINT = "install it with: apt-get install povray   (Debian/Ubuntu; POV-Ray 3.7 with OpenEXR output)"
 
 #: Read (and execute) only: what POV-Ray, or a shell script standing in for it,

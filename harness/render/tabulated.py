@@ -30,8 +30,8 @@ optimiser's difference step at the bound) the splines are extrapolated, beyond
 that the model refuses.
 
 The table is built by :meth:`TabulatedModel.build` through :func:`harness.render.forward.forward`,
-so its renders are cached like any other: the first build renders (about
-15 minutes on 2 cores for multiple scattering), later builds read the cache.
+so its renders are cached like any other: the first build renders (for multiple
+scattering about 20 min on 2 cores from an empty cache), later builds read the cache.
 :meth:`TabulatedModel.check` renders held-out slabs and reports the interpolation
 error (``results/reproduce-*/table_check.csv``).
 """
@@ -48,6 +48,19 @@ from harness.render.cache import RenderCache, cache_key, default_cache_dir
 from harness.model.params import MAX_ABS_ASYMMETRY, LeafParams
 from harness.model.result import ReflectanceTransmittance
 from harness.physics.single_scattering import slab_single_scattering
+
+__all__ = [
+    "EXTRAPOLATION",
+    "TABLE_G",
+    "TABLE_TAU",
+    "TABLE_U",
+    "TableAxes",
+    "TableCheck",
+    "TabulatedModel",
+    "held_out_slabs",
+    "rendered_values",
+    "slab_coordinates",
+]
 
 #: Optical thickness nodes (log-spaced), unitless.
 TABLE_TAU = np.geomspace(0.02, 12.0, 10)

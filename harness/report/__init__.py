@@ -1,0 +1,1 @@
+"""Everything that writes tables, figures, prose and manifests into a run folder."""

@@ -19,6 +19,16 @@ from harness.render.forward import ForwardResult
 from harness.model.params import LeafParams
 from harness.scene.batch import SCENE_DIR, MediaQuality, scene_files_digest
 
+__all__ = [
+    "MAX_LISTED_PARAMETER_SETS",
+    "PACKAGES",
+    "build_manifest",
+    "package_versions",
+    "params_digest",
+    "seeds",
+    "write_manifest",
+]
+
 PACKAGES = ("numpy", "scipy", "OpenEXR", "PyYAML", "matplotlib")
 #: Parameter sets up to this many are written into the manifest value by value;
 #: beyond it only their hash (every value is in the run's table anyway).

@@ -16,6 +16,19 @@ import numpy as np
 
 from harness.model.params import LeafParams, ParameterError
 
+__all__ = [
+    "BATCH_SCENE",
+    "CHANNELS",
+    "MediaQuality",
+    "SCENE_DIR",
+    "Tiles",
+    "batch_include",
+    "image_size",
+    "number",
+    "pack_tiles",
+    "scene_files_digest",
+]
+
 #: The scene files: ``$POVLEAF_SCENES``, else ``povscenes/`` of the checkout this
 #: package runs from (install it editable, ``pip install -e .``).
 SCENE_DIR = Path(os.environ.get("POVLEAF_SCENES", Path(__file__).resolve().parents[2] / "povscenes"))
@@ -77,7 +90,7 @@ def pack_tiles(params: LeafParams) -> Tiles:
     """Pack sets of equal g three to a tile, in order of g then of input position.
 
     A set's rendered value depends only on its own parameters: the channels of a
-    tile are independent (tests/test_batch.py), so packing never changes results.
+    tile are independent (tests/test_single_scattering_render.py), so packing never changes results.
     """
     order = np.argsort(params.g, kind="stable")
     rows = []

@@ -17,6 +17,8 @@ import numpy as np
 from harness.model.params import ParameterError
 from harness.scene.batch import MediaQuality, number
 
+__all__ = ["RAY_GAP", "TRANSPORT_SCENE", "TransportBatch", "transport_include"]
+
 TRANSPORT_SCENE = "ms_transport.pov"
 #: Scene units between a detector ray's origin and the face of its slab.
 RAY_GAP = 1e-6

@@ -1,0 +1,1 @@
+"""Renders against exact solutions and other renderers; synthetic leaves from independent engines."""

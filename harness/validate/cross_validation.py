@@ -29,6 +29,16 @@ from harness.render.multiple_scattering import OrdersQuality, successive_orders
 from harness.model.params import LeafParams
 from harness.progress import NO_PROGRESS, Progress
 
+__all__ = [
+    "AD_TOLERANCE",
+    "COLUMNS",
+    "CYCLES_SIGMAS",
+    "CYCLES_TOLERANCE",
+    "CrossValidation",
+    "cross_validate",
+    "crossval_grid",
+]
+
 AD_TOLERANCE = 0.005
 CYCLES_SIGMAS = 3.0
 CYCLES_TOLERANCE = 0.005

@@ -9,6 +9,8 @@ import numpy as np
 from harness.model.params import LeafParams
 from harness.model.result import ReflectanceTransmittance
 
+__all__ = ["ABS_TOL", "Comparison", "REL_TOL", "validation_grid"]
+
 #: Acceptance: |rendered - exact| <= max(ABS_TOL, REL_TOL * exact), for R and T apart.
 ABS_TOL = 5e-4
 REL_TOL = 5e-3

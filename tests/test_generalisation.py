@@ -1,0 +1,78 @@
+"""harness.loop.generalisation: what counts as right, the rates, the sampling variants, and the
+step-invariant count of independent points."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from harness.loop.closed_loop import CORRELATION_LENGTH_NM, effective_points
+from harness.loop.generalisation import (STABILITY_FWHM_NM, STABILITY_STEPS_NM, CaseOutcome, expected_effects, rates,
+                                         stability_variants)
+from harness.loop.runner import LeafInput
+
+
+def _fit(step_nm: float, n_params: int = 9):
+    wl = np.arange(400.0, 2450.0 + 1e-9, step_nm)
+    rng = np.random.default_rng(int(step_nm))
+    res = rng.normal(0, 1e-3, wl.size)
+    return SimpleNamespace(wavelength_nm=wl, residual_r=res, residual_t=res, n_points=2 * wl.size, n_params=n_params)
+
+
+def test_correlation_length_count_does_not_depend_on_the_step():
+    counts = {step: effective_points(_fit(step), CORRELATION_LENGTH_NM) for step in STABILITY_STEPS_NM}
+    # 2050 nm of spectrum in 10 nm bins: 206 bins (the last holds 2450 nm alone), R and T
+    assert set(counts.values()) == {2 * 206.0}
+    # the lag-1 count changes with the step: white residuals here give about n itself
+    assert effective_points(_fit(1.0)) > 5 * effective_points(_fit(10.0))
+
+
+def test_expected_effects():
+    case = lambda engine, effects, n=1.45: SimpleNamespace(engine=engine, effects=effects, truth={"n": n})  # noqa: E731
+    assert expected_effects(case("prospect-d", ())) == ("surface",)
+    assert expected_effects(case("iadpython", (), n=1.0)) == ()
+    assert expected_effects(case("iadpython", ("offset",))) == ("surface", "bandpass")
+    assert expected_effects(case("prospect-5", ("gain", "bandpass"))) == ("surface", "bandpass")
+    assert expected_effects(case("prospect-d", ("stray_light",))) == ("surface",)
+
+
+def _outcome(effects, in_library, expected, added, verdict, ratio):
+    false = tuple(e for e in added if e not in expected)
+    missed = tuple(e for e in expected if e not in added)
+    return CaseOutcome("c", "prospect-d", effects, in_library, expected, added, false, missed, verdict, ratio, "",
+                       float("nan"), 0.5, {}, {}, {}, 1.0)
+
+
+def test_rates_count_what_they_say():
+    outs = [
+        _outcome((), True, ("surface",), ("surface",), "explained within noise", 1.1),
+        _outcome((), True, ("surface",), ("surface", "two_layer"), "unexplained residual", 3.0),
+        _outcome(("bandpass",), True, ("surface", "bandpass"), ("surface", "bandpass"), "explained within noise", 1.2),
+        _outcome(("gain",), False, ("surface",), ("surface",), "unexplained residual", 2.5),
+    ]
+    r = rates(outs)
+    assert r["cases"] == 4 and r["nulls"] == 2
+    assert r["false_claim_nulls"] == 0.5 and r["false_claim_all"] == 0.25
+    assert r["instrument_detection"] == 1.0 and r["surface_detection"] == 1.0
+    assert r["explained_in_library"] == pytest.approx(2 / 3)
+    assert r["unexplained_out_of_library"] == 1.0
+    assert r["median_ratio_in_library"] == 1.2
+
+
+def test_stability_variants_resample_and_smooth():
+    wl = np.arange(400.0, 2451.0)
+    r = 0.3 + 0.1 * np.sin(wl / 50.0)
+    leaf = LeafInput("x", wl, r, 0.9 - r)
+    variants = dict(stability_variants(leaf))
+    assert len(variants) == len(STABILITY_STEPS_NM) + len(STABILITY_FWHM_NM)
+    ten = variants["step 10 nm"]
+    np.testing.assert_array_equal(ten.wavelength_nm, np.arange(400.0, 2451.0, 10.0))
+    np.testing.assert_array_equal(ten.reflectance, r[::10])
+    smooth = variants["bandpass 10 nm"]
+    assert smooth.wavelength_nm.size == 411
+    # a Gaussian of 10 nm FWHM damps a sine of period 2 pi 50 nm by exp(-(sigma k)^2 / 2) = 0.997
+    inner = (smooth.wavelength_nm > 450) & (smooth.wavelength_nm < 2400)
+    np.testing.assert_allclose(smooth.reflectance[inner] - 0.3, 0.1 * np.sin(smooth.wavelength_nm[inner] / 50.0)
+                               * np.exp(-0.5 * (10.0 / 2.3548 / 50.0) ** 2), atol=2e-5)
+    with pytest.raises(ValueError, match="1 nm"):
+        stability_variants(LeafInput("y", wl[::2], r[::2], r[::2]))

@@ -12,7 +12,7 @@ backend's worker processes and their POV-Ray children, sampled every 20 ms.
 
 The second form measures throughput against tiles per render
 (``harness.render.forward.TILES_PER_RENDER``) and threads per worker on 2-worker
-LocalClusters, and the chunking before issue 6 (one render per CPU, in
+LocalClusters, and the earlier chunking (one render per CPU, in
 process), all configurations in turn within each repeat.
 Not a timed test: medians over repeats, on whatever machine it runs on.
 """

@@ -304,7 +304,7 @@ def interruptions_and_concurrency(r: Report, tmp: Path) -> None:
            f"render followed by an 8 s hang: exit {got['exit']} after {got['exit_s']:.1f} s, "
            f"{got['entries']} render(s) cached (each complete), last stderr line: `{got['last']}`.  "
            "The in-process backend waits for its in-flight renders before the KeyboardInterrupt "
-           "ends the run; `harness.render.povray.cancel_running()` (above) is there for harness/backend.py to "
+           "ends the run; `harness.render.povray.cancel_running()` (above) is there for harness/render/backend.py to "
            "call on KeyboardInterrupt, which would stop them at once.")
     got = faults.two_runs_at_once(tmp / "twice", params)
     r.text(f"Two runs at once on one cache: exits {got['exits']}; tables identical to the reference: "
@@ -336,7 +336,7 @@ def file_access(r: Report, tmp: Path) -> None:
     r.text("## What a scene may read and write",
            f"Confinement: `{status}`.", "POV-Ray 3.7's own `[File I/O Security] restricted` is never enforced "
            "on Unix (a typo in its conf parser, POV-Ray FS#326 / github.com/POV-Ray/povray/issues/158), "
-           "so the harness confines POV-Ray with Landlock (see `harness/povray.py`).  Each scene below "
+           "so the harness confines POV-Ray with Landlock (see `harness/render/povray.py`).  Each scene below "
            "is rendered in a run folder with a library folder on `+L`:")
     rows = []
     for case in faults.OUTSIDE_ACCESS:
@@ -392,7 +392,7 @@ def main_report() -> None:
         r = Report(tmp)
         r.text(
             "# Robustness: bad input, injected faults, and what happened",
-            "Written by `scripts/robustness_report.py` (issue 7).  Rerun it with "
+            "Written by `scripts/robustness_report.py`.  Rerun it with "
             "`.venv/bin/python scripts/robustness_report.py` from the repository root (needs POV-Ray 3.7; "
             "it works in a temporary folder and rewrites only this file).  The tests that assert these "
             "outcomes are `tests/test_bad_input.py`, `tests/test_faults.py`, `tests/test_reproducibility.py`, "

@@ -100,7 +100,7 @@ def report_markdown(rows, gap_rows, summary, outcomes, args, argv, wall) -> str:
     nulls = [o for o in outcomes if not o.case.undeclared]
     command = "python scripts/undeclared_effects.py " + " ".join(argv if argv is not None else sys.argv[1:])
     lines = [
-        "# The undeclared-effect suite (issue 5)",
+        "# The undeclared-effect suite",
         "",
         f"{len(outcomes)} synthetic leaves (`tests/test_closed_loop.py::CASES`): each simulated with effects the "
         "fit is not told about, plus white (0.003) and AR(1)-correlated (0.002, 0.95 per nm) noise, "

@@ -537,6 +537,7 @@ def closed_loop(
     noise: NoiseEstimate | None = None,
     verdict_ratio: float = VERDICT_RATIO,
     correlation_length_nm: float | None = None,
+    cv_all: bool = True,
 ) -> LoopResult:
     """Greedy forward selection of effects (module docstring).
 
@@ -546,7 +547,9 @@ def closed_loop(
     ``noise``: the measurement's noise (:mod:`harness.loop.noise`; default
     :func:`harness.loop.noise.estimate_noise` of the spectrum).
     ``correlation_length_nm``: how the BIC counts independent points
-    (:func:`effective_points`; None: the lag-1 autocorrelation).
+    (:func:`effective_points`; None: the lag-1 autocorrelation).  ``cv_all``:
+    cross-validate every candidate that passes the BIC test (the step tables then
+    hold each one's CV gain), or, False, only in BIC order until one passes.
 
     The loop stops as soon as the current fit is explained within the noise
     (:func:`harness.loop.verdict.judge` with ``verdict_ratio``): an effect cannot
@@ -579,14 +582,23 @@ def closed_loop(
         if not remaining or judged(current).explained:
             break
         diagnosis = diagnose(current, remaining)
-        # the cross-validation (cv_blocks refits) only where the BIC test passes: it cannot
-        # change the outcome elsewhere
+        # the cross-validation (cv_blocks refits) only where the BIC test passes: it cannot change the
+        # outcome elsewhere; with cv_all False, only in BIC order until one candidate passes it (the
+        # same choice with fewer refits)
         scores = [
             score_candidate(current, e, wavelength_nm, reflectance, transmittance, current_cv=current_cv,
-                            cv_blocks=cv_blocks, mask=mask, cv_if_bic_below=-bic_threshold,
+                            cv_blocks=cv_blocks if cv_all else 0, mask=mask, cv_if_bic_below=-bic_threshold,
                             correlation_length_nm=correlation_length_nm)
             for e in remaining
         ]
+        if cv_blocks and not cv_all:
+            for k in sorted(range(len(scores)), key=lambda i: scores[i].delta_bic):
+                if not scores[k].delta_bic < -bic_threshold:
+                    break
+                scores[k] = with_cv(scores[k], wavelength_nm, reflectance, transmittance, current_cv,
+                                    blocks=cv_blocks, mask=mask)
+                if scores[k].cv_gain > cv_min_gain:
+                    break
         if cv_blocks and not steps:  # ... and, at the first step, for the lowest BIC: the report's
             # evidence on leaves where the loop adds nothing
             k = min(range(len(scores)), key=lambda i: scores[i].delta_bic)

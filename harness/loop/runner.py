@@ -58,7 +58,8 @@ ENGINES = ("povray", "adding-doubling")
 #: Leaf models of the loop (``--model``).  "fixed-g": g = 0.5, PROSPECT-D's refractive index,
 #: the BIC's effective points from the lag-1 autocorrelation (the committed results).
 #: "free-g": g and the surface's index scale fitted per leaf, one effective point per
-#: :data:`harness.loop.closed_loop.CORRELATION_LENGTH_NM` (the same at any sampling step).
+#: :data:`harness.loop.closed_loop.CORRELATION_LENGTH_NM` (the same at any sampling step), candidates
+#: cross-validated in BIC order until one passes.
 MODELS = ("fixed-g", "free-g")
 
 
@@ -177,7 +178,8 @@ class LeafLoop:
 
 def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
     """Baseline, loop and anchor of one leaf (module docstring); ``engine``: the
-    multiple-scattering slab engine (default adding-doubling; see :func:`loop_engine`)."""
+    multiple-scattering slab engine (default None: adding-doubling tables interpolated
+    in g, see :func:`loop_engine`)."""
     t0 = time.perf_counter()
     use = select_wavelengths(leaf.wavelength_nm, config) & np.isfinite(leaf.reflectance) & np.isfinite(
         leaf.transmittance)
@@ -194,7 +196,7 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
     loop = closed_loop(wl, r, t, base_effects=BASE_EFFECTS, candidates=config.candidates,
                        bic_threshold=config.bic_threshold, cv_blocks=config.cv_blocks,
                        cv_min_gain=config.cv_min_gain, max_steps=config.max_steps, engine=engine,
-                       free=free, noise=noise, correlation_length_nm=length)
+                       free=free, noise=noise, correlation_length_nm=length, cv_all=not adaptive)
     anchor, note = None, "not run"
     if config.anchor:
         if np.all(np.abs(wl - np.rint(wl)) < 1e-9):

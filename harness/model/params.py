@@ -2,8 +2,9 @@
 
 Everything that reaches a POV-Ray scene passes through :class:`LeafParams`, which
 accepts only finite real numbers inside documented bounds, so that no text from a
-user can end up in scene description language.  :func:`read_params_csv` reads
-them from a CSV file, refusing anything but plain decimal numbers.
+user can end up in scene description language.
+:func:`harness.io.params_csv.read_params_csv` reads them from a CSV file,
+refusing anything but plain decimal numbers.
 """
 
 from __future__ import annotations

@@ -15,7 +15,8 @@ against the exact solver on 200 random slabs, tau 0.5-20, g = 0.5, the 48 x 48
 splines are within 2.5e-6 in R and 1.0e-5 in T (32 x 32: 3.2e-5, 6.6e-5); read
 bilinearly from the fine grid, on 300 slabs, tau 0.05-20, g 0 / 0.5 / 0.9, within
 9.5e-6 in R and 1.3e-5 in T.  A table takes 2-5 s to build (about 1 ms a slab on
-two cores) and is cached per process (4 values of g).
+two cores) and is cached per process (up to 16 values of g: every node of
+:mod:`harness.physics.asymmetry_interpolation`).
 
 All fluxes are unitless fractions of the incident flux (:class:`SlabOptics`).
 """

@@ -151,8 +151,9 @@ def parameter_files(r: Report, tmp: Path) -> None:
 def spectra_files(r: Report, tmp: Path) -> None:
     r.text("## Bad spectra files", "`harness.io.spectra.read_spectra` on each file of "
            "`tests/test_spectra.py::BAD_FILES`, then the value checks (one bad row added to a good "
-           "CSV; `wavelength_range_nm=(400, 2450)` stands for a coefficient table).  No CLI command "
-           "reads spectra yet, so there is no exit status to record.")
+           "CSV; `wavelength_range_nm=(400, 2450)` stands for a coefficient table).  `python -m harness "
+           "loop FILE` reads spectra with the same function; its exit status on a bad file is tested in "
+           "`tests/test_loop_cli.py`.")
     rows = []
     cases = [(p.id, *p.values[:2]) for p in spectra_tests.BAD_FILES]
     good = spectra_tests.GOOD_CSV

@@ -47,3 +47,20 @@ def test_replicate_standard_error():
     assert est.source == "replicates"
     with pytest.raises(ValueError, match="at least 2"):
         noise_from_replicates(std, std, 1, 3)
+
+
+def test_loop_input_takes_the_replicate_standard_errors_floored():
+    from harness.io.spectra import Spectra
+    from harness.loop.runner import LeafInput
+
+    wl = np.array([400.0, 401.0, 402.0])
+    sem = np.array([2e-3, 1e-5, np.nan])  # two replicates that agree by chance; a cell with one replicate
+    spectra = Spectra(wl, np.full(3, 0.1), np.full(3, 0.05), "leaf", "x.csvy", {},
+                      reflectance_std=sem * np.sqrt(5), transmittance_std=sem * np.sqrt(5),
+                      reflectance_sem=sem, transmittance_sem=2 * sem, n_reflectance=5, n_transmittance=5)
+    noise = LeafInput.from_spectra(spectra).noise()
+    assert noise.source == "replicates"
+    np.testing.assert_array_equal(noise.sigma_r, [2e-3, NOISE_FLOOR, NOISE_FLOOR])
+    np.testing.assert_array_equal(noise.sigma_t, [4e-3, NOISE_FLOOR, NOISE_FLOOR])
+    single = LeafInput("leaf", wl, np.full(3, 0.1), np.full(3, 0.05)).noise()
+    assert single.source == "differences" and (single.sigma_r == NOISE_FLOOR).all()

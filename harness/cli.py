@@ -15,6 +15,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from harness import __version__
 from harness.model.params import ParameterError
 from harness.io.params_csv import read_params_csv
 from harness.physics.single_scattering import slab_single_scattering
@@ -52,15 +53,16 @@ class InputError(ValueError):
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m harness",
+        prog="povleaf" if Path(sys.argv[0]).name == "povleaf" else "python -m harness",
         description="Leaf reflectance and transmittance with POV-Ray media scenes.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(required=True, metavar="command")
 
     def common(p):
         p.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
         p.add_argument("--run-id", help="sub-folder of --results for this run")
-        p.add_argument("--workers", type=int, default=None, help="POV-Ray processes at once (default: CPUs)")
+        p.add_argument("--workers", type=_positive, default=None, help="POV-Ray processes at once (default: CPUs)")
         p.add_argument("--cache", type=Path, default=None, help=f"render cache (default: {default_cache_dir()})")
         p.add_argument("--scheduler", metavar="ADDRESS", default=None,
                        help="Dask scheduler to render on, e.g. tcp://host:8786 (default: $POVLEAF_SCHEDULER, "
@@ -163,7 +165,7 @@ def _parser() -> argparse.ArgumentParser:
                       "and the index scale fitted per leaf, a BIC that does not change with the sampling step")
     loop.add_argument("--cache", type=Path, default=None, help="render cache folder (default: $POVLEAF_CACHE "
                       "or ~/.cache/povleaf)")
-    loop.add_argument("--jobs", type=int, default=1, help="leaves at once: Dask worker processes on this machine "
+    loop.add_argument("--jobs", type=_positive, default=1, help="leaves at once: Dask worker processes on this machine "
                       "(default 1: in this process)")
     loop.add_argument("--scheduler", metavar="ADDRESS", default=None,
                       help="Dask scheduler to fit the leaves on, e.g. tcp://host:8786 (default: $POVLEAF_SCHEDULER)")

@@ -61,3 +61,22 @@ def test_validate_passes_and_writes_report(tmp_path):
     assert "Result: PASS" in (folder / "summary.md").read_text()
     assert len((folder / "validation.csv").read_text().splitlines()) == 201
     assert [p.name for p in results.iterdir()] == ["validation"]  # no staging left behind
+
+
+@pytest.mark.parametrize("argv", [["validate", "--workers", "0"], ["forward", "x.csv", "--workers", "-3"],
+                                  ["loop", "x.csv", "--jobs", "0"], ["generalise", "--jobs", "-1"],
+                                  ["loop", "x.csv", "--jobs", "two"]])
+def test_counts_below_one_are_argument_errors(argv, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2
+    assert "must be >= 1" in err or "is not an integer" in err
+
+
+def test_version(capsys):
+    from harness import __version__
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0 and capsys.readouterr().out.strip().endswith(__version__)

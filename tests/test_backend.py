@@ -103,8 +103,7 @@ def test_cli_table_and_manifest_identical_on_cluster_and_in_process(cluster, tmp
         manifest = json.loads((results / "leaves" / "manifest.json").read_text())
         for key in ("command", "rerun"):
             manifest.pop(key)
-        for record in manifest["renders"]:
-            record.pop("wall_s")
+        assert all("wall_s" not in record for record in manifest["renders"])  # run-specific: run.json
         cached = sorted(p.name for p in (tmp_path / f"cache-{name}").rglob("*.npz"))
         outputs[name] = ((results / "leaves" / "rt.csv").read_bytes(), manifest, cached)
     assert outputs["local"][0] == outputs["cluster"][0]

@@ -27,7 +27,7 @@ def test_forward_writes_table_and_manifest(tmp_path):
     before = (results / "leaves" / "rt.csv").read_bytes()
     assert main(argv) == 0
     assert (results / "leaves" / "rt.csv").read_bytes() == before
-    assert json.loads((results / "leaves" / "manifest.json").read_text())["renders"][0]["cached"]
+    assert json.loads((results / "leaves" / "run.json").read_text())["renders"][0]["cached"]
 
 
 @pytest.mark.parametrize(
@@ -57,7 +57,7 @@ def test_validate_passes_and_writes_report(tmp_path):
     results = tmp_path / "results"
     assert main(["validate", "--results", str(results), "--cache", str(tmp_path / "c")]) == 0
     folder = results / "validation"
-    assert {p.name for p in folder.iterdir()} == {"validation.csv", "validation.png", "summary.md", "manifest.json"}
+    assert {p.name for p in folder.iterdir()} == {"validation.csv", "validation.png", "summary.md", "manifest.json", "run.json"}
     assert "Result: PASS" in (folder / "summary.md").read_text()
     assert len((folder / "validation.csv").read_text().splitlines()) == 201
     assert [p.name for p in results.iterdir()] == ["validation"]  # no staging left behind

@@ -432,7 +432,7 @@ def interrupt_and_resume(root: Path, params: Path, sig: int) -> dict:
     got["resumed_exit"], got["resumed_stderr"] = resumed.returncode, err
     if resumed.returncode == 0:
         got["table"] = (results / "r" / "rt.csv").read_bytes()
-        got["cached"] = sorted(r["cached"] for r in json.loads((results / "r" / "manifest.json").read_text())["renders"])
+        got["cached"] = sorted(r["cached"] for r in json.loads((results / "r" / "run.json").read_text())["renders"])
     return got
 
 

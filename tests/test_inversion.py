@@ -325,7 +325,7 @@ def test_reproduce_command_writes_every_artefact(tmp_path):
     assert "| single | hyperblend |" in summary
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["targets"]["ids"] == ["prospect-d-000", "prospect-d-001"]
-    assert set(manifest["outputs"]) == names - {"manifest.json"}
+    assert set(manifest["outputs"]) == names - {"manifest.json", "run.json"}
     assert manifest["unavailable_scattering"] == {}
 
 

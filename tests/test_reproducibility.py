@@ -40,7 +40,7 @@ def test_same_command_twice_renders_byte_identical_tables(two_runs):
     _, (first, second) = two_runs
     assert (first / "rt.csv").read_bytes() == (second / "rt.csv").read_bytes()
     for folder in (first, second):  # both were rendered, neither served from a cache
-        assert not any(r["cached"] for r in json.loads((folder / "manifest.json").read_text())["renders"])
+        assert not any(r["cached"] for r in json.loads((folder / "run.json").read_text())["renders"])
 
 
 def test_manifest_records_what_repeats_the_run(two_runs):

@@ -22,6 +22,7 @@ from harness.scene.batch import SCENE_DIR, MediaQuality, scene_files_digest
 __all__ = [
     "MAX_LISTED_PARAMETER_SETS",
     "PACKAGES",
+    "RUN_SPECIFIC",
     "build_manifest",
     "package_versions",
     "params_digest",
@@ -33,6 +34,11 @@ PACKAGES = ("numpy", "scipy", "OpenEXR", "PyYAML", "matplotlib")
 #: Parameter sets up to this many are written into the manifest value by value;
 #: beyond it only their hash (every value is in the run's table anyway).
 MAX_LISTED_PARAMETER_SETS = 1000
+#: Render-record fields that differ between runs of the same command (a cache hit, the wall time):
+#: they go to ``run.json`` beside the manifest.
+RUN_SPECIFIC = ("cached", "wall_s")
+#: Key under which :func:`build_manifest` hands them to :func:`write_manifest`.
+RUN_KEY = "_run"
 _PARAM_FIELDS = ("sigma_a", "sigma_s", "g", "thickness")
 _SEED_CALL = re.compile(rb"\b(seed|rand)\s*\(")
 
@@ -76,7 +82,9 @@ def build_manifest(
         "seeds": seeds(SCENE_DIR),
         "povray_binary": povray.povray_binary(),
         "povray_sandbox": povray.sandbox_status(),
-        "renders": [asdict(record) for record in result.renders],
+        "renders": [{k: v for k, v in asdict(record).items() if k not in RUN_SPECIFIC} for record in result.renders],
+        RUN_KEY: {"renders": [{k: asdict(record)[k] for k in ("cache_key", *RUN_SPECIFIC)}
+                              for record in result.renders]},
         "outputs": outputs,
         "rerun": "python -m harness " + " ".join(command),
     }
@@ -105,4 +113,10 @@ def _listed_parameters(params: LeafParams) -> dict | None:
 
 
 def write_manifest(path: Path, manifest: dict) -> None:
+    """``manifest.json`` at ``path``, and what changes from one run to the next beside it in
+    ``run.json`` (not tracked), so that a rerun leaves the tracked manifest byte-identical."""
+    manifest = dict(manifest)
+    run = manifest.pop(RUN_KEY, None)
     path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    if run is not None and run["renders"]:
+        path.with_name("run.json").write_text(json.dumps(run, indent=2, sort_keys=True) + "\n")

@@ -52,7 +52,7 @@ def test_rates_count_what_they_say():
     ]
     r = rates(outs)
     assert r["cases"] == 4 and r["nulls"] == 2
-    assert r["false_claim_nulls"] == 0.5 and r["false_claim_all"] == 0.25
+    assert r["false_claim_nulls"] == 0.5 and r["false_claim_all"] == 0.25 and r["false_instrument_nulls"] == 0.0
     assert r["instrument_detection"] == 1.0 and r["surface_detection"] == 1.0
     assert r["explained_in_library"] == pytest.approx(2 / 3)
     assert r["unexplained_out_of_library"] == 1.0

@@ -20,7 +20,11 @@ of these engines' leaves (homogeneous slabs, or plates of one material).  The
 instrument effect ``bandpass`` (a Gaussian slit and a wavelength offset) is
 present when the case has a bandpass or an offset.  Effects outside the library
 (stray light, a reflectance gain) should end in "unexplained residual" and no
-claim in their place.
+claim in their place.  A PROSPECT leaf is a stack of N plates whose scattering
+comes from their faces, a structure the slab library does not hold: a
+``two_layer`` added there is the library's nearest stand-in and counts as a
+false claim, but the rate that matters to an instrument's user is that of
+instrument effects claimed on nulls (``false_instrument_nulls``).
 
 Pure functions over typed results; :mod:`harness.report.generalisation` writes the tables.
 """
@@ -113,7 +117,9 @@ def rates(outcomes: Sequence[CaseOutcome]) -> dict[str, float]:
     """The suite's rates (fractions; NaN where a group is empty).
 
     ``false_claim_nulls``: nulls with any false claim; ``false_claim_all``: cases with
-    any; ``instrument_detection``: in-library instrument effects found (``bandpass``
+    any; ``false_instrument_nulls``: nulls given an instrument effect (``bandpass``),
+    the claim a spectroscopist acts on, apart from the physical effects that stand in
+    for structure the engine has and the library lacks; ``instrument_detection``: in-library instrument effects found (``bandpass``
     added where expected); ``surface_detection``; ``explained_in_library``: in-library
     cases (nulls included) whose final residual is within the verdict ratio;
     ``unexplained_out_of_library``: out-of-library cases given "unexplained residual".
@@ -127,6 +133,7 @@ def rates(outcomes: Sequence[CaseOutcome]) -> dict[str, float]:
         "nulls": float(sum(o.null for o in outcomes)),
         "false_claim_nulls": share((o for o in outcomes if o.null), lambda o: o.false_claims),
         "false_claim_all": share(outcomes, lambda o: o.false_claims),
+        "false_instrument_nulls": share((o for o in outcomes if o.null), lambda o: "bandpass" in o.false_claims),
         "instrument_detection": share((o for o in outcomes if "bandpass" in o.expected), lambda o: "bandpass" in o.added),
         "surface_detection": share((o for o in outcomes if "surface" in o.expected), lambda o: "surface" in o.added),
         "explained_in_library": share((o for o in outcomes if o.in_library), lambda o: o.verdict.startswith("explained")),

@@ -21,7 +21,8 @@ from harness.scene.batch import MediaQuality
 
 __all__ = ["case_rows", "rate_rows", "stability_rows", "retrieval_rows", "write_generalisation"]
 
-_RATE_COLUMNS = ("cases", "nulls", "false_claim_nulls", "false_claim_all", "instrument_detection",
+_RATE_COLUMNS = ("cases", "nulls", "false_claim_nulls", "false_claim_all", "false_instrument_nulls",
+                 "instrument_detection",
                  "surface_detection", "explained_in_library", "unexplained_out_of_library", "median_ratio_in_library")
 
 
@@ -95,7 +96,8 @@ def stability_rows(stability: Mapping[str, Sequence[tuple[str, LeafLoop]]]) -> t
 def _rate_sentence(model: str, r: Mapping[str, float]) -> str:
     pct = lambda x: "n/a" if not np.isfinite(x) else f"{100 * x:.0f}%"  # noqa: E731
     return (f"- **{model}**: {int(r['cases'])} cases ({int(r['nulls'])} nulls).  False claims on nulls "
-            f"{pct(r['false_claim_nulls'])} (target <= 5%), on all cases {pct(r['false_claim_all'])}; in-library "
+            f"{pct(r['false_claim_nulls'])} (target <= 5%), on all cases {pct(r['false_claim_all'])}; an "
+            f"instrument effect claimed on a null {pct(r['false_instrument_nulls'])}; in-library "
             f"instrument effects detected {pct(r['instrument_detection'])} (target >= 90%); surface detected "
             f"{pct(r['surface_detection'])}; in-library cases explained within {VERDICT_RATIO:g} x the noise "
             f"{pct(r['explained_in_library'])} (target 100%; median ratio {r['median_ratio_in_library']:.2f}); "
@@ -116,7 +118,9 @@ def markdown(outcomes, stability, tabs, *, config: LoopConfig, command: str, see
         "bandpass 5-15 nm FWHM, wavelength offsets 1-4 nm) and effects outside the library (stray light "
         "0.005-0.02, a reflectance gain 0.93-0.97).  Right answers (`harness.loop.generalisation`): `surface` "
         "where the leaf has an index step at its faces, `bandpass` where the case has a bandpass or offset, "
-        "`two_layer` never; out-of-library effects should end as 'unexplained residual'.",
+        "`two_layer` never; out-of-library effects should end as 'unexplained residual'.  PROSPECT's leaves "
+        "are stacks of plates that scatter at their faces, which the slab library does not hold, so a two_layer "
+        "there is a stand-in for missing structure (a false claim in false_claim_*, not an instrument claim).",
         "",
         f"Loop settings: {config.step_nm:g} nm grid as sampled, engine {config.engine}, candidates "
         f"{', '.join(config.candidates)}, BIC threshold {config.bic_threshold:g}, CV gain > "

@@ -120,3 +120,29 @@ def test_rendered_table_reads_its_nodes_like_the_adding_doubling_table():
     assert set(vars(copy)) == {"g", "nodes", "seconds"} and np.array_equal(copy(RANDOM).reflectance, got.reflectance)
     with pytest.raises(ValueError, match="g = 0.5"):
         table(LeafParams(sigma_a=1.0, sigma_s=1.0, g=0.3))
+
+
+@pytest.mark.slow  # 22 adding-doubling tables of 2,304 slabs: about 25 s of CPU
+def test_free_g_engine_over_rendered_tables_is_the_adding_doubling_one():
+    """The free-g POV-Ray engine (rendered tables at every g node, interpolated in g), fed
+    adding-doubling values at its nodes (no renders), reads like the default engine, pickled too."""
+    import pickle
+
+    from harness.loop.effects import _default_engine
+    from harness.physics.adding_doubling import index_matched_fluxes
+    from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
+    from harness.physics.slab_table import table_nodes
+    from harness.render.slab_table import RenderedSlabTable
+
+    log_tau, u = table_nodes(48, 48)
+    tt, uu = (a.ravel() for a in np.meshgrid(np.exp(log_tau), u, indexing="ij"))
+    tables = {}
+    for g in G_NODES:
+        nodes = index_matched_fluxes(g, tt, 1.0 - uu**2, 32)
+        nodes[:, 1] -= np.exp(-tt)
+        tables[g] = RenderedSlabTable(g, nodes.reshape(48, 48, 4))
+    engine = pickle.loads(pickle.dumps(AsymmetryInterpolated(tables)))
+    p = LeafParams(RANDOM.sigma_a, RANDOM.sigma_s, 0.81)
+    got, want = engine(p), _default_engine()(p)
+    for name in ("reflectance", "transmittance", "diffuse_reflectance", "diffuse_transmittance"):
+        np.testing.assert_allclose(getattr(got, name), getattr(want, name), atol=1e-12)

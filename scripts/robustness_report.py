@@ -375,12 +375,13 @@ def reproducibility(r: Report, tmp: Path) -> None:
                 raise RuntimeError(err)
             folder = next((root / "results").iterdir())
             digests.append({p.name: hashlib.sha256(p.read_bytes()).hexdigest()[:16]
-                            for p in sorted(folder.iterdir()) if p.name != "manifest.json"})
+                            for p in sorted(folder.iterdir()) if p.name not in ("manifest.json", "run.json")})
         for output in digests[0]:
             rows.append([name, output, digests[0][output], digests[1][output], digests[0][output] == digests[1][output]])
     r.table(["command", "output", "sha256 run 1", "sha256 run 2", "identical"], rows)
-    r.text("`manifest.json` differs between the runs only where it must (render wall times, the "
-           "command's paths); it records `povray_version`, `povray_binary`, `povray_sandbox`, "
+    r.text("`manifest.json` differs between the runs only in the command's paths (each run here has its own "
+           "folders; a rerun of the same command writes it byte for byte), and `run.json` holds what must "
+           "differ (cache hits, render wall times); the manifest records `povray_version`, `povray_binary`, `povray_sandbox`, "
            "`scene_files_sha256`, `packages`, `media_quality`, `parameters` (values, up to 1000 sets) "
            "and `parameters_sha256`, `seeds` (no scene calls seed() or rand(); media jitter is 0), "
            "`renders` (cache keys) and `rerun`.")

@@ -36,3 +36,17 @@ def test_points_left_out_are_not_judged():
     rr[:10] = 0.0
     v = judge(WL, rr, np.where(np.isfinite(rr), 0.0, np.nan), _noise())
     assert v.ratio == 0.0 and v.explained
+
+
+def test_verdict_does_not_depend_on_the_sampling_step():
+    """A smooth misfit judged against the same noise reads the same at 1, 2, 5 and 10 nm."""
+    ratios, labels = [], set()
+    for step in (1.0, 2.0, 5.0, 10.0):
+        wl = np.arange(400.0, 2451.0, step)
+        misfit = 3 * SIGMA * np.sin(wl / 120.0)
+        noise = NoiseEstimate(np.full(wl.size, SIGMA), np.full(wl.size, SIGMA), "floor")
+        v = judge(wl, misfit, -misfit, noise)
+        ratios.append(v.ratio)
+        labels.add((v.label, v.where))
+    # the RMS of a sampled sine converges to 3 / sqrt(2) = 2.12 as the grid refines
+    assert max(ratios) - min(ratios) < 0.02 and len(labels) == 1

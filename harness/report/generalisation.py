@@ -13,7 +13,6 @@ from harness.loop.closed_loop import retrieval_summary
 from harness.loop.generalisation import CaseOutcome, rates
 from harness.loop.runner import QUANTITIES, LeafLoop, LoopConfig
 from harness.loop.verdict import VERDICT_RATIO
-from harness.model.params import LeafParams
 from harness.render.forward import ForwardResult
 from harness.report.manifest import build_manifest, package_versions, write_manifest
 from harness.report.tables import markdown_table, write_tables
@@ -175,7 +174,7 @@ def write_generalisation(folder, outcomes: Mapping[str, Sequence[CaseOutcome]],
     (folder / "report.md").write_text(markdown(outcomes, stability, tabs, config=config, command=command, seed=seed,
                                                wall_seconds=wall_seconds, workers=workers,
                                                stability_source=stability_source))
-    manifest = build_manifest(argv, LeafParams(np.zeros(0), np.zeros(0)), MediaQuality(),
+    manifest = build_manifest(argv, None, MediaQuality(),
                               ForwardResult(np.zeros(0), np.zeros(0)), outputs)
     manifest.update(note="synthetic leaves from independent engines through the closed loop; no renders unless "
                     "the engine is povray", loop_config=asdict(config), seed=seed, wall_seconds=round(wall_seconds, 1),

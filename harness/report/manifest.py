@@ -63,9 +63,10 @@ def package_versions(packages) -> dict[str, str | None]:
 
 
 def build_manifest(
-    command: list[str], params: LeafParams, quality: MediaQuality, result: ForwardResult, outputs: list[str]
+    command: list[str], params: LeafParams | None, quality: MediaQuality, result: ForwardResult, outputs: list[str]
 ) -> dict:
-    """A JSON-serialisable record of a run: inputs, software, scenes, renders, outputs."""
+    """A JSON-serialisable record of a run: inputs, software, scenes, renders, outputs
+    (``params`` None: a run with no slab parameters of its own to hash)."""
     versions = package_versions(PACKAGES)
     return {
         "harness_version": __version__,
@@ -76,9 +77,9 @@ def build_manifest(
         "packages": versions,
         "scene_files_sha256": scene_files_digest(SCENE_DIR),
         "media_quality": asdict(quality),
-        "parameter_sets": len(params),
-        "parameters_sha256": params_digest(params),
-        "parameters": _listed_parameters(params),
+        "parameter_sets": 0 if params is None else len(params),
+        "parameters_sha256": None if params is None else params_digest(params),
+        "parameters": None if params is None else _listed_parameters(params),
         "seeds": seeds(SCENE_DIR),
         "povray_binary": povray.povray_binary(),
         "povray_sandbox": povray.sandbox_status(),

@@ -95,6 +95,7 @@ from harness.model.result import ReflectanceTransmittance
 from harness.scene.batch import MediaQuality
 from harness.physics.single_scattering import slab_single_scattering
 from harness.progress import NO_PROGRESS, Progress
+from harness.tools import rmse
 
 _log = logging.getLogger(__name__)
 
@@ -404,7 +405,7 @@ class InversionResult:
     def rmse(self) -> tuple[float, float]:
         """RMSE of R and of T over the non-skipped targets."""
         ok = self.status != SKIPPED
-        return (float(np.sqrt(np.nanmean(self.error_r[ok] ** 2))), float(np.sqrt(np.nanmean(self.error_t[ok] ** 2))))
+        return rmse(self.error_r[ok]), rmse(self.error_t[ok])
 
     def counts(self) -> dict[str, int]:
         """Number of targets of each final status."""
@@ -603,7 +604,7 @@ class _Judgement:
 def _start(p: Parameterisation, r, t, valid, x0, settings: _Settings) -> _State:
     """The state before the first batch: every valid problem at its start, a stencil due."""
     idx = np.flatnonzero(valid)
-    W, n = idx.size, p.size
+    W = idx.size
     lo, span = p.search_lower, p.search_upper - p.search_lower
     u_prior = np.clip((x0[idx] - lo) / span, 0.0, 1.0)
     return _State(

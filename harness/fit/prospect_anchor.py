@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from harness.tools import rmse
 from scipy.optimize import least_squares
 
 __all__ = [
@@ -100,6 +101,5 @@ def invert_prospect(wavelength_nm, reflectance, transmittance, sample_id: str = 
     values = {k: float(v) for k, v in values_of(solution.x).items()}
     mr, mt = prospect_rt(values, wl)
     rr, tt = (mr - r)[use], (mt - t)[use]
-    return ProspectFit(sample_id, values, wl, mr, mt, float(np.sqrt(np.mean(rr**2))),
-                       float(np.sqrt(np.mean(tt**2))), time.perf_counter() - t0, counter[0],
+    return ProspectFit(sample_id, values, wl, mr, mt, rmse(rr), rmse(tt), time.perf_counter() - t0, counter[0],
                        bool(solution.success))

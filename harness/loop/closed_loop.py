@@ -2,7 +2,7 @@
 
 1. :func:`fit_leaf` -- least squares of a spectrally constrained leaf
    (:mod:`harness.model.biochemistry`: six PROSPECT-D concentrations, a scattering
-   depth with an optional power law, fixed g and thickness) with a chosen set of
+   depth with an optional power law, g fixed or fitted, fixed thickness) with a chosen set of
    effects (:mod:`harness.loop.effects`) to one leaf's R and T at all wavelengths at
    once.  The multiple-scattering slab engine is pluggable (``engine=``, kept in
    each :class:`FitResult`): POV-Ray's rendered slab table

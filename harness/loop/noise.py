@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.model.regions import region_masks
+from harness.tools import rmse
 
 __all__ = ["NOISE_FLOOR", "MAX_DIFFERENCE_STEP_NM", "NoiseEstimate", "difference_sigma", "estimate_noise",
            "noise_from_replicates"]
@@ -68,7 +69,7 @@ class NoiseEstimate:
         r, t = self.sigma_r, self.sigma_t
         if use is not None:
             r, t = r[use], t[use]
-        return float(np.sqrt(np.mean(np.concatenate([r, t]) ** 2)))
+        return rmse(np.concatenate([r, t]))
 
 
 def difference_sigma(values) -> float:

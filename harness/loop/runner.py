@@ -112,7 +112,7 @@ class LeafInput:
         for q, (_, _, column, _) in QUANTITIES.items():
             value = md.get(column)
             truth[q] = None if value is None else float(value)
-        sem_r, sem_t = getattr(spectra, "reflectance_sem", None), getattr(spectra, "transmittance_sem", None)
+        sem_r, sem_t = spectra.reflectance_sem, spectra.transmittance_sem
         replicated = sem_r is not None and sem_t is not None
         return cls(spectra.sample_id, np.asarray(spectra.wavelength_nm, float),
                    np.asarray(spectra.reflectance, float), np.asarray(spectra.transmittance, float), truth,

@@ -23,6 +23,7 @@ import numpy as np
 
 from harness.loop.noise import NoiseEstimate
 from harness.model.regions import region_masks
+from harness.tools import rmse
 
 __all__ = ["EXPLAINED", "UNEXPLAINED", "VERDICT_RATIO", "Verdict", "judge"]
 
@@ -70,7 +71,7 @@ class Verdict:
 
 def _ratio(res: np.ndarray, sigma: np.ndarray) -> float:
     ok = np.isfinite(res)
-    return float(np.sqrt(np.mean((res[ok] / sigma[ok]) ** 2))) if ok.any() else float("nan")
+    return rmse(res[ok] / sigma[ok])
 
 
 def judge(wavelength_nm, residual_r, residual_t, noise: NoiseEstimate, *,
@@ -109,9 +110,8 @@ def judge(wavelength_nm, residual_r, residual_t, noise: NoiseEstimate, *,
                                    np.concatenate([noise.sigma_r[sel], noise.sigma_t[sel]]))
     return Verdict(
         label=EXPLAINED if ratio <= threshold else UNEXPLAINED, ratio=ratio,
-        residual_rms=float(np.sqrt(np.mean(both_res**2))), noise_rms=float(np.sqrt(np.mean(both_sigma**2))),
+        residual_rms=rmse(both_res), noise_rms=rmse(both_sigma),
         noise_source=noise.source, region_ratio=regions,
         r_ratio=_ratio(rr[use], noise.sigma_r[use]), t_ratio=_ratio(rt[use], noise.sigma_t[use]),
-        sum_rms=float(np.sqrt(np.mean((rr[use] + rt[use]) ** 2))),
-        difference_rms=float(np.sqrt(np.mean((rr[use] - rt[use]) ** 2))),
+        sum_rms=rmse(rr[use] + rt[use]), difference_rms=rmse(rr[use] - rt[use]),
     )

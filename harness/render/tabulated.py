@@ -48,6 +48,7 @@ from harness.render.cache import RenderCache, cache_key, default_cache_dir
 from harness.model.params import MAX_ABS_ASYMMETRY, LeafParams
 from harness.model.result import ReflectanceTransmittance
 from harness.physics.single_scattering import slab_single_scattering
+from harness.tools import rmse
 
 __all__ = [
     "EXTRAPOLATION",
@@ -178,8 +179,7 @@ class TableCheck:
 
     @property
     def rms_error(self) -> tuple[float, float]:
-        return (float(np.sqrt(np.mean((self.interpolated_r - self.rendered_r) ** 2))),
-                float(np.sqrt(np.mean((self.interpolated_t - self.rendered_t) ** 2))))
+        return rmse(self.interpolated_r - self.rendered_r), rmse(self.interpolated_t - self.rendered_t)
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from harness.model.params import PARAM_COLUMNS, LeafParams
 from harness.render.forward import ForwardResult
-from harness.report.manifest import build_manifest, write_manifest
+from harness.report.manifest import build_manifest, run_record, write_manifest
 from harness.report.tables import write_csv
 from harness.scene.batch import MediaQuality
 
@@ -20,5 +20,6 @@ def write_forward(folder, params: LeafParams, quality: MediaQuality, result: For
     rows = [[*(getattr(params, c)[i] for c in PARAM_COLUMNS), result.reflectance[i], result.transmittance[i]]
             for i in range(len(params))]
     write_csv(folder / "rt.csv", [*PARAM_COLUMNS, "reflectance", "transmittance"], rows)
-    write_manifest(folder / "manifest.json", build_manifest(argv, params, quality, result, ["rt.csv"]))
+    write_manifest(folder / "manifest.json", build_manifest(argv, params, quality, result, ["rt.csv"]),
+                   run_record(result))
     return ["rt.csv", "manifest.json"]

@@ -25,6 +25,7 @@ __all__ = [
     "RUN_SPECIFIC",
     "build_manifest",
     "package_versions",
+    "run_record",
     "params_digest",
     "seeds",
     "write_manifest",
@@ -37,8 +38,6 @@ MAX_LISTED_PARAMETER_SETS = 1000
 #: Render-record fields that differ between runs of the same command (a cache hit, the wall time):
 #: they go to ``run.json`` beside the manifest.
 RUN_SPECIFIC = ("cached", "wall_s")
-#: Key under which :func:`build_manifest` hands them to :func:`write_manifest`.
-RUN_KEY = "_run"
 _PARAM_FIELDS = ("sigma_a", "sigma_s", "g", "thickness")
 _SEED_CALL = re.compile(rb"\b(seed|rand)\s*\(")
 
@@ -84,8 +83,6 @@ def build_manifest(
         "povray_binary": povray.povray_binary(),
         "povray_sandbox": povray.sandbox_status(),
         "renders": [{k: v for k, v in asdict(record).items() if k not in RUN_SPECIFIC} for record in result.renders],
-        RUN_KEY: {"renders": [{k: asdict(record)[k] for k in ("cache_key", *RUN_SPECIFIC)}
-                              for record in result.renders]},
         "outputs": outputs,
         "rerun": "python -m harness " + " ".join(command),
     }
@@ -113,11 +110,14 @@ def _listed_parameters(params: LeafParams) -> dict | None:
     return {name: [float(v) for v in getattr(params, name)] for name in _PARAM_FIELDS}
 
 
-def write_manifest(path: Path, manifest: dict) -> None:
-    """``manifest.json`` at ``path``, and what changes from one run to the next beside it in
-    ``run.json`` (not tracked), so that a rerun leaves the tracked manifest byte-identical."""
-    manifest = dict(manifest)
-    run = manifest.pop(RUN_KEY, None)
+def run_record(result: ForwardResult) -> dict:
+    """What changes from one run of a command to the next: each render's :data:`RUN_SPECIFIC` fields."""
+    return {"renders": [{k: asdict(record)[k] for k in ("cache_key", *RUN_SPECIFIC)} for record in result.renders]}
+
+
+def write_manifest(path: Path, manifest: dict, run: dict | None = None) -> None:
+    """``manifest.json`` at ``path``; ``run`` (:func:`run_record`), where it lists renders, beside it
+    in ``run.json`` (not tracked), so that a rerun leaves the tracked manifest byte-identical."""
     path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     if run is not None and run["renders"]:
         path.with_name("run.json").write_text(json.dumps(run, indent=2, sort_keys=True) + "\n")

@@ -24,7 +24,7 @@ from harness.model.params import PARAM_COLUMNS, LeafParams
 from harness.render.forward import ForwardResult
 from harness.render.hyperblend_profile import PROFILE_SLABS, effect_rows as profile_effect_rows
 from harness.report.figures import pyplot, save_figures
-from harness.report.manifest import build_manifest, package_versions, write_manifest
+from harness.report.manifest import build_manifest, package_versions, run_record, write_manifest
 from harness.report.surfaces import plot_surface
 from harness.report.tables import markdown_lines, write_tables
 
@@ -513,5 +513,5 @@ def write_reproduction(folder, rep: Reproduction, argv: list[str]) -> list[str]:
                            "wavelengths_nm": [float(wl[0]), float(wl[-1]), float(rep.config.step_nm)]}
     manifest["unavailable_scattering"] = rep.unavailable
     manifest["packages"].update(package_versions(("prosail", "pyvista", "vtk")))
-    write_manifest(folder / "manifest.json", manifest)
+    write_manifest(folder / "manifest.json", manifest, run_record(fitted))
     return outputs + ["manifest.json"]

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.report.figures import pyplot, save_figure
-from harness.report.manifest import build_manifest, write_manifest
+from harness.report.manifest import build_manifest, run_record, write_manifest
 from harness.report.tables import markdown_table, write_csv
 from harness.scene.batch import MediaQuality
 from harness.validate.validation import ABS_TOL, REL_TOL, Comparison
@@ -31,7 +31,8 @@ def write_validation(folder, comparison: Comparison, quality: MediaQuality, argv
     (folder / "summary.md").write_text(validation_summary(comparison, quality))
     outputs = ["validation.csv", "validation.png", "summary.md"]
     write_manifest(folder / "manifest.json",
-                   build_manifest(argv, comparison.params, quality, comparison.rendered, outputs))
+                   build_manifest(argv, comparison.params, quality, comparison.rendered, outputs),
+                   run_record(comparison.rendered))
     return outputs + ["manifest.json"]
 
 

@@ -88,3 +88,53 @@ def test_cache_key_depends_on_every_field():
     base = {"scene": "a", "n": 1}
     assert cache_key(base) == cache_key({"n": 1, "scene": "a"})
     assert cache_key(base) != cache_key({"scene": "a", "n": 2})
+
+
+def _flaky_version(tmp_path, failures: int, banner: str = "POV-Ray 3.7.0.10.unofficial") -> str:
+    """A stand-in ``povray --version`` that fails its first ``failures`` calls (a counter file),
+    printing a message on each stream and exiting 3, then prints ``banner``."""
+    fake = tmp_path / f"flaky-povray-{failures}.sh"
+    fake.write_text(
+        "#!/bin/sh\n"
+        f'n=$(cat "{tmp_path}/count" 2>/dev/null || echo 0); n=$((n + 1)); echo $n > "{tmp_path}/count"\n'
+        f'if [ "$n" -le {failures} ]; then echo "out: busy $n"; echo "err: no licence $n" >&2; exit 3; fi\n'
+        f'echo "{banner}" >&2\n'
+    )
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    return str(fake)
+
+
+def _calls(tmp_path) -> int:
+    return int((tmp_path / "count").read_text())
+
+
+def test_version_check_retries_a_failed_call(tmp_path):
+    # fails once, answers the second time: one retry after the backoff
+    assert povray._version_of(_flaky_version(tmp_path, 1), backoff_s=0.01) == "3.7.0.10.unofficial"
+    assert _calls(tmp_path) == 2
+
+
+def test_version_check_reports_what_povray_printed(tmp_path):
+    with pytest.raises(PovrayError) as info:
+        povray._version_of(_flaky_version(tmp_path, 5), attempts=3, backoff_s=0.01)
+    message = str(info.value)
+    assert "could not read a POV-Ray version" in message and "(3 attempts)" in message
+    for n in (1, 2, 3):
+        assert f"attempt {n}: exit status 3" in message
+        assert f"out: busy {n}" in message and f"err: no licence {n}" in message
+    assert _calls(tmp_path) == 3
+
+
+def test_version_check_does_not_retry_a_wrong_version(tmp_path):
+    with pytest.raises(PovrayError, match="3.7 is required, found 3.8.0"):
+        povray._version_of(_flaky_version(tmp_path, 0, banner="POV-Ray 3.8.0-beta"), backoff_s=0.01)
+    assert _calls(tmp_path) == 1
+
+
+def test_version_check_timeout_is_retried_and_named(tmp_path):
+    fake = tmp_path / "silent-povray.sh"
+    fake.write_text(f'#!/bin/sh\necho >> "{tmp_path}/calls"\nexec sleep 30\n')
+    fake.chmod(fake.stat().st_mode | stat.S_IEXEC)
+    with pytest.raises(PovrayError, match="attempt 2: no answer within 0.2 s"):
+        povray._version_of(str(fake), attempts=2, backoff_s=0.01, timeout_s=0.2)
+    assert len((tmp_path / "calls").read_text().splitlines()) == 2

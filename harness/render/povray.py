@@ -46,6 +46,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -129,14 +130,36 @@ def povray_version(binary: str | None = None) -> str:
 
 
 @functools.lru_cache(maxsize=None)
-def _version_of(binary: str) -> str:
-    done = subprocess.run([binary, "--version"], capture_output=True, text=True, timeout=60)
-    match = re.search(r"POV-Ray\s+(\d+\.\d+\S*)", done.stdout + done.stderr)
-    if match is None:
-        raise PovrayError(f"could not read a POV-Ray version from {binary} --version")
-    if not match.group(1).startswith("3.7"):
-        raise PovrayError(f"POV-Ray 3.7 is required, found {match.group(1)}")
-    return match.group(1)
+def _version_of(binary: str, attempts: int = 3, backoff_s: float = 0.5, timeout_s: float = 60.0) -> str:
+    """The version ``binary --version`` prints, asked up to ``attempts`` times.
+
+    Under load ``povray --version`` has printed no version in 1 run of 4, so a
+    failed attempt is retried after ``backoff_s`` s, doubled each time; the
+    error names each attempt's exit status and the tail of what POV-Ray printed.
+    A version other than 3.7 is refused at once (it will not change on a retry).
+    """
+    failures = []
+    for attempt in range(1, attempts + 1):
+        if attempt > 1:
+            time.sleep(backoff_s * 2 ** (attempt - 2))
+        try:
+            done = subprocess.run([binary, "--version"], capture_output=True, text=True, errors="replace",
+                                  stdin=subprocess.DEVNULL, timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            failures.append(f"attempt {attempt}: no answer within {timeout_s:g} s")
+            continue
+        except OSError as err:  # not executable, wrong format: a retry may still help under load
+            failures.append(f"attempt {attempt}: could not start it: {err}")
+            continue
+        match = re.search(r"POV-Ray\s+(\d+\.\d+\S*)", done.stdout + done.stderr)
+        if match is not None:
+            if not match.group(1).startswith("3.7"):
+                raise PovrayError(f"POV-Ray 3.7 is required, found {match.group(1)}")
+            return match.group(1)
+        failures.append(f"attempt {attempt}: exit status {done.returncode}; stdout: {_tail(done.stdout, 5)!r}; "
+                        f"stderr: {_tail(done.stderr, 5)!r}")
+    raise PovrayError(f"could not read a POV-Ray version from {binary} --version ({attempts} attempts): "
+                      + " | ".join(failures))
 
 
 def command_line(job: RenderJob, binary: str, output: Path) -> list[str]:

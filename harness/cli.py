@@ -51,6 +51,11 @@ class InputError(ValueError):
     """A user-supplied file cannot be used."""
 
 
+#: ``--force``'s help: a rerun replaces its run folder whole, so files put there by hand are refused.
+FORCE_HELP = ("replace the run folder even where it holds files its manifest.json does not list "
+              "(default: refuse, naming them)")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="povleaf" if Path(sys.argv[0]).name == "povleaf" else "python -m harness",
@@ -62,6 +67,7 @@ def _parser() -> argparse.ArgumentParser:
     def common(p):
         p.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
         p.add_argument("--run-id", help="sub-folder of --results for this run")
+        p.add_argument("--force", action="store_true", help=FORCE_HELP)
         p.add_argument("--workers", type=_positive, default=None, help="POV-Ray processes at once (default: CPUs)")
         p.add_argument("--cache", type=Path, default=None, help=f"render cache (default: {default_cache_dir()})")
         p.add_argument("--scheduler", metavar="ADDRESS", default=None,
@@ -171,6 +177,7 @@ def _parser() -> argparse.ArgumentParser:
                       help="Dask scheduler to fit the leaves on, e.g. tcp://host:8786 (default: $POVLEAF_SCHEDULER)")
     loop.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
     loop.add_argument("--run-id", help="sub-folder of --results (default: loop-angers or loop-<first file stem>)")
+    loop.add_argument("--force", action="store_true", help=FORCE_HELP)
     loop.set_defaults(run=_loop, default_run_id=None)
     gen = sub.add_parser(
         "generalise",
@@ -195,8 +202,29 @@ def _parser() -> argparse.ArgumentParser:
     gen.add_argument("--jobs", type=_positive, default=1, help="leaves at once: Dask worker processes")
     gen.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
     gen.add_argument("--run-id", default="loop-generalisation", help="sub-folder of --results")
+    gen.add_argument("--force", action="store_true", help=FORCE_HELP)
     gen.set_defaults(run=_generalise, default_run_id="loop-generalisation")
+    page = sub.add_parser(
+        "report-html",
+        help="rebuild a run folder's index.html from its files (no rerun)",
+        description="Write index.html into each run folder: its manifest, markdown reports, figures "
+        "(embedded), tables, surface viewers and exports, self-contained.",
+    )
+    page.add_argument("folders", type=Path, nargs="+", metavar="RUN_FOLDER", help="run folders, e.g. results/validation")
+    page.set_defaults(run=_report_html, default_run_id=None)
     return parser
+
+
+def _report_html(args, argv) -> int:
+    """``report-html``: index.html of each run folder, from the files already there."""
+    from harness.report.html import write_index_html
+
+    for folder in args.folders:
+        try:
+            print(f"wrote {write_index_html(folder)}")
+        except ValueError as err:
+            raise InputError(str(err)) from err
+    return 0
 
 
 def _crossval(args, argv) -> int:
@@ -210,7 +238,7 @@ def _crossval(args, argv) -> int:
     cv = cross_validate(params, quality=quality, cache=cache, cycles_samples=args.cycles_samples,
                         progress=terminal_progress())
     run_id = args.run_id or (args.default_run_id + ("-fast" if args.fast else ""))
-    with _run_folder(args.results, run_id) as folder:
+    with _run_folder(args.results, run_id, force=args.force) as folder:
         write_crossval(folder, cv, quality, argv, params)
     print(f"{len(params)} slabs: {'PASS' if cv.passed else 'FAIL'}; wrote {args.results / run_id}")
     return 0 if cv.passed else 1
@@ -250,6 +278,7 @@ def _loop(args, argv) -> int:
             raise InputError("no leaves: give spectra files or --angers DIR")
         leaves = [LeafInput.from_spectra(s) for s in spectra]
         run_id = args.run_id or ("loop-angers" if args.angers is not None else f"loop-{args.spectra[0].stem}")
+        _refuse_foreign_files(args.results, run_id, args.force)  # before the fits, not after
         start = time.perf_counter()
         if config.engine == "povray":
             tables = "g 0.5, about 3 min" if config.model == "fixed-g" else "11 values of g, about 30 min"
@@ -262,7 +291,7 @@ def _loop(args, argv) -> int:
     except (SpectraError, ValueError) as err:
         raise InputError(str(err)) from err
     wall = time.perf_counter() - start
-    with _run_folder(args.results, run_id) as folder:
+    with _run_folder(args.results, run_id, force=args.force) as folder:
         write_loop_report(folder, results, config, source=source, argv=argv,
                           inputs=[str(p) for p in args.spectra] or [str(args.angers)], wall_seconds=wall,
                           workers=args.jobs, engine=engine)
@@ -293,6 +322,7 @@ def _generalise(args, argv) -> int:
 
     import numpy as np
 
+    _refuse_foreign_files(args.results, args.run_id, args.force)  # before the fits, not after
     start = time.perf_counter()
     cases = suite(seed=args.seed, n_null=args.nulls, n_in_library=args.in_library,
                   n_out_of_library=args.out_of_library)
@@ -320,7 +350,7 @@ def _generalise(args, argv) -> int:
                           progress=terminal_progress())
         stability[model] = [(label, r) for (label, _), r in zip(variants, runs)]
     wall = time.perf_counter() - start
-    with _run_folder(args.results, args.run_id) as folder:
+    with _run_folder(args.results, args.run_id, force=args.force) as folder:
         write_generalisation(folder, outcomes, stability, config=config_of[args.models[0]], argv=argv,
                              seed=args.seed, wall_seconds=wall, workers=args.jobs, stability_source=source)
     print(f"{len(cases)} cases x {len(args.models)} models, {len(variants)} stability runs; "
@@ -335,7 +365,7 @@ def _validate(args, argv) -> int:
     comparison = Comparison(params, result, slab_single_scattering(params))
     worst = comparison.worst()
     run_id = args.run_id or args.default_run_id
-    with _run_folder(args.results, run_id) as folder:
+    with _run_folder(args.results, run_id, force=args.force) as folder:
         write_validation(folder, comparison, quality, argv)
     print(
         f"{len(params)} slabs: worst {worst['quantity']} error is "
@@ -351,7 +381,7 @@ def _forward(args, argv) -> int:
     quality = MediaQuality(intervals=args.intervals, samples=args.samples)
     result = _render(params, quality, args)
     run_id = args.run_id or args.params.stem
-    with _run_folder(args.results, run_id) as folder:
+    with _run_folder(args.results, run_id, force=args.force) as folder:
         write_forward(folder, params, quality, result, argv)
     print(f"rendered {len(params)} slabs; wrote {args.results / run_id / 'rt.csv'}")
     return 0
@@ -382,7 +412,7 @@ def _reproduce(args, argv) -> int:
     if not rep.runs:
         raise InputError(f"no scattering model could run: {rep.unavailable}")
     run_id = args.run_id or f"reproduce-{rep.targets.source}"
-    with _run_folder(args.results, run_id) as folder:
+    with _run_folder(args.results, run_id, force=args.force) as folder:
         write_reproduction(folder, rep, argv)
     for run in rep.runs:
         rr, rt = run.fit.rmse()
@@ -397,11 +427,36 @@ def _render(params, quality, args):
                    scheduler=args.scheduler)
 
 
-@contextmanager
-def _run_folder(results: Path, run_id: str):
-    """Yield a temporary folder; on success it replaces ``results/run_id`` whole."""
+def _refuse_foreign_files(results: Path, run_id: str, force: bool) -> None:
+    """Refuse a run id that is not a plain folder name, and to replace ``results/run_id`` while it
+    holds anything its own manifest does not list (:func:`harness.report.manifest.harness_files`),
+    unless ``force``."""
+    from harness.report.manifest import harness_files
+
     if not run_id or Path(run_id).name != run_id or run_id.startswith("."):
         raise InputError(f"run id {run_id!r} must be a plain folder name")
+    target = results / run_id
+    if force or not target.exists() and not target.is_symlink():
+        return
+    if not target.is_dir() or target.is_symlink():
+        raise InputError(f"{target} exists and is not a run folder; move it away or rerun with --force to replace it")
+    known = harness_files(target)
+    why = "" if known is not None else " (no readable manifest.json there lists what a run wrote)"
+    foreign = sorted(p.name + ("/" if p.is_dir() else "") for p in target.iterdir() if p.name not in (known or ()))
+    if foreign:
+        shown = ", ".join(foreign[:20]) + (f" and {len(foreign) - 20} more" if len(foreign) > 20 else "")
+        raise InputError(f"{target} holds files the harness did not write{why}: {shown}; nothing was written. "
+                         "Move them away, choose another --run-id, or rerun with --force to replace the folder whole")
+
+
+@contextmanager
+def _run_folder(results: Path, run_id: str, force: bool = False):
+    """Yield a temporary folder; on success it replaces ``results/run_id`` whole.
+
+    An existing ``results/run_id`` holding files that its manifest does not list (a user's
+    notes, say) is refused before anything is written (:func:`_refuse_foreign_files`), unless ``force``.
+    """
+    _refuse_foreign_files(results, run_id, force)
     results.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{run_id}-", dir=results))
     try:

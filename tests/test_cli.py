@@ -80,3 +80,47 @@ def test_version(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["--version"])
     assert exit_info.value.code == 0 and capsys.readouterr().out.strip().endswith(__version__)
+
+
+def _forward_run(tmp_path, *extra):
+    params = tmp_path / "leaves.csv"
+    params.write_text("sigma_a,sigma_s,g\n1,2,0\n")
+    return ["forward", str(params), "--results", str(tmp_path / "results"), "--cache", str(tmp_path / "c"), *extra]
+
+
+def test_rerun_refuses_to_delete_a_users_file_unless_forced(tmp_path, capsys):
+    folder = tmp_path / "results" / "leaves"
+    assert main(_forward_run(tmp_path)) == 0
+    (folder / "notes.txt").write_text("my notes\n")
+    (folder / "extra").mkdir()
+    written = {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()}
+    capsys.readouterr()
+    assert main(_forward_run(tmp_path)) == 2
+    err = capsys.readouterr().err
+    assert "holds files the harness did not write" in err and "extra/, notes.txt;" in err and "--force" in err
+    # nothing lost, nothing staged
+    assert {p.name: p.read_bytes() for p in folder.iterdir() if p.is_file()} == written
+    assert [p.name for p in (tmp_path / "results").iterdir()] == ["leaves"]
+    # the harness's own files (rt.csv, manifest.json, run.json) never block a rerun; --force replaces the folder whole
+    assert main(_forward_run(tmp_path, "--force")) == 0
+    assert {p.name for p in folder.iterdir()} == {"rt.csv", "manifest.json", "run.json"}
+    assert main(_forward_run(tmp_path)) == 0
+
+
+def test_folder_without_a_manifest_is_not_the_harnesss(tmp_path, capsys):
+    folder = tmp_path / "results" / "leaves"
+    folder.mkdir(parents=True)
+    (folder / "rt.csv").write_text("mine\n")
+    assert main(_forward_run(tmp_path)) == 2
+    assert "no readable manifest.json" in capsys.readouterr().err
+    assert (folder / "rt.csv").read_text() == "mine\n"
+
+
+def test_harness_files_reads_the_manifest(tmp_path):
+    from harness.report.manifest import harness_files
+
+    assert harness_files(tmp_path) is None
+    (tmp_path / "manifest.json").write_text("{not json")
+    assert harness_files(tmp_path) is None
+    (tmp_path / "manifest.json").write_text(json.dumps({"outputs": ["a.csv", "b.png"]}))
+    assert harness_files(tmp_path) == {"a.csv", "b.png", "manifest.json", "run.json"}

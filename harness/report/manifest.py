@@ -23,7 +23,9 @@ __all__ = [
     "MAX_LISTED_PARAMETER_SETS",
     "PACKAGES",
     "RUN_SPECIFIC",
+    "MANIFEST_FILES",
     "build_manifest",
+    "harness_files",
     "package_versions",
     "run_record",
     "params_digest",
@@ -38,6 +40,8 @@ MAX_LISTED_PARAMETER_SETS = 1000
 #: Render-record fields that differ between runs of the same command (a cache hit, the wall time):
 #: they go to ``run.json`` beside the manifest.
 RUN_SPECIFIC = ("cached", "wall_s")
+#: What :func:`write_manifest` itself writes into a run folder, beside the manifest's ``outputs``.
+MANIFEST_FILES = ("manifest.json", "run.json")
 _PARAM_FIELDS = ("sigma_a", "sigma_s", "g", "thickness")
 _SEED_CALL = re.compile(rb"\b(seed|rand)\s*\(")
 
@@ -121,3 +125,20 @@ def write_manifest(path: Path, manifest: dict, run: dict | None = None) -> None:
     path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     if run is not None and run["renders"]:
         path.with_name("run.json").write_text(json.dumps(run, indent=2, sort_keys=True) + "\n")
+
+
+def harness_files(folder: Path) -> frozenset[str] | None:
+    """Names of the files the harness wrote into the run folder ``folder``, by its own manifest.
+
+    Its ``manifest.json``'s ``outputs`` and :data:`MANIFEST_FILES`; None where the folder has no
+    manifest, or one that is not JSON or has no list of file names under ``outputs`` (then nothing
+    in the folder is known to be the harness's).
+    """
+    try:
+        manifest = json.loads((Path(folder) / "manifest.json").read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    outputs = manifest.get("outputs") if isinstance(manifest, dict) else None
+    if not isinstance(outputs, list) or not all(isinstance(name, str) for name in outputs):
+        return None
+    return frozenset(outputs) | frozenset(MANIFEST_FILES)

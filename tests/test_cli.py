@@ -57,7 +57,8 @@ def test_validate_passes_and_writes_report(tmp_path):
     results = tmp_path / "results"
     assert main(["validate", "--results", str(results), "--cache", str(tmp_path / "c")]) == 0
     folder = results / "validation"
-    assert {p.name for p in folder.iterdir()} == {"validation.csv", "validation.png", "summary.md", "manifest.json", "run.json"}
+    assert {p.name for p in folder.iterdir()} == {"validation.csv", "validation.png", "summary.md", "manifest.json", "run.json",
+                                                 "index.html"}
     assert "Result: PASS" in (folder / "summary.md").read_text()
     assert len((folder / "validation.csv").read_text().splitlines()) == 201
     assert [p.name for p in results.iterdir()] == ["validation"]  # no staging left behind

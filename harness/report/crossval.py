@@ -16,6 +16,7 @@ from harness.model.params import LeafParams
 from harness.render.forward import ForwardResult
 from harness.render.multiple_scattering import OrdersQuality
 from harness.report.figures import pyplot, save_figure
+from harness.report.html import write_index_html
 from harness.report.manifest import build_manifest, package_versions, write_manifest
 from harness.report.tables import markdown_lines, write_csv
 from harness.validate.cross_validation import (
@@ -30,7 +31,8 @@ __all__ = ["crossval_summary", "plot_crossval", "write_crossval"]
 
 def write_crossval(folder, cv: CrossValidation, quality: OrdersQuality, argv: list[str],
                    params: LeafParams) -> list[str]:
-    """``crossval.csv``, ``summary.md``, ``crossval.png`` and ``manifest.json`` into ``folder``; the names."""
+    """``crossval.csv``, ``summary.md``, ``crossval.png``, ``manifest.json`` and ``index.html`` into ``folder``;
+    the names."""
     folder = Path(folder)
     write_csv(folder / "crossval.csv", COLUMNS, [[row[c] for c in COLUMNS] for row in cv.rows()])
     (folder / "summary.md").write_text(crossval_summary(cv, quality))
@@ -41,7 +43,8 @@ def write_crossval(folder, cv: CrossValidation, quality: OrdersQuality, argv: li
     manifest.update(orders_quality=asdict(quality), cycles_samples=cv.cycles_samples, cycles_seed=1,
                     renders=cv.renders, packages_crossval=package_versions(("iadpython", "bpy")))
     write_manifest(folder / "manifest.json", manifest)
-    return outputs + ["manifest.json"]
+    write_index_html(folder)
+    return outputs + ["manifest.json", "index.html"]
 
 
 def crossval_summary(cv: CrossValidation, quality: OrdersQuality) -> str:

@@ -14,6 +14,7 @@ from harness.loop.generalisation import CaseOutcome, rates
 from harness.loop.runner import QUANTITIES, LeafLoop, LoopConfig
 from harness.loop.verdict import VERDICT_RATIO
 from harness.render.forward import ForwardResult
+from harness.report.html import write_index_html
 from harness.report.manifest import build_manifest, package_versions, write_manifest
 from harness.report.tables import markdown_table, write_tables
 from harness.scene.batch import MediaQuality
@@ -159,12 +160,12 @@ def write_generalisation(folder, outcomes: Mapping[str, Sequence[CaseOutcome]],
                          stability: Mapping[str, Sequence[tuple[str, LeafLoop]]], *, config: LoopConfig,
                          argv: list[str], seed: int, wall_seconds: float, workers: int,
                          stability_source: str) -> list[str]:
-    """cases.csv, rates.csv, stability.csv, retrieval.csv, report.md and manifest.json into ``folder``.
+    """cases.csv, rates.csv, stability.csv, retrieval.csv, report.md, manifest.json and index.html into ``folder``.
 
     Returns
     -------
     list of str
-        The file names written, the manifest last.
+        The file names written, the manifest and the page (:mod:`harness.report.html`) last.
     """
     folder = Path(folder)
     tabs = {"cases.csv": case_rows(outcomes), "rates.csv": rate_rows(outcomes),
@@ -181,4 +182,5 @@ def write_generalisation(folder, outcomes: Mapping[str, Sequence[CaseOutcome]],
                     jobs=workers, stability_source=stability_source,
                     packages_loop=package_versions(("prosail", "iadpython")))
     write_manifest(folder / "manifest.json", manifest)
-    return outputs
+    write_index_html(folder)
+    return outputs + ["index.html"]

@@ -27,13 +27,15 @@ from harness.model.prospect_coefficients import read_prospect_d
 from harness.model.regions import REGIONS, region_masks
 from harness.render.forward import ForwardResult
 from harness.report.figures import pyplot, save_figures
+from harness.report.html import write_index_html
 from harness.report.manifest import build_manifest, package_versions, write_manifest
 from harness.report.tables import markdown_table, write_tables
 from harness.scene.batch import MediaQuality
 from harness.tools import rmse
 
-__all__ = ["before_after_rows", "effect_rows", "figures", "leaf_rows", "markdown", "nothing_added_sentences",
-           "region_rmse", "retrieval_rows", "step_rows", "tables", "write_loop_report"]
+__all__ = ["RESIDUAL_COLUMNS", "before_after_rows", "effect_rows", "figures", "leaf_rows", "markdown",
+           "nothing_added_sentences", "read_residual_quantiles", "region_rmse", "residual_quantile_rows",
+           "residuals_figure", "retrieval_figure", "retrieval_rows", "step_rows", "tables", "write_loop_report"]
 
 
 def region_rmse(wavelength_nm, residual_r, residual_t) -> dict[str, tuple[float, float]]:
@@ -241,7 +243,8 @@ def leaf_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
 def tables(results: Sequence[LeafLoop], config: LoopConfig) -> dict[str, tuple[list[str], list[list]]]:
     """File name -> (header, rows) of every CSV table of the report."""
     out = {"before_after.csv": before_after_rows(results), "effects.csv": effect_rows(results, config.candidates),
-           "steps.csv": step_rows(results), "leaves.csv": leaf_rows(results)}
+           "steps.csv": step_rows(results), "leaves.csv": leaf_rows(results),
+           "residual_quantiles.csv": residual_quantile_rows(results)}
     header, rows = retrieval_rows(results)
     if rows:
         out["retrieval.csv"] = (header, rows)
@@ -400,9 +403,10 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
         "",
         "`before_after.csv`, `effects.csv`, `steps.csv`, `leaves.csv`"
         + (", `retrieval.csv`" if "retrieval.csv" in tabs else "")
-        + ": the tables; `residuals.png`: median and interquartile residual spectra (model - measured) "
-        "before and after; `retrieval.png`: retrieved against measured; `manifest.json`: software, inputs, "
-        "the rerun command.  All outputs: " + ", ".join(f"`{o}`" for o in outputs) + ".",
+        + ", `residual_quantiles.csv`: the tables; `residuals.png`: median and interquartile residual spectra "
+        "(model - measured) before and after, by spectral region; `residual_quantiles.csv` holds what it draws; "
+        "`retrieval.png`: retrieved against measured; `manifest.json`: software, inputs, the rerun command; "
+        "`index.html`: all of it on one page.  All outputs: " + ", ".join(f"`{o}`" for o in outputs) + ".",
         "",
     ]
     return "\n".join(lines)
@@ -437,73 +441,154 @@ def _verdict_lines(results: Sequence[LeafLoop]) -> list[str]:
 
 # --------------------------------------------------------------------------- figures
 
+#: The residual summary's models: (label, the fit of a leaf, colour); the anchor only where every leaf has one.
+_RESIDUAL_MODELS = (("baseline (single scattering)", lambda r: r.baseline, "tab:gray"),
+                    ("declared base (multiple scattering)", lambda r: r.base, "tab:blue"),
+                    ("final (loop)", lambda r: r.loop.final, "tab:red"),
+                    ("PROSPECT-D anchor", lambda r: r.anchor, "tab:green"))
+#: Columns of ``residual_quantiles.csv``.
+RESIDUAL_COLUMNS = ["model", "quantity", "wavelength_nm", "leaves", "q25", "median", "q75"]
 
-def figures(results: Sequence[LeafLoop]) -> dict[str, object]:
-    """File name -> matplotlib Figure: residual spectra before/after, retrieval scatter plots."""
+
+def residual_quantile_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
+    """Per model, R and T and wavelength: the leaves' quartiles of the residual (model - measured).
+
+    Each leaf counts at the wavelengths it was fitted at; the grid is every
+    wavelength of any leaf, so leaves with a few points left out (a gap in the
+    measurement) still count everywhere else.  The PROSPECT-D anchor is a model
+    only where every leaf has one.  This is what ``residuals.png`` draws, stored
+    so that the figure can be redrawn without the per-leaf spectra.
+
+    Returns
+    -------
+    (header, rows)
+        :data:`RESIDUAL_COLUMNS`; ``leaves`` = how many leaves have the wavelength; quartiles in
+        reflectance units.
+    """
+    grid = np.unique(np.concatenate([r.wavelength_nm for r in results]))
+    rows = []
+    for label, get, _ in _RESIDUAL_MODELS:
+        if label == "PROSPECT-D anchor" and not all(r.anchor is not None for r in results):
+            continue
+        for k, q in enumerate("RT"):
+            res = np.full((len(results), grid.size), np.nan)
+            for i, r in enumerate(results):
+                res[i, np.searchsorted(grid, r.wavelength_nm)] = _residuals_of(r, get(r))[k]
+            n = np.isfinite(res).sum(axis=0)
+            with np.errstate(all="ignore"):
+                lo, med, hi = (np.nanpercentile(res[:, n > 0], p, axis=0) for p in (25, 50, 75))
+            for j, (w, count) in enumerate(zip(grid[n > 0], n[n > 0])):
+                rows.append([label, q, float(w), int(count), float(lo[j]), float(med[j]), float(hi[j])])
+    return RESIDUAL_COLUMNS, rows
+
+
+def read_residual_quantiles(path) -> tuple[list[str], list[list]]:
+    """``residual_quantiles.csv`` back as ``(header, rows)`` of :func:`residual_quantile_rows` (numbers as floats)."""
+    import csv
+
+    with Path(path).open(newline="") as stream:
+        reader = csv.reader(stream)
+        header = next(reader, None)
+        if header != RESIDUAL_COLUMNS:
+            raise ValueError(f"{path}: expected columns {RESIDUAL_COLUMNS}, got {header}")
+        rows = [[m, q, float(w), int(n), float(a), float(b), float(c)] for m, q, w, n, a, b, c in reader]
+    return header, rows
+
+
+def residuals_figure(table: tuple[list[str], list[list]], leaves: int):
+    """``residuals.png`` from :func:`residual_quantile_rows`: per model the median residual and its
+    interquartile band, R above T, the spectral regions (:data:`REGIONS`) shaded and named.
+
+    Parameters
+    ----------
+    table : (header, rows)
+        The residual summary.
+    leaves : int
+        Leaves summarised, for the titles.
+    """
     plt = pyplot()
-    out = {}
-    grids = {r.wavelength_nm.size for r in results}
-    wl = results[0].wavelength_nm
-    same_grid = len(grids) == 1 and all(np.array_equal(r.wavelength_nm, wl) for r in results)
+    _, rows = table
+    colours = {label: colour for label, _, colour in _RESIDUAL_MODELS}
     fig, axes = plt.subplots(2, 1, figsize=(10, 7.5), sharex=True, constrained_layout=True)
-    models = [("baseline (single scattering)", lambda r: r.baseline, "tab:gray"),
-              ("declared base (multiple scattering)", lambda r: r.base, "tab:blue"),
-              ("final (loop)", lambda r: r.loop.final, "tab:red")]
-    if all(r.anchor is not None for r in results):
-        models.append(("PROSPECT-D anchor", lambda r: r.anchor, "tab:green"))
-    for k, (q, ax) in enumerate(zip("RT", axes)):
-        for label, get, colour in models:
-            if same_grid:
-                res = np.array([_residuals_of(r, get(r))[k] for r in results])
-                med = np.nanmedian(res, axis=0)
-                lo, hi = np.nanpercentile(res, [25, 75], axis=0)
-                ax.fill_between(wl, lo, hi, color=colour, alpha=0.2, lw=0)
-                ax.plot(wl, med, color=colour, lw=1.2, label=label)
-            else:
-                for i, r in enumerate(results):
-                    ax.plot(r.wavelength_nm, _residuals_of(r, get(r))[k], color=colour, lw=0.6,
-                            alpha=0.6, label=label if i == 0 else None)
+    for q, ax in zip("RT", axes):
+        for k, (name, (lo_nm, hi_nm)) in enumerate(REGIONS.items()):
+            ax.axvspan(lo_nm, hi_nm, color="0.93" if k % 2 else "0.97", lw=0, zorder=0)
+            ax.text((lo_nm + hi_nm) / 2, 0.98, name.replace("_", " "), transform=ax.get_xaxis_transform(),
+                    ha="center", va="top", fontsize=8, color="0.3")
+        spread = []
+        for label in colours:
+            sel = [row for row in rows if row[0] == label and row[1] == q]
+            if not sel:
+                continue
+            w, lo, med, hi = (np.array([row[c] for row in sel]) for c in (2, 4, 5, 6))
+            ax.fill_between(w, lo, hi, color=colours[label], alpha=0.2, lw=0)
+            ax.plot(w, med, color=colours[label], lw=1.2, label=label)
+            if label != "baseline (single scattering)":  # the baseline is far off; the limits follow the rest
+                spread.append(np.abs(np.concatenate([lo, hi])))
         ax.axhline(0, color="k", lw=0.6)
-        for lo_nm, _ in list(REGIONS.values())[1:]:
-            ax.axvline(lo_nm, color="k", ls=":", lw=0.6)
+        lim = max(float(np.nanpercentile(np.concatenate(spread), 99)) * 1.3, 0.01) if spread else 0.1
+        ax.set_ylim(-lim, lim)
+        ax.set_xlim(min(row[2] for row in rows), max(row[2] for row in rows))
         ax.set_ylabel(f"{q}: model - measured")
-        lim = np.nanpercentile(np.abs(np.concatenate(
-            [_residuals_of(r, r.base)[k] for r in results])), 99) * 1.5
-        ax.set_ylim(-max(lim, 0.01), max(lim, 0.01))
-        ax.set_title(f"{'reflectance' if q == 'R' else 'transmittance'} residuals, {len(results)} leaves "
-                     + ("(median, interquartile band)" if same_grid else "(each leaf)"), fontsize=9)
-    axes[0].legend(fontsize=8, ncol=2)
+        ax.set_title(f"{'reflectance' if q == 'R' else 'transmittance'} residuals, {leaves} leaves: median "
+                     "(line) and interquartile range (band) per wavelength", fontsize=9)
+    axes[0].legend(fontsize=8, ncol=2, loc="lower left")
     axes[1].set_xlabel("wavelength (nm)")
-    out["residuals.png"] = fig
+    return fig
 
+
+def retrieval_figure(truth: Mapping[str, np.ndarray], estimates: Mapping[str, Mapping[str, np.ndarray]]):
+    """``retrieval.png``: retrieved against measured, one panel per quantity, units on both axes.
+
+    Parameters
+    ----------
+    truth : mapping
+        Quantity (:data:`harness.loop.runner.QUANTITIES` key) -> measured value per leaf (NaN: none).
+    estimates : mapping
+        Series label (``"baseline"``, ``"final (loop)"``, ``"PROSPECT-D"``) -> quantity -> retrieved per leaf.
+    """
+    plt = pyplot()
+    style = {"baseline": ("tab:gray", "x"), "final (loop)": ("tab:red", "o"), "PROSPECT-D": ("tab:green", "^")}
+    names = list(truth)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4.4), constrained_layout=True, squeeze=False)
+    for ax, q in zip(axes[0], names):
+        unit = QUANTITIES[q][3]
+        values = [truth[q]]
+        for label, est in estimates.items():
+            est = np.asarray(est[q], dtype=float)
+            s = retrieval_summary(est, truth[q])
+            if s["n"] == 0:
+                continue
+            colour, marker = style.get(label, ("tab:purple", "s"))
+            ax.scatter(truth[q], est, s=14, color=colour, marker=marker, alpha=0.75,
+                       label=f"{label}: RMSE {s['rmse']:.3g} {unit}, R2 {s['r2']:.2f}")
+            values.append(est)
+        v = np.concatenate(values)
+        v = v[np.isfinite(v)]
+        lo, hi = float(v.min()), float(np.percentile(v, 99.5))
+        ax.plot([lo, hi], [lo, hi], "k:", lw=0.8)
+        ax.set_xlim(lo, hi * 1.05)
+        ax.set_ylim(lo, hi * 1.05)
+        ax.set_xlabel(f"measured {q} ({unit})\nANGERS {QUANTITIES[q][2]}", fontsize=8)
+        ax.set_ylabel(f"retrieved {q} ({unit})")
+        ax.legend(fontsize=7)
+    return fig
+
+
+def figures(results: Sequence[LeafLoop], residual_table: tuple[list[str], list[list]] | None = None) -> dict[str, object]:
+    """File name -> matplotlib Figure: residual spectra before/after, retrieval scatter plots.
+
+    ``residual_table``: :func:`residual_quantile_rows` of ``results``, where the caller already has it.
+    """
+    out = {"residuals.png": residuals_figure(residual_table or residual_quantile_rows(results), len(results))}
     have_truth = [q for q in QUANTITIES if any(r.leaf.truth.get(q) is not None for r in results)]
     if have_truth:
-        fig, axes = plt.subplots(1, len(have_truth), figsize=(4.2 * len(have_truth), 4.2), constrained_layout=True,
-                                 squeeze=False)
-        for ax, q in zip(axes[0], have_truth):
-            truth = np.array([np.nan if r.leaf.truth.get(q) is None else r.leaf.truth[q] for r in results])
-            series = [("baseline", [_slab_values(r.baseline)[q] for r in results], "tab:gray", "x"),
-                      ("final (loop)", [_slab_values(r.loop.final)[q] for r in results], "tab:red", "o"),
-                      ("PROSPECT-D", [_anchor_values(r)[q] for r in results], "tab:green", "^")]
-            values = [truth]
-            for label, est, colour, marker in series:
-                est = np.asarray(est, dtype=float)
-                s = retrieval_summary(est, truth)
-                if s["n"] == 0:
-                    continue
-                ax.scatter(truth, est, s=14, color=colour, marker=marker, alpha=0.75,
-                           label=f"{label}: RMSE {s['rmse']:.3g}, R2 {s['r2']:.2f}")
-                values.append(est)
-            v = np.concatenate(values)
-            v = v[np.isfinite(v)]
-            lo, hi = float(v.min()), float(np.percentile(v, 99.5))
-            ax.plot([lo, hi], [lo, hi], "k:", lw=0.8)
-            ax.set_xlim(lo, hi * 1.05)
-            ax.set_ylim(lo, hi * 1.05)
-            ax.set_xlabel(f"measured {q} ({QUANTITIES[q][3]}), ANGERS {QUANTITIES[q][2]}", fontsize=8)
-            ax.set_ylabel(f"retrieved {q}")
-            ax.legend(fontsize=7)
-        out["retrieval.png"] = fig
+        truth = {q: np.array([np.nan if r.leaf.truth.get(q) is None else r.leaf.truth[q] for r in results])
+                 for q in have_truth}
+        estimates = {"baseline": {q: [_slab_values(r.baseline)[q] for r in results] for q in have_truth},
+                     "final (loop)": {q: [_slab_values(r.loop.final)[q] for r in results] for q in have_truth},
+                     "PROSPECT-D": {q: [_anchor_values(r)[q] for r in results] for q in have_truth}}
+        out["retrieval.png"] = retrieval_figure(truth, estimates)
     return out
 
 
@@ -512,7 +597,7 @@ def figures(results: Sequence[LeafLoop]) -> dict[str, object]:
 
 def write_loop_report(folder, results: Sequence[LeafLoop], config: LoopConfig, *, source: str, argv: list[str],
                       inputs: Sequence[str], wall_seconds: float, workers: int, engine=None) -> list[str]:
-    """The CSV tables, figures, ``report.md`` and ``manifest.json`` of a loop run into ``folder``.
+    """The CSV tables, figures, ``report.md``, ``manifest.json`` and ``index.html`` of a loop run into ``folder``.
 
     Parameters
     ----------
@@ -538,12 +623,12 @@ def write_loop_report(folder, results: Sequence[LeafLoop], config: LoopConfig, *
     Returns
     -------
     list of str
-        The file names written, the manifest last.
+        The file names written, the manifest and the page (:mod:`harness.report.html`) last.
     """
     folder = Path(folder)
     tabs = tables(results, config)
     outputs = write_tables(folder, tabs)
-    outputs += save_figures(folder, figures(results))
+    outputs += save_figures(folder, figures(results, tabs["residual_quantiles.csv"]))
     outputs += ["report.md", "manifest.json"]
     command = "python -m harness " + " ".join(argv)
     (folder / "report.md").write_text(markdown(results, config, tabs, source=source, command=command,
@@ -564,4 +649,5 @@ def write_loop_report(folder, results: Sequence[LeafLoop], config: LoopConfig, *
         packages_loop=package_versions(("prosail", "iadpython")),
     )
     write_manifest(folder / "manifest.json", manifest)
-    return outputs
+    write_index_html(folder)
+    return outputs + ["index.html"]

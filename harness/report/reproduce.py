@@ -24,6 +24,7 @@ from harness.model.params import PARAM_COLUMNS, LeafParams
 from harness.render.forward import ForwardResult
 from harness.render.hyperblend_profile import PROFILE_SLABS, effect_rows as profile_effect_rows
 from harness.report.figures import pyplot, save_figures
+from harness.report.html import write_index_html
 from harness.report.manifest import build_manifest, package_versions, run_record, write_manifest
 from harness.report.surfaces import plot_surface
 from harness.report.tables import markdown_lines, write_tables
@@ -476,7 +477,7 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
 
 
 def write_reproduction(folder, rep: Reproduction, argv: list[str]) -> list[str]:
-    """Tables, figures, surface views, ``summary.md`` and ``manifest.json`` of ``rep`` into ``folder``.
+    """Tables, figures, surface views, ``summary.md``, ``manifest.json`` and ``index.html`` of ``rep`` into ``folder``.
 
     Parameters
     ----------
@@ -490,7 +491,7 @@ def write_reproduction(folder, rep: Reproduction, argv: list[str]) -> list[str]:
     Returns
     -------
     list of str
-        The file names written, the manifest last.
+        The file names written, the manifest and the page (:mod:`harness.report.html`) last.
     """
     folder = Path(folder)
     outputs = write_tables(folder, tables(rep))
@@ -514,4 +515,5 @@ def write_reproduction(folder, rep: Reproduction, argv: list[str]) -> list[str]:
     manifest["unavailable_scattering"] = rep.unavailable
     manifest["packages"].update(package_versions(("prosail", "pyvista", "vtk")))
     write_manifest(folder / "manifest.json", manifest, run_record(fitted))
-    return outputs + ["manifest.json"]
+    write_index_html(folder)
+    return outputs + ["manifest.json", "index.html"]

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.report.figures import pyplot, save_figure
+from harness.report.html import write_index_html
 from harness.report.manifest import build_manifest, run_record, write_manifest
 from harness.report.tables import markdown_table, write_csv
 from harness.scene.batch import MediaQuality
@@ -24,7 +25,8 @@ VALIDATION_COLUMNS = ["sigma_a", "sigma_s", "g", "thickness", "tau", "R_render",
 
 
 def write_validation(folder, comparison: Comparison, quality: MediaQuality, argv: list[str]) -> list[str]:
-    """``validation.csv``, ``validation.png``, ``summary.md`` and ``manifest.json`` into ``folder``; the names."""
+    """``validation.csv``, ``validation.png``, ``summary.md``, ``manifest.json`` and ``index.html`` into ``folder``;
+    the names."""
     folder = Path(folder)
     write_validation_csv(folder / "validation.csv", comparison)
     plot_validation(folder / "validation.png", comparison)
@@ -33,7 +35,8 @@ def write_validation(folder, comparison: Comparison, quality: MediaQuality, argv
     write_manifest(folder / "manifest.json",
                    build_manifest(argv, comparison.params, quality, comparison.rendered, outputs),
                    run_record(comparison.rendered))
-    return outputs + ["manifest.json"]
+    write_index_html(folder)
+    return outputs + ["manifest.json", "index.html"]
 
 
 def write_validation_csv(path, c: Comparison) -> None:

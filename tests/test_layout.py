@@ -8,7 +8,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "harness"
 #: Floors, lowest first (README, Layout).  tools and progress are shared helpers on the ground floor.
 FLOORS = ["tools", "progress", "model", "io", "physics", "scene", "render", "validate", "fit", "loop", "report",
-          "cli", "__main__"]
+          "api", "cli", "__main__"]
 
 
 def _floor(module: str) -> int:

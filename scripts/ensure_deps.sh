@@ -27,6 +27,17 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1'; then
   fi
 fi
 
+# a headless browser for the report-page test (tests/test_html_report.py, marker requires_chromium)
+if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "installing Chromium (Debian package chromium, for the report-page test)..." >&2
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+  else
+    echo "warning: Chromium is missing, the report-page browser test will be skipped; install: sudo apt-get install chromium" >&2
+  fi
+fi
+
 if ! command -v python3 >/dev/null 2>&1; then
   echo "error: python3 (3.10 or newer) is missing; install it with: sudo apt-get install python3 python3-venv" >&2
   exit 1

@@ -6,7 +6,7 @@ the fit is not told about, adds white + correlated noise, runs
 which effects it adds.  Prints one line per case and the detection, false-claim
 and unexplained rates.  ``GAP_CASES`` (an undeclared effect left out of the loop's
 library) are run too and reported apart: there the right answer is 'unexplained
-residual' and no claim.  Writes nothing unless ``--out DIR`` (report.md + cases.csv,
+residual' and no claim.  Writes nothing unless ``--out DIR`` (report.md, cases.csv, index.html
 as in ``results/undeclared-effects/``), ``--markdown PATH`` or ``--csv PATH`` is given.
 
     .venv/bin/python scripts/undeclared_effects.py [--step-nm 5] [--cv-blocks 5] [--only NAME ...]
@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from test_closed_loop import CASES, GAP_CASES, rates, run_case  # noqa: E402
 
+from harness.report.html import write_index_html  # noqa: E402
 from harness.report.tables import markdown_lines, write_csv  # noqa: E402
 
 
@@ -85,6 +86,7 @@ def main(argv=None) -> int:
             if table:
                 write_csv(args.out / name, list(table[0]), [list(row.values()) for row in table])
         (args.out / "report.md").write_text(report_markdown(rows, gap_rows, summary, outcomes, args, argv, wall))
+        write_index_html(args.out)  # the folder on one page; rebuilt alone by python -m harness report-html
     return 0
 
 

@@ -1,7 +1,7 @@
 """What a test needs that a machine may lack: markers that skip, and the ANGERS folder.
 
-A test marked ``requires_povray``, ``requires_angers``, ``requires_bpy`` or
-``requires_landlock`` (registered in pyproject.toml) is skipped where that is
+A test marked ``requires_povray``, ``requires_angers``, ``requires_bpy``,
+``requires_landlock`` or ``requires_chromium`` (registered in pyproject.toml) is skipped where that is
 missing, with the reason and how to get it.  Each is checked once, when the first
 test that needs it runs, so a selection without such tests never checks.
 ``-m "not slow"`` leaves out the long renders and fits (the marker ``slow``).
@@ -56,12 +56,28 @@ def _landlock_missing() -> str | None:
     return None if landlock_abi() >= 1 else "kernel offers no Landlock: POV-Ray runs unconfined"
 
 
+def chromium_binary() -> str | None:
+    """A headless-capable Chromium: ``$CHROMIUM``, else ``chromium`` or ``chromium-browser`` on PATH."""
+    import os
+    import shutil
+
+    return os.environ.get("CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@functools.cache
+def _chromium_missing() -> str | None:
+    if chromium_binary() is None:
+        return "no Chromium ($CHROMIUM, chromium or chromium-browser on PATH); install: sudo apt-get install chromium"
+    return None
+
+
 #: marker -> why its requirement is missing here (None: present)
 REQUIREMENTS = {
     "requires_povray": _povray_missing,
     "requires_angers": _angers_missing,
     "requires_bpy": _bpy_missing,
     "requires_landlock": _landlock_missing,
+    "requires_chromium": _chromium_missing,
 }
 
 

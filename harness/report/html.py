@@ -265,7 +265,7 @@ def _figure_caption(name: str, markdown_texts: list[str]) -> str:
 
 def _manifest_value(value) -> str:
     if isinstance(value, dict) and all(not isinstance(v, (dict, list)) for v in value.values()):
-        text = ", ".join(f"{k} {v}" for k, v in value.items())
+        text = "; ".join(f"{k}: {v}" for k, v in value.items())
     elif isinstance(value, list) and all(not isinstance(v, (dict, list)) for v in value):
         text = ", ".join(map(str, value))
     else:

@@ -212,6 +212,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     page.add_argument("folders", type=Path, nargs="+", metavar="RUN_FOLDER", help="run folders, e.g. results/validation")
     page.set_defaults(run=_report_html, default_run_id=None)
+    _export_commands(sub)
     return parser
 
 
@@ -472,3 +473,94 @@ def _run_folder(results: Path, run_id: str, force: bool = False):
     staging.rename(target)
     if retired is not None:
         shutil.rmtree(retired, ignore_errors=True)
+
+
+# --------------------------------------------------------------------------- export / render-scene
+
+#: Default wavelengths of an exported leaf, nm.
+EXPORT_WAVELENGTHS = tuple(float(w) for w in range(400, 2401, 100))
+
+
+def _export_commands(sub) -> None:
+    """The ``export`` and ``render-scene`` subcommands."""
+    exp = sub.add_parser(
+        "export",
+        help="write a fitted leaf of a loop run as a self-contained POV-Ray scene folder",
+        description="Read leaf LEAF of a loop run folder's leaves.csv (or, with --example, the built-in synthetic "
+        "leaf) and write leaf.pov, its includes, bands.inc, leaf.ini, leaf.json and README.md into --out "
+        "(default RUN/exports/LEAF/).  Render it with plain `povray leaf.ini`, or in full with render-scene.")
+    exp.add_argument("run_folder", type=Path, nargs="?", metavar="RUN", help="loop run folder (holds leaves.csv)")
+    exp.add_argument("leaf", nargs="?", help="leaf id (the leaves.csv 'leaf' column)")
+    exp.add_argument("--out", type=Path, default=None, help="folder to write (replaced whole if it exists)")
+    exp.add_argument("--wavelengths", type=float, nargs="+", default=list(EXPORT_WAVELENGTHS), metavar="NM",
+                     help="wavelengths of the spectrum, nm (default 400-2400 every 100)")
+    exp.add_argument("--example", action="store_true",
+                     help="export the built-in synthetic leaf (harness.loop.scene_render.EXAMPLE_LEAF) instead")
+    exp.set_defaults(run=_export, default_run_id=None)
+    ren = sub.add_parser(
+        "render-scene",
+        help="render an exported leaf folder with every order of scattering and its effects: rt.csv",
+        description="Read FOLDER/leaf.json, render its bands with POV-Ray's successive orders (integrating "
+        "sphere), apply the effects after the slab as the closed loop does, and write rt.csv "
+        "(wavelength_nm, R, T).")
+    ren.add_argument("folder", type=Path, help="an exported leaf folder")
+    ren.add_argument("--out", type=Path, default=None, help="CSV to write (default FOLDER/rt.csv)")
+    ren.add_argument("--cache", type=Path, default=None, help=f"render cache (default: {default_cache_dir()})")
+    ren.set_defaults(run=_render_scene, default_run_id=None)
+
+
+def _export(args, argv) -> int:
+    """``export``: one leaf of a loop run (or the synthetic example) into a scene folder."""
+    import csv
+
+    from harness.loop.scene_render import EXAMPLE_LEAF, export_leaf, fitted_leaf_from_row
+    from harness.scene.export import ExportError
+
+    try:
+        if args.example:
+            if args.run_folder is not None or args.out is None:
+                raise InputError("--example takes no RUN or LEAF, and needs --out")
+            leaf_id, leaf = EXAMPLE_LEAF["leaf_id"], EXAMPLE_LEAF["leaf"]
+            effects, params = EXAMPLE_LEAF["effects"], EXAMPLE_LEAF["effect_params"]
+            source = "the synthetic example leaf harness.loop.scene_render.EXAMPLE_LEAF (no measured data)"
+        else:
+            if args.run_folder is None or args.leaf is None:
+                raise InputError("give a loop run folder and a leaf id (or --example --out DIR)")
+            table = args.run_folder / "leaves.csv"
+            if not table.is_file():
+                raise InputError(f"{args.run_folder}: no leaves.csv here (expected a loop run folder)")
+            with table.open(newline="") as stream:
+                rows = [row for row in csv.DictReader(stream) if row.get("leaf") == args.leaf]
+            if not rows:
+                raise InputError(f"leaf {args.leaf!r} is not in {table}")
+            leaf_id, leaf, effects, params = fitted_leaf_from_row(rows[0])
+            source = f"leaf {leaf_id} of the loop run {args.run_folder.name} (leaves.csv: parameters rounded as stored)"
+        out = args.out or args.run_folder / "exports" / leaf_id
+        with _run_folder(out.parent, out.name) as folder:
+            written = export_leaf(folder, leaf_id, leaf, effects, params, args.wavelengths, source=source,
+                                  command="python -m harness " + " ".join(argv))
+    except ExportError as err:
+        raise InputError(str(err)) from err
+    print(f"leaf {leaf_id}: wrote {len(written)} files into {out}; render with: cd {out} && povray leaf.ini")
+    return 0
+
+
+def _render_scene(args, argv) -> int:
+    """``render-scene``: an exported folder in full (every order, the effects), rt.csv."""
+    from harness.loop.scene_render import render_scene
+    from harness.render.slab_table import PovraySlabModel
+    from harness.report.tables import write_csv
+    from harness.scene.export import ExportError
+
+    engine = PovraySlabModel(forward_kwargs={"cache": RenderCache(args.cache)} if args.cache else {})
+    try:
+        rendering = render_scene(args.folder, engine=engine)
+    except ExportError as err:
+        raise InputError(str(err)) from err
+    out = args.out or args.folder / "rt.csv"
+    write_csv(out, ["wavelength_nm", "R", "T"], [[float(w), float(r), float(t)] for w, r, t in zip(
+        rendering.wavelength_nm, rendering.reflectance, rendering.transmittance)])
+    diff = rendering.model_difference()
+    print(f"{rendering.slabs} slabs rendered in {rendering.seconds:.0f} s; wrote {out}"
+          + (f"; largest |rendered - modelled|: R {diff[0]:.4f}, T {diff[1]:.4f}" if diff else ""))
+    return 0

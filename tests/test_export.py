@@ -1,0 +1,181 @@
+"""Exported leaf folders: self-contained scenes, plain POV-Ray renders, render-scene against the loop's chain."""
+
+import csv
+import json
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness.cli import main
+from harness.io.exr import read_exr_rgb
+from harness.loop.effects import simulate
+from harness.loop.scene_render import EXAMPLE_LEAF, export_leaf, fitted_leaf_from_row, plan_bands, render_scene
+from harness.model.params import LeafParams
+from harness.physics.single_scattering import slab_single_scattering
+from harness.physics.slab_table import AddingDoublingTable
+from harness.scene.export import ExportedLeaf, ExportError, SceneBands, read_leaf_folder
+
+LEAF, EFFECTS, PARAMS = EXAMPLE_LEAF["leaf"], EXAMPLE_LEAF["effects"], EXAMPLE_LEAF["effect_params"]
+ONE_LAYER = tuple(e for e in EFFECTS if e != "two_layer")
+ONE_LAYER_PARAMS = {k: v for k, v in PARAMS.items() if not k.startswith("two_layer.")}
+BANDPASS = EFFECTS + ("bandpass",)
+BANDPASS_PARAMS = {**PARAMS, "bandpass.fwhm_nm": 6.0, "bandpass.offset_nm": 1.5}
+#: Single-scattering render tolerance of the validation grid (README, Numerical accuracy): media
+#: sampling plus half-float rounding, max(5e-4, 0.5% of the value).
+RENDER_ABS, RENDER_REL = 5e-4, 5e-3
+
+
+def _export(folder: Path, wavelengths, effects=EFFECTS, params=PARAMS) -> Path:
+    folder.mkdir()
+    export_leaf(folder, "test-leaf", LEAF, effects, params, wavelengths, command="test")
+    return folder
+
+
+def test_folder_holds_every_file_it_includes_and_the_numbers_exactly(tmp_path):
+    folder = _export(tmp_path / "leaf", [500.0, 800.0, 1200.0])
+    for path in folder.glob("*.[pi][on][vc]"):
+        for name in re.findall(r'#include\s+"([^"]+)"', path.read_text()):
+            assert (folder / name).is_file(), f"{path.name} includes {name}, not in the folder"
+    text = (folder / "bands.inc").read_text()
+    exported = read_leaf_folder(folder)
+    block = text.split("#declare AbsorptionDepth")[1].split("};")[0]
+    numbers = [float(x) for x in re.findall(r"\{([^}]*)\}", block.split("{", 1)[1]) for x in x.split(",")]
+    assert numbers == exported.bands.absorption_depth.ravel().tolist()  # repr: round-trip exact
+    assert "Final_Frame=3" in (folder / "leaf.ini").read_text()
+    assert exported.effects == EFFECTS and exported.effect_params == dict(sorted(PARAMS.items()))
+    readme = (folder / "README.md").read_text()
+    assert "plate formulas" in readme and "povray leaf.ini" in readme and "render-scene" in readme
+
+
+def test_export_is_deterministic(tmp_path):
+    a, b = _export(tmp_path / "a", [450.0, 900.0]), _export(tmp_path / "b", [450.0, 900.0])
+    assert {p.name: p.read_bytes() for p in a.iterdir()} == {p.name: p.read_bytes() for p in b.iterdir()}
+
+
+def test_bandpass_leaf_carries_the_grid_its_chain_averages(tmp_path):
+    # render-scene evaluates the chain one wavelength at a time from the folder's bands; with the
+    # same slab engine it equals one simulate over all wavelengths (measured: 0.0, bit for bit)
+    wl = [450.0, 455.0, 700.5, 1400.0, 2495.0]
+    folder = _export(tmp_path / "bp", wl, BANDPASS, BANDPASS_PARAMS)
+    engine = AddingDoublingTable()
+    rendered = render_scene(folder, engine=engine)
+    direct = simulate(LEAF, wl, BANDPASS, BANDPASS_PARAMS, engine=engine)
+    assert np.abs(rendered.reflectance - direct.reflectance).max() < 1e-12
+    assert np.abs(rendered.transmittance - direct.transmittance).max() < 1e-12
+    bands = read_leaf_folder(folder).bands
+    assert 2495.0 in bands.wavelength_nm and 2500.0 in bands.wavelength_nm and 455.0 in bands.wavelength_nm
+    assert np.all(np.diff(bands.wavelength_nm) > 0)
+
+
+def _first_order_of_stack(upper: LeafParams, lower: LeafParams | None):
+    """Nadir single scattering of one slab, or of two stacked ones (upper lit first)."""
+    top = slab_single_scattering(upper)
+    if lower is None:
+        return top.reflectance, top.transmittance
+    low = slab_single_scattering(lower)
+    tu, tl = upper.optical_thickness, lower.optical_thickness
+    return (top.reflectance + np.exp(-2 * tu) * low.reflectance,
+            top.transmittance * np.exp(-tl) + np.exp(-tu) * low.transmittance)
+
+
+@pytest.mark.requires_povray
+@pytest.mark.parametrize("effects, params", [(EFFECTS, PARAMS), (ONE_LAYER, ONE_LAYER_PARAMS)],
+                         ids=["two-layer", "one-layer"])
+def test_plain_povray_renders_the_folder_without_the_harness(tmp_path, effects, params):
+    folder = _export(tmp_path / "leaf", [450.0, 800.0, 1650.0], effects, params)
+    env = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(tmp_path)}  # no harness, no venv
+    done = subprocess.run([shutil.which("povray") or "povray", "leaf.ini"], cwd=folder, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    bands = read_leaf_folder(folder).bands
+    images = sorted(folder.glob("leaf*.exr"))
+    assert len(images) == len(bands)
+    pixels = np.array([read_exr_rgb(p)[0, :, 0] for p in images])
+    assert np.all(pixels[:, 2] == 1.0) and np.all(pixels[:, 5] == 1.0)  # the whites
+    layer = [LeafParams(bands.absorption_depth[:, k], bands.scattering_depth[:, k], bands.g)
+             for k in range(bands.layers)]
+    r, t = _first_order_of_stack(layer[0], layer[1] if bands.layers == 2 else None)
+    np.testing.assert_array_less(np.abs(pixels[:, 0] - r), np.maximum(RENDER_ABS, RENDER_REL * r))
+    np.testing.assert_array_less(np.abs(pixels[:, 1] - t), np.maximum(RENDER_ABS, RENDER_REL * t))
+
+
+@pytest.mark.requires_povray
+@pytest.mark.slow
+def test_render_scene_agrees_with_the_loop_chain_on_povray_slabs(tmp_path):
+    from harness.render.slab_table import PovraySlabModel
+
+    wl = [450.0, 680.0, 1000.0, 1650.0]
+    folder = _export(tmp_path / "leaf", wl)
+    assert main(["render-scene", str(folder)]) == 0
+    with (folder / "rt.csv").open() as stream:
+        rows = list(csv.DictReader(stream))
+    rendered_r = np.array([float(row["R"]) for row in rows])
+    rendered_t = np.array([float(row["T"]) for row in rows])
+    loop = simulate(LEAF, wl, EFFECTS, PARAMS, engine=PovraySlabModel())
+    # measured 0.0 in R and T: the folder's numbers are the chain's slabs, rendered by the same
+    # POV-Ray scenes (the target was 0.005); 1e-9 leaves room for float rounding only
+    assert np.abs(rendered_r - loop.reflectance).max() < 1e-9
+    assert np.abs(rendered_t - loop.transmittance).max() < 1e-9
+    # against leaf.json's model (adding-doubling tables): measured 1.25e-4 in R, 1.15e-4 in T
+    # (2026-12-15); 5e-4 is four times that (the cross-validation allows POV-Ray's successive
+    # orders 0.005 against adding-doubling, harness.validate.cross_validation.AD_TOLERANCE)
+    model = read_leaf_folder(folder)
+    assert np.abs(rendered_r - model.model_r).max() < 5e-4
+    assert np.abs(rendered_t - model.model_t).max() < 5e-4
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_missing_leaf_and_bad_run_folder_are_clear_errors(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    assert main(["export", str(run), "an00"]) == 2
+    assert "no leaves.csv" in capsys.readouterr().err
+    (run / "leaves.csv").write_text("leaf,added,final_params\nan01,-,chlorophyll=30 g=0.5\n")
+    assert main(["export", str(run), "an00"]) == 2
+    assert "'an00' is not in" in capsys.readouterr().err
+    assert not (run / "exports").exists()
+    assert main(["export", str(run), "an01", "--wavelengths", "500", "700"]) == 0
+    assert read_leaf_folder(run / "exports" / "an01").effects == ("multiple_scattering", "sphere_detection")
+
+
+def test_render_scene_refuses_a_folder_that_is_not_an_export(tmp_path, capsys):
+    assert main(["render-scene", str(tmp_path)]) == 2
+    assert "no leaf.json" in capsys.readouterr().err
+    assert main(["render-scene", str(tmp_path / "absent")]) == 2
+    assert "not a directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d["effect_parameters"].update({"surface.alpha_deg": "NaN"}), "non-finite"),
+    (lambda d: d["scene"]["bands"]["absorption_depth"][0].__setitem__(0, "1; #system"), "must be numbers"),
+    (lambda d: d["biochemistry"].update({"chlorophyll": -5.0}), "outside its bounds"),
+    (lambda d: d["scene"]["bands"]["absorption_depth"][0].__setitem__(0, 0.123), "export the leaf again"),
+    (lambda d: d.pop("scene"), "missing field"),
+], ids=["nan", "text", "bounds", "edited-band", "missing"])
+def test_a_damaged_leaf_json_is_refused(tmp_path, edit, message):
+    folder = _export(tmp_path / "leaf", [500.0, 900.0])
+    data = json.loads((folder / "leaf.json").read_text())
+    edit(data)
+    text = json.dumps(data).replace('"NaN"', "NaN")
+    (folder / "leaf.json").write_text(text)
+    with pytest.raises(ExportError, match=message):
+        render_scene(folder, engine=AddingDoublingTable())
+
+
+def test_non_finite_parameters_never_reach_a_scene(tmp_path):
+    plan = plan_bands(LEAF, [500.0], EFFECTS, PARAMS)
+    with pytest.raises(ExportError, match="finite"):
+        ExportedLeaf("x", LEAF, EFFECTS, {**PARAMS, "surface.alpha_deg": float("inf")}, [500.0], plan.bands)
+    with pytest.raises(ExportError, match="finite"):
+        SceneBands([500.0], [[np.nan, 0.1]], [[1.0, 1.0]], 0.5)
+    with pytest.raises(ExportError, match="name=number"):
+        fitted_leaf_from_row({"leaf": "a", "added": "-", "final_params": "chlorophyll=nan g=0.5"})
+    with pytest.raises(ExportError, match="multiple_scattering"):
+        plan_bands(LEAF, [500.0], ("sphere_detection",))

@@ -156,6 +156,15 @@ class SuccessiveOrdersResult:
     geometric_tail : the hemispherical R and T if the tail were one geometric
         series from the last two orders (for comparison; not used).
     renders : POV-Ray renders made (cached ones included).
+    order_exits : with ``keep_orders``, (orders, N, 4): nadir R, nadir T,
+        hemispherical R, hemispherical diffuse T of each order of the delta-M
+        problem (the unscattered gain not included), zero after a slab's last order.
+    krylov : with ``keep_orders``, (N, orders + 1, orders + 1): per slab the R
+        factor of the QR decomposition of its weighted sources ``[S_1 .. S_{n+1}]``
+        (n its orders; zero beyond), the coordinates in which the tail's
+        least-squares problem is solved (:func:`_extrapolate`); with
+        ``order_exits`` it redoes the extrapolation for any albedo
+        (:mod:`harness.render.order_table`).
     """
 
     nadir: ReflectanceTransmittance
@@ -166,6 +175,8 @@ class SuccessiveOrdersResult:
     geometric_tail: ReflectanceTransmittance
     renders: int
     order_hemispherical: np.ndarray = field(repr=False)  # (orders, N, 2): R and T of each order
+    order_exits: np.ndarray | None = field(default=None, repr=False)
+    krylov: np.ndarray | None = field(default=None, repr=False)
 
 
 # --- depth discretisation ------------------------------------------------------------
@@ -216,6 +227,7 @@ def successive_orders(
     workers: int | None = None,
     progress: Progress = NO_PROGRESS,
     backend: Backend | None = None,
+    keep_orders: bool = False,
 ) -> SuccessiveOrdersResult:
     """Multiple scattering of N slabs: one POV-Ray render per order for all of them
     (one sequence of renders per discretisation class: forward-peaked, thick; the
@@ -227,6 +239,8 @@ def successive_orders(
     progress : counts the slabs whose orders stopped (converged, or ``max_orders``
         reached); each convergence check is logged at DEBUG level.
     backend : an open :class:`harness.render.backend.Backend` (a Dask cluster, say) to render on.
+    keep_orders : also return every order's exits and the Krylov coordinates
+        (``order_exits``, ``krylov``), not only the extrapolated sums.
     """
     cache = cache if cache is not None else RenderCache(default_cache_dir())
     if backend is None:
@@ -246,7 +260,7 @@ def successive_orders(
     def iterate(spec):
         members, streams, nodes, media = spec
         return members, _successive_orders(params[members], streams, nodes, media, quality, cache, timeout_s,
-                                           backend, progress)
+                                           backend, progress, keep_orders)
 
     progress.start(len(params), "slabs (successive orders)")
     try:
@@ -277,6 +291,11 @@ def _merge(n: int, results: list[tuple[np.ndarray, SuccessiveOrdersResult]]) -> 
         extra = orders - r.order_hemispherical.shape[0]
         return np.pad(r.order_hemispherical, ((0, extra), (0, 0), (0, 0))).transpose(1, 0, 2)
 
+    def padded_krylov(r):  # (N_sub, orders + 1, orders + 1), zeros beyond its orders
+        extra = orders - r.krylov.shape[1] + 1
+        return np.pad(r.krylov, ((0, 0), (0, extra), (0, extra)))
+
+    kept = results[0][1].order_exits is not None
     return SuccessiveOrdersResult(
         nadir=rt("nadir"),
         hemispherical=rt("hemispherical"),
@@ -286,6 +305,9 @@ def _merge(n: int, results: list[tuple[np.ndarray, SuccessiveOrdersResult]]) -> 
         geometric_tail=rt("geometric_tail"),
         renders=sum(r.renders for _, r in results),
         order_hemispherical=gather(padded).transpose(1, 0, 2),
+        order_exits=gather(lambda r: np.pad(r.order_exits, ((0, orders - r.order_exits.shape[0]), (0, 0), (0, 0)))
+                           .transpose(1, 0, 2)).transpose(1, 0, 2) if kept else None,
+        krylov=gather(padded_krylov) if kept else None,
     )
 
 
@@ -299,6 +321,7 @@ def _successive_orders(
     timeout_s: float,
     backend: Backend,
     progress: Progress,
+    keep_orders: bool = False,
 ) -> SuccessiveOrdersResult:
     """The successive orders of N slabs: ``streams`` per hemisphere, ``depth_nodes`` heights,
     ``media`` sampling along each transport ray."""
@@ -396,6 +419,16 @@ def _successive_orders(
         return out
 
     order_hem = np.stack([np.stack([per_leaf(e[..., 2]), per_leaf(e[..., 3])], axis=-1) for e in exits_per_order])
+    order_exits = krylov = None
+    if keep_orders:
+        order_exits = np.stack([np.stack([per_leaf(e[..., q]) for q in range(4)], axis=-1) for e in exits_per_order])
+        # S_1 .. S_{last+1}: a slab that stopped at order n has S_{n+1} != 0 and zeros after it
+        vectors = np.stack(sources + [source[:, : 2 * m].reshape(tiles, -1, CHANNELS) * node_weight[None, :, None]],
+                           axis=-1)
+        krylov = np.zeros((n, vectors.shape[-1], vectors.shape[-1]))
+        for t, c in zip(*np.nonzero(filled)):
+            k = orders[t] + 1
+            krylov[layout.index[t, c], :k, :k] = np.linalg.qr(vectors[t, :, c, :k], mode="r")
     return SuccessiveOrdersResult(
         nadir=ReflectanceTransmittance(per_leaf(estimate[..., 0] - first[..., 0]),
                                        per_leaf(estimate[..., 1] - first[..., 1])),
@@ -408,6 +441,8 @@ def _successive_orders(
                                                 per_leaf(geometric[..., 3] + unscattered_gain)),
         renders=renders,
         order_hemispherical=order_hem,
+        order_exits=order_exits,
+        krylov=krylov,
     )
 
 

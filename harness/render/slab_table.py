@@ -120,6 +120,24 @@ class RenderedSlabTable:
         nodes = np.stack([rendered.reflectance, rendered.transmittance, diffuse[:, 2], diffuse[:, 3]], axis=-1)
         return cls(g, nodes.reshape(n_tau, n_albedo, 4), seconds)
 
+    @classmethod
+    def from_orders(cls, orders, n_albedo: int = 12, quad_pts: int = 32) -> "RenderedSlabTable":
+        """The same table from a :class:`harness.render.order_table.OrderTable` of g, with no render:
+        every albedo from the conservative slabs' orders (the tau nodes are the order table's,
+        which must be :func:`harness.physics.slab_table.table_nodes`' of some n_tau)."""
+        from harness.render.order_table import hemispherical_nodes
+
+        n_tau = orders.tau.size
+        if not np.allclose(orders.tau, np.exp(table_nodes(n_tau, n_albedo)[0]), rtol=1e-9):
+            raise ValueError("the order table's tau nodes are not table_nodes' (build it with n_tau, not tau)")
+        log_tau, u = table_nodes(n_tau, n_albedo)
+        tt, uu = (a.ravel() for a in np.meshgrid(np.exp(log_tau), u, indexing="ij"))
+        albedo = 1.0 - uu**2
+        rendered = hemispherical_nodes(orders, n_tau, n_albedo).reshape(-1, 2)
+        diffuse = index_matched_fluxes(float(orders.g), tt, albedo, quad_pts)
+        nodes = np.stack([rendered[:, 0], rendered[:, 1], diffuse[:, 2], diffuse[:, 3]], axis=-1)
+        return cls(orders.g, nodes.reshape(n_tau, n_albedo, 4), orders.seconds)
+
     def __call__(self, params: LeafParams) -> SlabOptics:
         if np.any(params.g != self.g):
             raise ValueError(f"this rendered table is for g = {self.g:g}; got g in {np.unique(params.g)}")

@@ -125,3 +125,144 @@ def test_harness_files_reads_the_manifest(tmp_path):
     assert harness_files(tmp_path) is None
     (tmp_path / "manifest.json").write_text(json.dumps({"outputs": ["a.csv", "b.png"]}))
     assert harness_files(tmp_path) == {"a.csv", "b.png", "manifest.json", "run.json"}
+
+
+def _leaf_table(path, scale=1.0, first=780, last=920):
+    """A plain R, T table of the reference PROSPECT-D leaf (prosail) at 1 nm."""
+    from harness.io.prospect_targets import prospect_spectra
+
+    s = prospect_spectra(path.stem)
+    keep = (s.wavelength_nm >= first) & (s.wavelength_nm <= last)
+    rows = [f"{w:g},{r * scale:.6f},{t * scale:.6f}" for w, r, t in
+            zip(s.wavelength_nm[keep], s.reflectance[keep], s.transmittance[keep])]
+    path.write_text("wavelength,R,T\n" + "\n".join(rows) + "\n")
+    return s
+
+
+def _stop_at_the_first_render(monkeypatch):
+    """reproduce() replaced by one that records what the command built, then fails as POV-Ray would:
+    a real run of the smallest reproduce takes about 55 s on 2 cores (its fit, Figure 3's targets, the
+    scene profile), so the plumbing is checked up to the renders."""
+    from harness.fit import reproduce as reproduce_module
+    from harness.render.povray import PovrayError
+
+    seen = {}
+
+    def fake(config, *, targets=None, progress=None, **kwargs):
+        seen.update(config=config, targets=targets)
+        raise PovrayError("stopped by the test before rendering")
+
+    monkeypatch.setattr(reproduce_module, "reproduce", fake)
+    return seen
+
+
+def _reproduce_argv(tmp_path, *targets, extra=()):
+    return ["reproduce", "--targets", *map(str, targets), "--wl-min", "800", "--wl-max", "900", "--step", "50",
+            "--results", str(tmp_path / "results"), "--cache", str(tmp_path / "c"), *extra]
+
+
+def test_reproduce_takes_the_users_target_files(tmp_path, monkeypatch, capsys):
+    seen = _stop_at_the_first_render(monkeypatch)
+    a = _leaf_table(tmp_path / "leafA.csv")
+    _leaf_table(tmp_path / "leafB.csv", scale=100.0)  # in percent
+    assert main(_reproduce_argv(tmp_path, tmp_path / "leafA.csv", tmp_path / "leafB.csv",
+                                extra=["--scale", "1"])) == 2
+    assert "leafB" in capsys.readouterr().err  # percent refused at reading, before anything renders
+    assert not seen
+    _leaf_table(tmp_path / "leafB.csv")
+    assert main(_reproduce_argv(tmp_path, tmp_path / "leafA.csv", tmp_path / "leafB.csv")) == 2
+    assert "stopped by the test before rendering" in capsys.readouterr().err
+    config, targets = seen["config"], seen["targets"]
+    assert config.targets == "files" and config.target_files == (tmp_path / "leafA.csv", tmp_path / "leafB.csv")
+    assert targets.source == "files" and targets.ids == ("leafA", "leafB")
+    np.testing.assert_array_equal(targets.wavelength_nm, [800.0, 850.0, 900.0])
+    # the file's own values (written with 6 decimals) at the asked wavelengths
+    np.testing.assert_allclose(targets.reflectance[0], a.reflectance[[400, 450, 500]], atol=5e-7)
+    assert "leafA.csv" in targets.description
+    assert not (tmp_path / "results").exists() or not any((tmp_path / "results").iterdir())
+
+
+def test_reproduce_keeps_its_named_sets(tmp_path, monkeypatch):
+    seen = _stop_at_the_first_render(monkeypatch)
+    assert main(_reproduce_argv(tmp_path, "prospect", extra=["--leaves", "2"])) == 2
+    assert seen["config"].targets == "prospect" and seen["targets"].shape == (2, 3)
+
+
+def _written(path, text):
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda d: d / "missing.csv", "missing.csv: cannot read file"),
+    (lambda d: _written(d / "empty.csv", ""), "empty.csv: file is empty"),
+    (lambda d: _written(d / "leaf.xlsx", "x"), "unknown spectra format '.xlsx'"),
+    (lambda d: _written(d / "bad.csv", "wavelength,R,T\n800,0.4,x\n"), "bad.csv:2:"),
+    (lambda d: (_leaf_table(d / "short.csv", first=850), d / "short.csv")[1],
+     "800-900 nm asked for, outside the data's 850-920 nm"),
+])
+def test_reproduce_refuses_unreadable_target_files(tmp_path, monkeypatch, capsys, make, message):
+    seen = _stop_at_the_first_render(monkeypatch)
+    assert main(_reproduce_argv(tmp_path, make(tmp_path))) == 2
+    assert message in capsys.readouterr().err
+    assert not seen  # refused before anything was rendered
+
+
+def test_reproduce_refuses_a_set_name_among_files(tmp_path, monkeypatch, capsys):
+    seen = _stop_at_the_first_render(monkeypatch)
+    _leaf_table(tmp_path / "leafA.csv")
+    assert main(_reproduce_argv(tmp_path, "angers", tmp_path / "leafA.csv")) == 2
+    assert "not both" in capsys.readouterr().err and not seen
+
+
+def test_reproduce_refuses_two_files_of_one_leaf(tmp_path, monkeypatch, capsys):
+    seen = _stop_at_the_first_render(monkeypatch)
+    (tmp_path / "x").mkdir()
+    _leaf_table(tmp_path / "leafA.csv")
+    _leaf_table(tmp_path / "x" / "leafA.csv")
+    assert main(_reproduce_argv(tmp_path, tmp_path / "leafA.csv", tmp_path / "x" / "leafA.csv")) == 2
+    assert "are both leaf 'leafA'" in capsys.readouterr().err and not seen
+
+
+def _small_reproduction(**changes):
+    from harness.fit.reproduce import ReproduceConfig
+
+    return ReproduceConfig(**{"targets": "prospect", "leaves": 1, "step_nm": 50.0, "wavelength_min": 800.0,
+                              "wavelength_max": 900.0, "parameterisations": ("physical",), "surfaces": False,
+                              "degeneracy_starts": 0, "profile_effects": False, **changes})
+
+
+def test_reproduce_bars_name_their_stage_and_show_an_eta():
+    import io
+
+    from harness.fit.inversion import closed_form_model
+    from harness.fit.reproduce import reproduce
+    from harness.progress import TqdmProgress
+
+    stream = io.StringIO()
+    # visible wavelengths: targets a single-scattering slab reaches, so the degeneracy experiment runs
+    reproduce(_small_reproduction(degeneracy_starts=3, wavelength_min=500.0, wavelength_max=700.0, step_nm=100.0),
+              model_factory=lambda s: closed_form_model, progress=TqdmProgress(stream, mininterval=0))
+    bars = stream.getvalue()
+    assert "single/physical: fit " in bars and "single/physical: degeneracy: fit " in bars
+    assert "<" in bars and "%|" in bars  # tqdm's [elapsed<remaining] and its bar
+
+
+def test_reproduce_on_a_pipe_draws_no_bar(tmp_path, monkeypatch, capsys):
+    """The whole command on the user's file, the closed form in place of POV-Ray (no renders):
+    stderr, not a terminal here, gets the log lines and no progress bar."""
+    from harness.fit import reproduce as reproduce_module
+    from harness.fit.inversion import closed_form_model
+
+    monkeypatch.setattr(reproduce_module, "forward_model", lambda scattering, config, **kw: closed_form_model)
+    monkeypatch.setattr(reproduce_module, "setting_effects", lambda *a, **kw: [])
+    _leaf_table(tmp_path / "leafA.csv")
+    argv = _reproduce_argv(tmp_path, tmp_path / "leafA.csv", extra=[
+        "--parameterisation", "physical", "--no-surfaces", "--comparison-targets", "0", "--degeneracy-starts", "3"])
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert "single/physical: RMSE R" in captured.err  # the log still reports each stage
+    assert "\r" not in captured.err and "%|" not in captured.err and "it/s" not in captured.err
+    manifest = json.loads((tmp_path / "results" / "reproduce-leafA" / "manifest.json").read_text())
+    assert manifest["targets"]["ids"] == ["leafA"]
+    assert "leafA.csv" in manifest["targets"]["description"] and str(tmp_path / "leafA.csv") in manifest["command"]

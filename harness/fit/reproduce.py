@@ -31,7 +31,9 @@ HyperBlend's own scene settings are rendered one by one on a few slabs
 
 Targets: the ANGERS leaves (:func:`harness.io.spectra.read_angers`) when a folder is
 given or found, else the embedded PROSPECT-D set
-(:mod:`harness.io.prospect_targets`), which needs nothing outside the repository.
+(:mod:`harness.io.prospect_targets`), which needs nothing outside the repository;
+or the user's own spectra files (``targets="files"``, ``target_files``: one leaf
+a file, in any format of :func:`harness.io.spectra.read_spectra`).
 """
 
 from __future__ import annotations
@@ -60,16 +62,19 @@ from harness.fit.inversion import (
 )
 from harness.model.params import LeafParams
 from harness.scene.batch import MediaQuality
-from harness.io.spectra import Spectra, read_angers
+from harness.io.spectra import Spectra, read_angers, read_spectra
 from harness.render.hyperblend_profile import PROFILE_SLABS, setting_effects
 from harness.render.tabulated import TabulatedModel, held_out_slabs
 from harness.progress import NO_PROGRESS, Progress
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["MIN_SURFACE_POINTS", "DegeneracyExperiment", "ModelRun", "ReproduceConfig", "Reproduction", "TargetSet",
-           "default_angers_dir", "degeneracy_experiment", "forward_model", "load_targets", "reproduce"]
+__all__ = ["MIN_SURFACE_POINTS", "TARGET_SETS", "DegeneracyExperiment", "ModelRun", "ReproduceConfig", "Reproduction",
+           "StageProgress", "TargetSet", "default_angers_dir", "degeneracy_experiment", "forward_model", "load_targets",
+           "reproduce"]
 
+#: Values of :attr:`ReproduceConfig.targets`.
+TARGET_SETS = ("auto", "angers", "prospect", "files")
 #: Fewest converged lattice points that make parameter surfaces.
 MIN_SURFACE_POINTS = 12
 
@@ -83,9 +88,14 @@ def default_angers_dir() -> Path:
 
 @dataclass(frozen=True)
 class ReproduceConfig:
-    """What to reproduce.  ``targets``: "auto" (ANGERS if found, else PROSPECT-D), "angers" or "prospect"."""
+    """What to reproduce.  ``targets``: "auto" (ANGERS if found, else PROSPECT-D), "angers", "prospect",
+    or "files": the leaves of ``target_files`` (read with ``columns`` and ``scale``, see
+    :func:`harness.io.spectra.read_spectra`)."""
 
     targets: str = "auto"
+    target_files: tuple[Path, ...] = ()
+    columns: object = None  # Mapping role -> header for plain tables, or None (the usual spellings)
+    scale: float | None = None  # factor for the files' R and T (0.01: percent), None: 1
     angers_dir: Path | None = None
     leaves: int = 28
     step_nm: float = 5.0
@@ -113,8 +123,10 @@ class ReproduceConfig:
     profile_effects: bool = True  # render harness.render.hyperblend_profile's settings one by one on PROFILE_SLABS
 
     def __post_init__(self):
-        if self.targets not in ("auto", "angers", "prospect"):
-            raise ValueError(f"targets must be auto, angers or prospect, got {self.targets!r}")
+        if self.targets not in TARGET_SETS:
+            raise ValueError(f"targets must be one of {TARGET_SETS}, got {self.targets!r}")
+        if (self.targets == "files") != bool(self.target_files):
+            raise ValueError('target files go with targets="files", and targets="files" needs at least one file')
         if self.multiple_model not in ("table", "render"):
             raise ValueError(f"multiple_model must be table or render, got {self.multiple_model!r}")
         if self.start not in ("grid", "polynomial"):
@@ -130,7 +142,7 @@ class TargetSet:
     """L leaves' R and T on W common wavelengths."""
 
     description: str
-    source: str  # "angers" or "prospect"
+    source: str  # "angers", "prospect" or "files"
     ids: tuple[str, ...]
     wavelength_nm: np.ndarray  # (W,)
     reflectance: np.ndarray  # (L, W)
@@ -146,7 +158,18 @@ def load_targets(config: ReproduceConfig) -> TargetSet:
     wavelengths = np.arange(config.wavelength_min, config.wavelength_max + 1e-9, config.step_nm)
     directory = Path(config.angers_dir) if config.angers_dir else default_angers_dir()
     use_angers = config.targets == "angers" or (config.targets == "auto" and (directory / "metadata.csvy").is_file())
-    if use_angers:
+    if config.targets == "files":
+        leaves = [read_spectra(path, columns=config.columns, scale=config.scale) for path in config.target_files]
+        seen = {}
+        for path, leaf in zip(config.target_files, leaves):
+            if leaf.sample_id in seen:
+                raise ValueError(f"{seen[leaf.sample_id]} and {path} are both leaf {leaf.sample_id!r}: "
+                                 "a leaf set needs distinct sample ids")
+            seen[leaf.sample_id] = path
+        names = ", ".join(Path(p).name for p in config.target_files)
+        description = f"{len(leaves)} leaves from spectra files ({names})"
+        source = "files"
+    elif use_angers:
         ids = sorted(p.stem for p in (directory / "spectra").glob("*.csvy"))[: config.leaves]
         if not ids:
             raise FileNotFoundError(f"no ANGERS spectra under {directory / 'spectra'}")
@@ -170,8 +193,9 @@ def _sample(spectra: Spectra, values: np.ndarray, wavelengths: np.ndarray) -> np
     """Values at ``wavelengths``: exact where measured there (NaN stays NaN), else interpolated."""
     wl = spectra.wavelength_nm
     if wavelengths.min() < wl.min() or wavelengths.max() > wl.max():
-        raise ValueError(f"{spectra.sample_id}: wavelengths {wavelengths.min():g}-{wavelengths.max():g} nm "
-                         f"outside the data's {wl.min():g}-{wl.max():g} nm")
+        raise ValueError(f"{spectra.sample_id} ({spectra.source}): wavelengths {wavelengths.min():g}-"
+                         f"{wavelengths.max():g} nm asked for, outside the data's {wl.min():g}-{wl.max():g} nm "
+                         "(choose the range with wavelength_min/max, --wl-min/--wl-max)")
     i = np.clip(np.searchsorted(wl, wavelengths), 0, wl.size - 1)
     exact = np.isclose(wl[i], wavelengths, rtol=0, atol=1e-9)
     good = np.isfinite(values)
@@ -263,12 +287,14 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
     ``model_factory(scattering)`` builds the forward model (default: POV-Ray via
     :func:`harness.fit.inversion.make_model`); a scattering model it cannot build
     (``NotImplementedError``) is listed in ``unavailable`` instead of failing.
-    ``progress`` counts each inversion's finished problems; what each stage did
-    and how long it took is logged (INFO) to this module's logger.
+    ``progress`` counts each inversion's finished problems and the renders of a
+    multiple-scattering table and its checks, each task labelled with its stage
+    ("single/physical: fit 400 targets"); what each stage did and how long it
+    took is logged (INFO) to this module's logger.
     """
     targets = targets if targets is not None else load_targets(config)
     start_all = time.perf_counter()
-    factory = model_factory or (lambda s: forward_model(s, config))
+    factory = model_factory or (lambda s: forward_model(s, config, progress=StageProgress(progress, s)))
     runs, unavailable = [], {}
     L, W = targets.shape
     for scattering in config.scattering:
@@ -281,12 +307,14 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
         table_check = None
         if isinstance(base, TabulatedModel) and config.table_check_slabs > 0:
             table_check = base.check(held_out_slabs(config.table_check_slabs), cache=config.cache,
-                                     workers=config.workers, scheduler=config.scheduler)
+                                     workers=config.workers, scheduler=config.scheduler,
+                                     progress=StageProgress(progress, f"{scattering}: table check"))
             _log.info(f"{scattering}: table against {config.table_check_slabs} held-out renders: max |dR| "
                       f"{table_check.max_error_leaf_range[0]:.2e}, |dT| {table_check.max_error_leaf_range[1]:.2e} "
                       "where R, T <= 1")
         for name in config.parameterisations:
             p = get_parameterisation(name)
+            stage = StageProgress(progress, f"{scattering}/{p.name}")
             model = CountingModel(base)
             t0 = time.perf_counter()
             grid_spec = {k: np.asarray(v, dtype=float) for k, v in
@@ -296,7 +324,7 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
             a, ra, ta = starting_guess_targets()
             r_all, t_all = targets.reflectance.reshape(-1), targets.transmittance.reshape(-1)
             t1 = time.perf_counter()
-            options = dict(model=model, tol=config.tol, max_iterations=config.max_iterations, progress=progress)
+            options = dict(model=model, tol=config.tol, max_iterations=config.max_iterations, progress=stage)
             if config.start == "grid":
                 # the synthetic targets of Figure 3 ride in the same batches as the leaves
                 both = invert(np.concatenate([ra, r_all]), np.concatenate([ta, t_all]), p, start=grid, **options)
@@ -314,13 +342,15 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
             extra = {}
             if config.degeneracy_starts > 1:
                 extra["degeneracy"] = degeneracy_experiment(p, model, fit, targets, starts=config.degeneracy_starts,
-                                                            tol=config.tol, max_iterations=config.max_iterations)
+                                                            tol=config.tol, max_iterations=config.max_iterations,
+                                                            progress=StageProgress(stage, "degeneracy"))
                 _log.info(f"{scattering}/{p.name}: degeneracy experiment, {time.perf_counter() - t2:.1f} s")
             if config.surfaces:
-                extra.update(_surfaces(config, p, model, grid, guess, f"{scattering}/{p.name}"))
+                extra.update(_surfaces(config, p, model, grid, guess, f"{scattering}/{p.name}",
+                                       StageProgress(stage, "surfaces")))
             if isinstance(base, TabulatedModel) and config.fit_check_points > 0:
                 extra["table_seconds"] = base.render_seconds
-                extra["fit_check"] = _render_fitted(base, fit, config)
+                extra["fit_check"] = _render_fitted(base, fit, config, StageProgress(stage, "fitted points"))
                 _log.info(f"{scattering}/{p.name}: {config.fit_check_points} fitted points rendered for real: max "
                           f"|dR| {extra['fit_check'].max_error[0]:.2e}, |dT| {extra['fit_check'].max_error[1]:.2e}")
             runs.append(ModelRun(scattering, p, grid, guess, fit, (L, W), t2 - t0, t2 - t1, calls, evaluations,
@@ -337,25 +367,46 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
     return Reproduction(config, targets, tuple(runs), unavailable, time.perf_counter() - start_all, profile)
 
 
-def _render_fitted(table: TabulatedModel, fit: InversionResult, config: ReproduceConfig):
+class StageProgress:
+    """A :class:`harness.progress.Progress` that labels each task with the stage it belongs to,
+    ``"<stage>: <task>"``, and hands everything else to ``progress``."""
+
+    def __init__(self, progress: Progress, stage: str):
+        self._progress = progress
+        self.stage = stage
+
+    def start(self, total: int | None, label: str) -> None:
+        self._progress.start(total, f"{self.stage}: {label}")
+
+    def advance(self, n: int = 1) -> None:
+        self._progress.advance(n)
+
+    def close(self) -> None:
+        self._progress.close()
+
+
+def _render_fitted(table: TabulatedModel, fit: InversionResult, config: ReproduceConfig,
+                   progress: Progress = NO_PROGRESS):
     """A seeded sample of converged fitted points, rendered for real and compared with the table."""
     converged = np.flatnonzero(fit.status == CONVERGED)
     pick = np.sort(np.random.default_rng(11).choice(converged, min(config.fit_check_points, converged.size),
                                                     replace=False))
     q = fit.physical[pick]
     return table.check(LeafParams(sigma_a=q[:, 0], sigma_s=q[:, 1], g=q[:, 2]), quality=config.quality,
-                       cache=config.cache, workers=config.workers, scheduler=config.scheduler)
+                       cache=config.cache, workers=config.workers, scheduler=config.scheduler, progress=progress)
 
 
-def forward_model(scattering: str, config: ReproduceConfig):
+def forward_model(scattering: str, config: ReproduceConfig, *, progress: Progress = NO_PROGRESS):
     """The forward model of ``scattering`` for ``config``: POV-Ray renders per evaluation, or,
     for multiple scattering with ``multiple_model="table"``, a :class:`harness.render.tabulated.TabulatedModel`
-    rendered once (its renders cached) and interpolated."""
+    rendered once (its renders cached) and interpolated; ``progress`` counts that table's renders
+    (a per-evaluation model counts nothing: its calls run inside an inversion, which counts)."""
     detector = config.detector if scattering == "multiple" else "nadir"
     if scattering == "multiple" and config.multiple_model == "table":
         start = time.perf_counter()
         model = TabulatedModel.build(scattering, detector, quality=config.quality, cache=config.cache,
-                                     workers=config.workers, scheduler=config.scheduler)
+                                     workers=config.workers, scheduler=config.scheduler,
+                                     progress=StageProgress(progress, "table"))
         _log.info(f"{scattering}: table of {model.reflectance.size} rendered slabs, "
                   f"{time.perf_counter() - start:.1f} s")
         return model
@@ -408,13 +459,14 @@ def degeneracy_experiment(p: Parameterisation, model, fit: InversionResult, targ
     return DegeneracyExperiment(p, targets.wavelength_nm[pick], again, starts)
 
 
-def _surfaces(config: ReproduceConfig, p, model, grid, guess, label) -> dict:
+def _surfaces(config: ReproduceConfig, p, model, grid, guess, label, progress: Progress = NO_PROGRESS) -> dict:
     """Surface data (lattice fitted from the polynomials), functions, table and the comparison."""
     from harness.fit.surfaces import ParameterTable, compare_inversions, fit_surface_data, fit_surface_functions, held_out_targets
 
     t0 = time.perf_counter()
     data = fit_surface_data(p, model=model, grid=grid, start=guess, r_step=config.lattice_step[0],
-                            t_step=config.lattice_step[1], tol=config.tol, max_iterations=config.max_iterations)
+                            t_step=config.lattice_step[1], tol=config.tol, max_iterations=config.max_iterations,
+                            progress=StageProgress(progress, "lattice"))
     _log.info(f"{label}: surface data: {data.r.size} of {data.fit.x.shape[0]} lattice points fitted, "
               f"{time.perf_counter() - t0:.1f} s")
     if data.r.size < MIN_SURFACE_POINTS:
@@ -426,7 +478,8 @@ def _surfaces(config: ReproduceConfig, p, model, grid, guess, label) -> dict:
     if config.comparison_targets > 0:
         r, t = held_out_targets(grid, table, config.comparison_targets)
         comparison = compare_inversions(r, t, p, model=model, grid=grid, surfaces=surface_model, table=table,
-                                        tol=config.tol, max_iterations=config.max_iterations)
+                                        tol=config.tol, max_iterations=config.max_iterations,
+                                        progress=StageProgress(progress, "comparison"))
         _log.info(f"{label}: inversion comparison on {r.size} targets, {time.perf_counter() - t0:.1f} s")
     return {"surface_data": data, "surface_model": surface_model, "table": table, "comparison": comparison,
             "surfaces_wall_s": time.perf_counter() - t0}

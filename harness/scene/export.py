@@ -2,8 +2,8 @@
 
 :func:`write_leaf_folder` writes, into a given folder, everything a user needs to
 render the leaf with a plain ``povray leaf.ini`` and nothing outside it: the scene
-``leaf.pov`` (``povscenes/exported_leaf.pov``), the includes it uses (copied from
-``povscenes/``), ``bands.inc`` (the optical thicknesses of every wavelength band as
+``leaf.pov`` (``povscenes/export/exported_leaf.pov``), the includes it uses (copied from
+``povscenes/`` and ``povscenes/export/``), ``bands.inc`` (the optical thicknesses of every wavelength band as
 ``#declare`` numbers, one band per animation frame), ``leaf.ini``, ``leaf.json``
 (the parameters, machine-readable) and ``README.md`` (what each file is, which
 effects are inside the scene and which the harness applies after rendering).
@@ -46,8 +46,12 @@ __all__ = [
 
 #: ``leaf.json``'s format name and version.
 EXPORT_FORMAT = ("povleaf exported leaf", 1)
+#: Sub-folder of ``povscenes/`` with the scene files only exports use (outside the render cache's
+#: scene digest, :func:`harness.scene.batch.scene_files_digest`, which reads ``povscenes/*`` only).
+EXPORT_SCENES = "export"
 #: Scene template copied as ``leaf.pov``.
 SCENE_TEMPLATE = "exported_leaf.pov"
+_EXPORT_ONLY = ("leaf_two_layer.inc", "distant_sun.inc")
 _COMMON_INCLUDES = ("leaf_slab.inc", "leaf_two_layer.inc", "sun.inc", "distant_sun.inc", "white_reflector.inc",
                     "white_transmitter.inc", "nadir_detector.inc")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
@@ -214,7 +218,7 @@ def image_size() -> tuple[int, int]:
 
 
 def scene_files() -> tuple[str, ...]:
-    """The ``povscenes/`` includes ``leaf.pov`` may read (all copied, whichever the leaf's layers use)."""
+    """The includes ``leaf.pov`` may read (all copied, whichever the leaf's layers use)."""
     return _COMMON_INCLUDES
 
 
@@ -276,12 +280,13 @@ def write_leaf_folder(folder, leaf: ExportedLeaf, scene_dir: Path = SCENE_DIR) -
     if not folder.is_dir():
         raise ExportError(f"{folder}: not a directory")
     copies = scene_files()
-    for name in (SCENE_TEMPLATE, *copies):
-        if not (scene_dir / name).is_file():
-            raise ExportError(f"scene file {name} not found in {scene_dir}")
-    shutil.copyfile(scene_dir / SCENE_TEMPLATE, folder / "leaf.pov")
-    for name in copies:
-        shutil.copyfile(scene_dir / name, folder / name)
+    sources = {"leaf.pov": scene_dir / EXPORT_SCENES / SCENE_TEMPLATE}
+    sources.update({name: scene_dir / (EXPORT_SCENES if name in _EXPORT_ONLY else "") / name for name in copies})
+    for path in sources.values():
+        if not path.is_file():
+            raise ExportError(f"scene file {path} not found")
+    for name, path in sources.items():
+        shutil.copyfile(path, folder / name)
     (folder / "bands.inc").write_text(bands_include(leaf.bands, leaf.leaf_id))
     (folder / "leaf.ini").write_text(ini_text(leaf.bands))
     (folder / "leaf.json").write_text(json.dumps(_json_record(leaf), indent=1, allow_nan=False) + "\n")

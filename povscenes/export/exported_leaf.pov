@@ -1,5 +1,6 @@
 // exported_leaf.pov -- one fitted leaf, one wavelength band per animation frame
-// (copied as leaf.pov into a folder written by harness/scene/export.py).
+// (copied as leaf.pov into a folder written by harness/scene/export.py; the
+// includes of povscenes/ and povscenes/export/ are copied beside it).
 //
 // HyperBlend's measurement set-up with POV-Ray media, as leaf_batch.pov for a
 // single leaf: the leaf tile (one slab, or two stacked slabs), the reflectance

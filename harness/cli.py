@@ -99,13 +99,21 @@ def _parser() -> argparse.ArgumentParser:
     rep = sub.add_parser(
         "reproduce",
         help="fit every wavelength of a leaf set (HyperBlend section 2.2) and write Figures 3-6 and the RMSE table",
-        description="Per-wavelength fit of measured (ANGERS) or embedded PROSPECT-D leaves for each scattering "
-        "model and parameterisation; writes results/reproduce-<targets>/ (PNG, CSV, summary.md, manifest.json).",
+        description="Per-wavelength fit of measured (ANGERS, or your own spectra files) or embedded PROSPECT-D leaves "
+        "for each scattering model and parameterisation; writes results/reproduce-<targets or first file>/ (PNG, CSV, "
+        "summary.md, manifest.json).",
     )
-    rep.add_argument("--targets", choices=("auto", "angers", "prospect"), default="auto",
-                     help="auto: ANGERS when its folder is found, else the embedded PROSPECT-D set")
+    rep.add_argument("--targets", nargs="+", default=["auto"], metavar="SET_OR_FILE",
+                     help="auto (default: ANGERS when its folder is found, else the embedded PROSPECT-D set), "
+                     "angers, prospect, or your own spectra files, one leaf each (.csvy spectra_db, .csv/.txt/.dat "
+                     "tables with wavelength, R, T columns, .toml)")
+    rep.add_argument("--columns", type=_column_names, default=None, metavar="ROLE=HEADER,...",
+                     help="with --targets FILE...: header names of a table's columns, as for loop")
+    rep.add_argument("--scale", type=float, default=None,
+                     help="with --targets FILE...: factor for R and T, e.g. 0.01 for percent (default 1)")
     rep.add_argument("--angers", type=Path, default=None, help="ANGERS folder (default: $ANGERS_DIR or ../shared/data/angers)")
-    rep.add_argument("--leaves", type=int, default=28, help="number of leaves (ANGERS: the first by id)")
+    rep.add_argument("--leaves", type=int, default=28, help="number of leaves of a set (ANGERS: the first by id; "
+                     "not used with files)")
     rep.add_argument("--step", type=float, default=5.0, help="wavelength step, nm")
     rep.add_argument("--wl-min", type=float, default=400.0, help="first wavelength, nm")
     rep.add_argument("--wl-max", type=float, default=2300.0, help="last wavelength, nm")
@@ -390,14 +398,16 @@ def _forward(args, argv) -> int:
 
 def _reproduce(args, argv) -> int:
     """``reproduce``: fit the leaf set, then write figures, tables, summary and manifest in one run folder."""
-    from harness.fit.reproduce import ReproduceConfig, reproduce
+    from harness.fit.reproduce import ReproduceConfig, load_targets, reproduce
     from harness.report.reproduce import write_reproduction
 
     quality = MediaQuality(intervals=args.intervals, samples=args.samples)
     cache = RenderCache(args.cache) if args.cache else None
+    target_set, files = _target_choice(args.targets)
     try:
         config = ReproduceConfig(
-            targets=args.targets, angers_dir=args.angers, leaves=args.leaves, step_nm=args.step,
+            targets=target_set, target_files=files, columns=args.columns, scale=args.scale, angers_dir=args.angers,
+            leaves=args.leaves, step_nm=args.step,
             wavelength_min=args.wl_min, wavelength_max=args.wl_max, scattering=tuple(args.scattering),
             parameterisations=tuple(args.parameterisation), start=args.start, tol=args.tol,
             max_iterations=args.max_iterations, quality=quality, workers=args.workers, cache=cache,
@@ -407,12 +417,14 @@ def _reproduce(args, argv) -> int:
             grid_g=tuple(args.grid_g) if args.grid_g else None, detector=args.detector,
             multiple_model=args.multiple_model, scheduler=args.scheduler,
         )
-    except ValueError as err:
+        targets = load_targets(config)  # every file read and checked before anything renders
+    except ValueError as err:  # SpectraError included
         raise InputError(str(err)) from err
-    rep = reproduce(config, progress=terminal_progress())
+    run_id = args.run_id or (f"reproduce-{files[0].stem}" if files else f"reproduce-{targets.source}")
+    _refuse_foreign_files(args.results, run_id, args.force)  # before the fits, not after
+    rep = reproduce(config, targets=targets, progress=terminal_progress())
     if not rep.runs:
         raise InputError(f"no scattering model could run: {rep.unavailable}")
-    run_id = args.run_id or f"reproduce-{rep.targets.source}"
     with _run_folder(args.results, run_id, force=args.force) as folder:
         write_reproduction(folder, rep, argv)
     for run in rep.runs:
@@ -420,6 +432,19 @@ def _reproduce(args, argv) -> int:
         print(f"{run.label}: RMSE R {rr:.4f}, T {rt:.4f}; {run.wall_s / rep.targets.shape[0]:.2f} s per leaf")
     print(f"wrote {args.results / run_id}")
     return 0
+
+
+def _target_choice(values: list[str]) -> tuple[str, tuple[Path, ...]]:
+    """``reproduce --targets``: one set name, or spectra files (a file called like a set: ``./auto``)."""
+    from harness.fit.reproduce import TARGET_SETS
+
+    names = tuple(t for t in TARGET_SETS if t != "files")
+    if len(values) == 1 and values[0] in names:
+        return values[0], ()
+    named = [v for v in values if v in names]
+    if named:
+        raise InputError(f"--targets takes one of {', '.join(names)} or spectra files, not both (got {' '.join(values)})")
+    return "files", tuple(Path(v) for v in values)
 
 
 def _render(params, quality, args):

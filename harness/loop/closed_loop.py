@@ -49,7 +49,7 @@ from scipy.optimize import least_squares
 from harness.model.biochemistry import BOUNDS, DEFAULT_FREE, FREE_G, SCALES, LeafBiochemistry
 from harness.model.regions import region_masks
 from harness.tools import rmse
-from harness.loop.effects import EFFECTS, HELD_PARAMETERS, effect_parameters, simulate
+from harness.loop.effects import EFFECTS, HELD_PARAMETERS, compatible, effect_parameters, simulate
 from harness.loop.noise import NoiseEstimate, estimate_noise
 from harness.loop.verdict import VERDICT_RATIO, Verdict, judge
 
@@ -79,7 +79,8 @@ __all__ = [
 #: What the adaptive model fits: the biochemistry, g, and the surface's refractive-index scale.
 ADAPTIVE_FREE = FREE_G + ("surface.n_scale",)
 #: Effects the loop may add, in the order they are tried.
-CANDIDATE_EFFECTS = ("multiple_scattering", "sphere_detection", "surface", "bandpass", "two_layer")
+CANDIDATE_EFFECTS = ("multiple_scattering", "sphere_detection", "surface", "bandpass", "two_layer",
+                     "dielectric_faces")
 
 
 @dataclass(frozen=True)
@@ -578,7 +579,7 @@ def closed_loop(
 
     steps, added = [], []
     for _ in range(max_steps):
-        remaining = [e for e in candidates if e not in current.effects]
+        remaining = [e for e in candidates if e not in current.effects and compatible(current.effects + (e,))]
         if not remaining or judged(current).explained:
             break
         diagnosis = diagnose(current, remaining)

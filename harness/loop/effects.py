@@ -36,6 +36,15 @@ Effects (each off unless switched on)
     at ``lambda_k + offset_nm`` (a spectrometer's slit function and a
     wavelength-calibration shift).  Computed on the table's 1 nm grid; at the ends
     of 400-2500 nm the kernel is truncated (``mode="nearest"``).
+``dielectric_faces``  (``index_shift``, ``dispersion``) -- exact Fresnel boundaries on
+    both faces of the slab: adding-doubling of the slab with faces of index
+    ``n(lambda) = n_P(800 nm) + index_shift + dispersion * (n_P(lambda) - n_P(800 nm))``,
+    n_P PROSPECT-D's index (:class:`harness.physics.dielectric_slab.DielectricSlabTable`).
+    Refraction, internal reflection beyond the critical angle and the angular
+    distribution of the light inside are exact for a normal beam, where
+    ``surface`` assumes isotropic light at the faces; ``dispersion`` 0 is a
+    constant index.  It replaces the slab engine (adding-doubling only) and
+    excludes ``surface`` and ``two_layer`` (:data:`EXCLUSIVE`).
 ``two_layer``  (``absorption_share``, ``scattering_share``) -- the leaf is two
     slabs (palisade above, spongy below): the upper one holds those fractions of
     tau_a and tau_s, the lower the rest, combined by flux adding
@@ -63,10 +72,11 @@ from harness.model.prospect_coefficients import ProspectCoefficients, read_prosp
 from harness.model.result import SlabOptics
 from harness.physics.plate import Body, add_interfaces, add_layers
 from harness.physics.single_scattering import single_scattering_optics
+from harness.physics.dielectric_slab import DielectricSlabTable
 from harness.physics.slab_table import AddingDoublingTable
 from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
 
-__all__ = ["EFFECTS", "HELD_PARAMETERS", "Effect", "Simulation", "bandpass", "effect_parameters", "simulate"]
+__all__ = ["EFFECTS", "EXCLUSIVE", "HELD_PARAMETERS", "compatible", "Effect", "Simulation", "bandpass", "effect_parameters", "simulate"]
 
 
 def bandpass(spectrum: np.ndarray, grid_nm: np.ndarray, wavelength_nm: np.ndarray,
@@ -112,6 +122,10 @@ EFFECTS: Mapping[str, Effect] = MappingProxyType({
         "bandpass", "Gaussian instrument bandpass and wavelength offset",
         {"fwhm_nm": 3.0, "offset_nm": 0.0}, {"fwhm_nm": (0.05, 40.0), "offset_nm": (-10.0, 10.0)},
         {"fwhm_nm": 5.0, "offset_nm": 2.0}),
+    "dielectric_faces": Effect(
+        "dielectric_faces", "exact Fresnel boundaries on both faces (adding-doubling with the faces' index)",
+        {"index_shift": 0.0, "dispersion": 1.0}, {"index_shift": (-0.3, 0.3), "dispersion": (0.0, 2.0)},
+        {"index_shift": 0.05, "dispersion": 0.5}),
     "two_layer": Effect(
         "two_layer", "two slabs with different shares of absorption and scattering (leaf asymmetry)",
         {"absorption_share": 0.5, "scattering_share": 0.5},
@@ -124,6 +138,25 @@ EFFECTS: Mapping[str, Effect] = MappingProxyType({
 #: (:func:`harness.loop.closed_loop.fit_leaf`): the surface's index scale is 1 (PROSPECT-D's
 #: n(lambda)) for the declared model, free in the adaptive one.
 HELD_PARAMETERS = frozenset({"surface.n_scale"})
+
+
+#: Pairs of effects that cannot be on together: the exact faces are solved with a single slab.
+EXCLUSIVE = frozenset({frozenset({"dielectric_faces", "surface"}), frozenset({"dielectric_faces", "two_layer"})})
+
+#: Wavelength at which ``dielectric_faces.index_shift`` is read (nm).
+FACES_REFERENCE_NM = 800.0
+
+
+def compatible(effects) -> bool:
+    """Whether ``effects`` can be switched on together (:data:`EXCLUSIVE`)."""
+    names = set(effects)
+    return not any(pair <= names for pair in EXCLUSIVE)
+
+
+def faces_index(refractive_index: np.ndarray, reference_index: float, index_shift: float,
+                dispersion: float) -> np.ndarray:
+    """The faces' index ``n_ref + index_shift + dispersion * (n - n_ref)`` (unitless)."""
+    return reference_index + index_shift + dispersion * (np.asarray(refractive_index) - reference_index)
 
 
 def effect_parameters(effects) -> dict[str, float]:
@@ -166,6 +199,9 @@ def simulate(
     with it off the slab is :func:`harness.physics.single_scattering.single_scattering_optics`.
     """
     effects = tuple(effects)
+    if not compatible(effects):
+        raise ValueError(f"effects {sorted(effects)} cannot be on together: "
+                         f"{[sorted(p) for p in EXCLUSIVE if p <= set(effects)]}")
     values = effect_parameters(effects)
     for key, value in (effect_params or {}).items():
         if key not in values:
@@ -181,28 +217,14 @@ def simulate(
         sub = table.at(wl)
     grid = sub.wavelength_nm
     tau_a, tau_s = optical_depths(leaf, sub)
-    if "multiple_scattering" not in effects:
-        engine = single_scattering_optics
-    elif engine is None:
-        engine = _default_engine()
-    if "two_layer" in effects:
-        fa, fs = values["two_layer.absorption_share"], values["two_layer.scattering_share"]
-        top = slab_from_depths(fa * tau_a, fs * tau_s, leaf.g, leaf.thickness)
-        low = slab_from_depths((1 - fa) * tau_a, (1 - fs) * tau_s, leaf.g, leaf.thickness)
-        both = engine(LeafParams(np.concatenate([top.sigma_a, low.sigma_a]),
-                                 np.concatenate([top.sigma_s, low.sigma_s]), leaf.g, leaf.thickness))
-        n = grid.size
-        halves = [SlabOptics(*(getattr(both, a)[s] for a in (
-            "reflectance", "transmittance", "unscattered_transmittance", "diffuse_reflectance",
-            "diffuse_transmittance"))) for s in (slice(0, n), slice(n, None))]
-        body = add_layers(Body.from_slab(halves[0]), Body.from_slab(halves[1]))
+    if "dielectric_faces" in effects:
+        r, t, t_unscattered = _dielectric_faces(leaf, tau_a, tau_s, sub, table, values, effects, engine)
     else:
-        body = Body.from_slab(engine(slab_from_depths(tau_a, tau_s, leaf.g, leaf.thickness)))
-    if "surface" in effects:
-        r, t, t_unscattered = add_interfaces(body, values["surface.n_scale"] * sub.refractive_index,
-                                               values["surface.alpha_deg"])
-    else:
-        r, t, t_unscattered = body.r, body.t_diffuse + body.t_direct, body.t_direct
+        if "multiple_scattering" not in effects:
+            engine = single_scattering_optics
+        elif engine is None:
+            engine = _default_engine()
+        r, t, t_unscattered = _slab_chain(leaf, tau_a, tau_s, sub, values, effects, engine)
     if "sphere_detection" not in effects:
         t = t - t_unscattered
     if "bandpass" in effects:
@@ -210,6 +232,46 @@ def simulate(
         r = bandpass(r, grid, wl, fwhm, offset)
         t = bandpass(t, grid, wl, fwhm, offset)
     return Simulation(wl, np.asarray(r), np.asarray(t), effects)
+
+
+def _slab_chain(leaf, tau_a, tau_s, sub, values, effects, engine):
+    """(R, T, unscattered T) of the index-matched slab(s) from ``engine``, with PROSPECT's interfaces."""
+    if "two_layer" in effects:
+        fa, fs = values["two_layer.absorption_share"], values["two_layer.scattering_share"]
+        top = slab_from_depths(fa * tau_a, fs * tau_s, leaf.g, leaf.thickness)
+        low = slab_from_depths((1 - fa) * tau_a, (1 - fs) * tau_s, leaf.g, leaf.thickness)
+        both = engine(LeafParams(np.concatenate([top.sigma_a, low.sigma_a]),
+                                 np.concatenate([top.sigma_s, low.sigma_s]), leaf.g, leaf.thickness))
+        n = tau_a.size
+        halves = [SlabOptics(*(getattr(both, a)[s] for a in (
+            "reflectance", "transmittance", "unscattered_transmittance", "diffuse_reflectance",
+            "diffuse_transmittance"))) for s in (slice(0, n), slice(n, None))]
+        body = add_layers(Body.from_slab(halves[0]), Body.from_slab(halves[1]))
+    else:
+        body = Body.from_slab(engine(slab_from_depths(tau_a, tau_s, leaf.g, leaf.thickness)))
+    if "surface" in effects:
+        return add_interfaces(body, values["surface.n_scale"] * sub.refractive_index, values["surface.alpha_deg"])
+    return body.r, body.t_diffuse + body.t_direct, body.t_direct
+
+
+def _dielectric_faces(leaf, tau_a, tau_s, sub, table, values, effects, engine):
+    """(R, T, unscattered T) of the slab with exact faces (:class:`DielectricSlabTable`)."""
+    if "multiple_scattering" not in effects:
+        raise ValueError("dielectric_faces is a multiple-scattering solution: switch multiple_scattering on")
+    if engine is not None:
+        raise ValueError(f"dielectric_faces is solved by adding-doubling; it cannot use the engine {engine!r}")
+    reference = float(np.interp(FACES_REFERENCE_NM, table.wavelength_nm, table.refractive_index))
+    n = faces_index(sub.refractive_index, reference, values["dielectric_faces.index_shift"],
+                    values["dielectric_faces.dispersion"])
+    tau = tau_a + tau_s
+    albedo = np.divide(tau_s, tau, out=np.zeros_like(tau), where=tau > 0)
+    faces = _faces_table()(tau, albedo, float(leaf.g), n)
+    return faces.reflectance, faces.transmittance, faces.unscattered_transmittance
+
+
+@functools.lru_cache(maxsize=1)
+def _faces_table() -> DielectricSlabTable:
+    return DielectricSlabTable()
 
 
 @functools.lru_cache(maxsize=1)

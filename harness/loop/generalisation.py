@@ -40,10 +40,13 @@ from harness.loop.effects import bandpass
 from harness.loop.runner import QUANTITIES, LeafInput, LeafLoop
 
 __all__ = ["CaseOutcome", "expected_effects", "case_input", "score_case", "rates", "stability_variants",
-           "STABILITY_STEPS_NM", "STABILITY_FWHM_NM", "PHYSICAL_EFFECTS"]
+           "STABILITY_STEPS_NM", "STABILITY_FWHM_NM", "PHYSICAL_EFFECTS", "FACE_EFFECTS"]
 
 #: Physical (leaf-structure) effects of the library; the rest are instrument effects.
-PHYSICAL_EFFECTS = ("surface", "two_layer")
+PHYSICAL_EFFECTS = ("surface", "two_layer", "dielectric_faces")
+#: Effects that are the right answer to an index step at the faces: PROSPECT's plate
+#: interfaces or the exact faces; scored as ``surface``.
+FACE_EFFECTS = ("surface", "dielectric_faces")
 #: Sampling steps (nm) and bandpass FWHMs (nm, sampled at 5 nm) of the stability check.
 STABILITY_STEPS_NM = (1.0, 2.0, 5.0, 10.0)
 STABILITY_FWHM_NM = (2.0, 6.0, 10.0)
@@ -99,7 +102,7 @@ class CaseOutcome:
 def score_case(case, result: LeafLoop) -> CaseOutcome:
     """Score the loop's outcome ``result`` on ``case`` against :func:`expected_effects`."""
     expected = expected_effects(case)
-    added = tuple(result.loop.added)
+    added = tuple(dict.fromkeys("surface" if e in FACE_EFFECTS else e for e in result.loop.added))
     leaf = result.loop.final.leaf
     anchor = {q: float("nan") for q in QUANTITIES}
     if result.anchor is not None:

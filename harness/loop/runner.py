@@ -39,7 +39,7 @@ from harness.progress import NO_PROGRESS, Progress
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["BASE_EFFECTS", "BASELINE_EFFECTS", "ENGINES", "MODELS", "QUANTITIES", "LeafInput", "LeafLoop", "LoopConfig",
+__all__ = ["BASE_EFFECTS", "BASELINE_EFFECTS", "ENGINES", "default_candidates", "MODELS", "QUANTITIES", "LeafInput", "LeafLoop", "LoopConfig",
            "analyse_leaf", "every_kth", "loop_engine", "run_leaves", "select_wavelengths"]
 
 #: Retrieved quantity -> (LeafBiochemistry field, PROSPECT parameter, ANGERS column, unit).
@@ -63,6 +63,16 @@ ENGINES = ("povray", "adding-doubling")
 MODELS = ("fixed-g", "free-g")
 
 
+def default_candidates(model: str, engine: str) -> tuple[str, ...]:
+    """Effects the loop may add by default: PROSPECT's plate interfaces, the instrument's bandpass
+    and two layers; the free-g model with the adding-doubling engine also the exact faces
+    (``dielectric_faces``, which the POV-Ray tables do not hold)."""
+    out = ("surface", "bandpass", "two_layer")
+    if model == "free-g" and engine == "adding-doubling":
+        out = ("dielectric_faces",) + out
+    return out
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     """Settings shared by every leaf (no per-leaf or per-dataset tuning)."""
@@ -70,7 +80,7 @@ class LoopConfig:
     step_nm: float = 5.0
     wl_min: float = 400.0
     wl_max: float = 2450.0
-    candidates: tuple[str, ...] = tuple(e for e in CANDIDATE_EFFECTS if e not in BASE_EFFECTS)
+    candidates: tuple[str, ...] | None = None  # None: :func:`default_candidates` of model and engine
     cv_blocks: int = 5
     bic_threshold: float = 10.0
     cv_min_gain: float = 0.02
@@ -82,12 +92,17 @@ class LoopConfig:
     def __post_init__(self):
         if self.model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
+        if self.engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {self.engine!r}")
+        if self.candidates is None:
+            object.__setattr__(self, "candidates", default_candidates(self.model, self.engine))
+        object.__setattr__(self, "candidates", tuple(self.candidates))
+        if "dielectric_faces" in self.candidates and self.engine != "adding-doubling":
+            raise ValueError("the candidate dielectric_faces is solved by adding-doubling: use engine adding-doubling")
         if not self.step_nm > 0:
             raise ValueError(f"step must be > 0 nm, got {self.step_nm}")
         if not 400.0 <= self.wl_min < self.wl_max <= 2500.0:
             raise ValueError(f"need 400 <= wl-min < wl-max <= 2500 nm, got {self.wl_min}, {self.wl_max}")
-        if self.engine not in ENGINES:
-            raise ValueError(f"engine must be one of {ENGINES}, got {self.engine!r}")
         bad = [e for e in self.candidates if e not in CANDIDATE_EFFECTS]
         if bad:
             raise ValueError(f"unknown candidate effects {bad}; known: {list(CANDIDATE_EFFECTS)}")

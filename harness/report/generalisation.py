@@ -11,7 +11,7 @@ import numpy as np
 
 from harness.loop.closed_loop import retrieval_summary
 from harness.loop.generalisation import CaseOutcome, rates
-from harness.loop.runner import QUANTITIES, LeafLoop, LoopConfig
+from harness.loop.runner import QUANTITIES, LeafLoop, LoopConfig, default_candidates
 from harness.loop.verdict import VERDICT_RATIO
 from harness.render.forward import ForwardResult
 from harness.report.html import write_index_html
@@ -123,9 +123,12 @@ def markdown(outcomes, stability, tabs, *, config: LoopConfig, command: str, see
         "there is a stand-in for missing structure (a false claim in false_claim_*, not an instrument claim).",
         "",
         f"Loop settings: {config.step_nm:g} nm grid as sampled, engine {config.engine}, candidates "
-        f"{', '.join(config.candidates)}, BIC threshold {config.bic_threshold:g}, CV gain > "
-        f"{config.cv_min_gain:.0%}, {config.cv_blocks} CV folds.  Models: `fixed-g` (g 0.5, PROSPECT-D's index, "
-        "lag-1 effective n) and `free-g` (g and the index scale fitted, one effective point per 10 nm).",
+        f"{'; '.join(f'{m}: ' + ', '.join(default_candidates(m, config.engine)) for m in outcomes)}, BIC "
+        f"threshold {config.bic_threshold:g}, CV gain > {config.cv_min_gain:.0%}, {config.cv_blocks} CV folds.  "
+        "Models: `fixed-g` (g 0.5, PROSPECT-D's index, lag-1 effective n) and `free-g` (g fitted, and the faces' "
+        "index: the plate interfaces' scale, or the exact faces' shift and dispersion; one effective point per "
+        "10 nm).  `dielectric_faces` (exact Fresnel faces) and `surface` (PROSPECT's plate interfaces) both "
+        "count as the surface answer.",
         "",
         f"Rerun: `{command}`  ({wall_seconds:.0f} s wall, {workers} worker process{'es' if workers > 1 else ''}).",
         "",

@@ -123,8 +123,8 @@ def test_harness_files_reads_the_manifest(tmp_path):
     assert harness_files(tmp_path) is None
     (tmp_path / "manifest.json").write_text("{not json")
     assert harness_files(tmp_path) is None
-    (tmp_path / "manifest.json").write_text(json.dumps({"outputs": ["a.csv", "b.png"]}))
-    assert harness_files(tmp_path) == {"a.csv", "b.png", "manifest.json", "run.json"}
+    (tmp_path / "manifest.json").write_text(json.dumps({"outputs": ["a.csv", "b.png", "exports/leaf/leaf.pov"]}))
+    assert harness_files(tmp_path) == {"a.csv", "b.png", "exports", "manifest.json", "run.json"}
 
 
 def _leaf_table(path, scale=1.0, first=780, last=920):

@@ -130,9 +130,10 @@ def write_manifest(path: Path, manifest: dict, run: dict | None = None) -> None:
 def harness_files(folder: Path) -> frozenset[str] | None:
     """Names of the files the harness wrote into the run folder ``folder``, by its own manifest.
 
-    Its ``manifest.json``'s ``outputs`` and :data:`MANIFEST_FILES`; None where the folder has no
-    manifest, or one that is not JSON or has no list of file names under ``outputs`` (then nothing
-    in the folder is known to be the harness's).
+    Its ``manifest.json``'s ``outputs`` and :data:`MANIFEST_FILES`, as names in the folder itself
+    (an output ``sub/file`` makes ``sub`` the harness's); None where the folder has no manifest, or
+    one that is not JSON or has no list of file names under ``outputs`` (then nothing in the folder
+    is known to be the harness's).
     """
     try:
         manifest = json.loads((Path(folder) / "manifest.json").read_text())
@@ -141,4 +142,4 @@ def harness_files(folder: Path) -> frozenset[str] | None:
     outputs = manifest.get("outputs") if isinstance(manifest, dict) else None
     if not isinstance(outputs, list) or not all(isinstance(name, str) for name in outputs):
         return None
-    return frozenset(outputs) | frozenset(MANIFEST_FILES)
+    return frozenset(Path(name).parts[0] for name in outputs if Path(name).parts) | frozenset(MANIFEST_FILES)

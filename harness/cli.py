@@ -502,12 +502,10 @@ def _run_folder(results: Path, run_id: str, force: bool = False):
 
 # --------------------------------------------------------------------------- export / render-scene
 
-#: Default wavelengths of an exported leaf, nm.
-EXPORT_WAVELENGTHS = tuple(float(w) for w in range(400, 2401, 100))
-
-
 def _export_commands(sub) -> None:
     """The ``export`` and ``render-scene`` subcommands."""
+    from harness.report.export import EXPORT_WAVELENGTHS_NM
+
     exp = sub.add_parser(
         "export",
         help="write a fitted leaf of a loop run as a self-contained POV-Ray scene folder",
@@ -517,10 +515,12 @@ def _export_commands(sub) -> None:
     exp.add_argument("run_folder", type=Path, nargs="?", metavar="RUN", help="loop run folder (holds leaves.csv)")
     exp.add_argument("leaf", nargs="?", help="leaf id (the leaves.csv 'leaf' column)")
     exp.add_argument("--out", type=Path, default=None, help="folder to write (replaced whole if it exists)")
-    exp.add_argument("--wavelengths", type=float, nargs="+", default=list(EXPORT_WAVELENGTHS), metavar="NM",
+    exp.add_argument("--wavelengths", type=float, nargs="+", default=list(EXPORT_WAVELENGTHS_NM), metavar="NM",
                      help="wavelengths of the spectrum, nm (default 400-2400 every 100)")
     exp.add_argument("--example", action="store_true",
                      help="export the built-in synthetic leaf (harness.loop.scene_render.EXAMPLE_LEAF) instead")
+    exp.add_argument("--force", action="store_true",
+                     help="replace --out even where it holds files the export did not write (renders, rt.csv)")
     exp.set_defaults(run=_export, default_run_id=None)
     ren = sub.add_parser(
         "render-scene",
@@ -538,7 +538,8 @@ def _export(args, argv) -> int:
     """``export``: one leaf of a loop run (or the synthetic example) into a scene folder."""
     import csv
 
-    from harness.loop.scene_render import EXAMPLE_LEAF, export_leaf, fitted_leaf_from_row
+    from harness.loop.scene_render import EXAMPLE_LEAF, fitted_leaf_from_row
+    from harness.report.export import write_export
     from harness.scene.export import ExportError
 
     try:
@@ -561,9 +562,9 @@ def _export(args, argv) -> int:
             leaf_id, leaf, effects, params = fitted_leaf_from_row(rows[0])
             source = f"leaf {leaf_id} of the loop run {args.run_folder.name} (leaves.csv: parameters rounded as stored)"
         out = args.out or args.run_folder / "exports" / leaf_id
-        with _run_folder(out.parent, out.name) as folder:
-            written = export_leaf(folder, leaf_id, leaf, effects, params, args.wavelengths, source=source,
-                                  command="python -m harness " + " ".join(argv))
+        with _run_folder(out.parent, out.name, force=args.force) as folder:
+            written = write_export(folder, leaf_id, leaf, effects, params, args.wavelengths, argv=argv,
+                                   source=source)
     except ExportError as err:
         raise InputError(str(err)) from err
     print(f"leaf {leaf_id}: wrote {len(written)} files into {out}; render with: cd {out} && povray leaf.ini")

@@ -179,3 +179,31 @@ def test_non_finite_parameters_never_reach_a_scene(tmp_path):
         fitted_leaf_from_row({"leaf": "a", "added": "-", "final_params": "chlorophyll=nan g=0.5"})
     with pytest.raises(ExportError, match="multiple_scattering"):
         plan_bands(LEAF, [500.0], ("sphere_detection",))
+
+
+def test_the_loop_report_exports_the_leaves_it_names(tmp_path):
+    from test_loop_cli import _leaf_csv
+
+    spectra = _leaf_csv(tmp_path / "leaf.csv")
+    results = tmp_path / "results"
+    assert main(["loop", str(spectra), "--step", "20", "--cv-blocks", "3", "--candidates", "surface",
+                 "--no-anchor", "--engine", "adding-doubling", "--results", str(results)]) == 0
+    run = results / "loop-leaf"
+    assert "[leaf](exports/leaf/README.md)" in (run / "report.md").read_text()
+    exported = read_leaf_folder(run / "exports" / "leaf")
+    assert exported.command.startswith("python -m harness loop")
+    # the leaf.json model is the loop's own spectrum at the exported wavelengths (400-2400 every 100 nm,
+    # all on the run's 20 nm grid): the same simulate, the same engine, bit for bit
+    with (run / "leaves.csv").open() as stream:
+        row = next(csv.DictReader(stream))
+    leaf_id, leaf, effects, params = fitted_leaf_from_row(row)
+    assert leaf_id == "leaf" and effects == exported.effects
+    again = simulate(exported.biochemistry, exported.wavelength_nm, exported.effects, exported.effect_params)
+    assert np.array_equal(again.reflectance, exported.model_r)
+    # leaves.csv rounds the parameters (6 and 4 decimals); an export from it models nearly the same
+    # leaf (measured: 2.0e-6 in R, 2.8e-6 in T; 2e-5 is ten times that)
+    rounded = simulate(leaf, exported.wavelength_nm, effects, params)
+    assert np.abs(rounded.reflectance - exported.model_r).max() < 2e-5
+    assert np.abs(rounded.transmittance - exported.model_t).max() < 2e-5
+    assert main(["export", str(run), "leaf"]) == 0  # the report's folder has a manifest: replaced
+    assert "leaves.csv" in read_leaf_folder(run / "exports" / "leaf").source

@@ -10,7 +10,7 @@ from harness.cli import main
 from harness.loop.effects import simulate
 
 EXPECTED = {"report.md", "manifest.json", "before_after.csv", "effects.csv", "steps.csv", "leaves.csv",
-            "residuals.png", "residual_quantiles.csv", "index.html"}
+            "residuals.png", "residual_quantiles.csv", "index.html", "exports"}
 
 
 def _leaf_csv(path, step_nm=20.0):

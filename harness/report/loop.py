@@ -27,6 +27,7 @@ from harness.model.prospect_coefficients import read_prospect_d
 from harness.model.regions import REGIONS, region_masks
 from harness.render.forward import ForwardResult
 from harness.report.figures import pyplot, save_figures
+from harness.report.export import export_loop_leaves
 from harness.report.html import write_index_html
 from harness.report.manifest import build_manifest, package_versions, write_manifest
 from harness.report.tables import markdown_table, write_tables
@@ -596,7 +597,8 @@ def figures(results: Sequence[LeafLoop], residual_table: tuple[list[str], list[l
 
 
 def write_loop_report(folder, results: Sequence[LeafLoop], config: LoopConfig, *, source: str, argv: list[str],
-                      inputs: Sequence[str], wall_seconds: float, workers: int, engine=None) -> list[str]:
+                      inputs: Sequence[str], wall_seconds: float, workers: int, engine=None,
+                      export: bool = True) -> list[str]:
     """The CSV tables, figures, ``report.md``, ``manifest.json`` and ``index.html`` of a loop run into ``folder``.
 
     Parameters
@@ -619,6 +621,9 @@ def write_loop_report(folder, results: Sequence[LeafLoop], config: LoopConfig, *
         Worker processes the leaves were fitted on.
     engine : object, optional
         The multiple-scattering slab engine (None: the tabulated adding-doubling).
+    export : bool
+        Export the leaves the report names as POV-Ray scene folders into ``exports/``
+        (:func:`harness.report.export.export_loop_leaves`) and link them from report.md.
 
     Returns
     -------
@@ -629,10 +634,12 @@ def write_loop_report(folder, results: Sequence[LeafLoop], config: LoopConfig, *
     tabs = tables(results, config)
     outputs = write_tables(folder, tabs)
     outputs += save_figures(folder, figures(results, tabs["residual_quantiles.csv"]))
-    outputs += ["report.md", "manifest.json"]
+    exports = export_loop_leaves(folder, results, argv) if export else []
+    outputs += (["exports"] if exports else []) + ["report.md", "manifest.json"]
     command = "python -m harness " + " ".join(argv)
     (folder / "report.md").write_text(markdown(results, config, tabs, source=source, command=command,
-                                               outputs=outputs, wall_seconds=wall_seconds, workers=workers))
+                                               outputs=outputs, wall_seconds=wall_seconds, workers=workers)
+                                      + "".join(line + "\n" for line in exports))
     # the manifest's parameter hash: the final fitted slabs of every leaf
     table = read_prospect_d()
     slabs = [leaf_params(r.loop.final.leaf, table.at(r.wavelength_nm)) for r in results]

@@ -78,7 +78,8 @@ class LeafSpectrum:
     effect_params : mapping
         ``{"effect.parameter": value}`` of those effects (defaults filled in).
     engine : str
-        "povray" (rendered slab table) or "adding-doubling".
+        "povray" (rendered slab table), "adding-doubling", or "single scattering" (the closed
+        form, where ``multiple_scattering`` is off).
     """
 
     wavelength_nm: np.ndarray
@@ -222,7 +223,8 @@ def run_leaf(
     sim = simulate(leaf, wl, effects, effect_params, engine=slab_engine)
     params = {**effect_parameters(effects), **{k: float(v) for k, v in (effect_params or {}).items()}}
     return LeafSpectrum(_frozen(sim.wavelength_nm), _frozen(sim.reflectance), _frozen(sim.transmittance), leaf,
-                        sim.effects, MappingProxyType(params), engine)
+                        sim.effects, MappingProxyType(params),
+                        engine if "multiple_scattering" in effects else "single scattering")
 
 
 def _checked(name: str, value) -> float:

@@ -66,6 +66,7 @@ def test_single_scattering_is_what_the_effects_off_give():
     same = simulate(LeafBiochemistry(anthocyanins=0.0), [800.0])
     assert bare.reflectance[0] == same.reflectance[0] and bare.transmittance[0] == same.transmittance[0]
     assert bare.reflectance[0] < 0.1  # the first order only: 0.046, where the realistic leaf has 0.45
+    assert bare.engine == "single scattering"
 
 
 def test_spectral_shape_follows_prospect_d(default_leaf, prospect):

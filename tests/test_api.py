@@ -124,3 +124,12 @@ def test_povray_engine_agrees_with_adding_doubling(default_leaf):
     # measured on this leaf 0.0007 in R and in T
     assert np.abs(rendered.reflectance - default_leaf.reflectance).max() < 0.0039
     assert np.abs(rendered.transmittance - default_leaf.transmittance).max() < 0.0018
+
+
+def test_docstring_example_prints_what_it_says():
+    import doctest
+
+    import harness.api
+
+    result = doctest.testmod(harness.api)
+    assert result.attempted >= 3 and result.failed == 0

@@ -56,11 +56,12 @@ import reprlib
 import sys
 import threading
 import uuid
+import weakref
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from typing import Any, Callable, Sequence
 
 from harness.progress import NO_PROGRESS, Progress
-from harness.render import povray
+from harness.render import povray, server
 
 __all__ = [
     "Backend",
@@ -132,25 +133,49 @@ class Backend:
 
 
 class InProcessBackend(Backend):
-    """A thread pool in this process (serial when there is one slot or one item)."""
+    """A thread pool in this process (serial when there is one slot or one item).
+
+    With ``serve`` (default :func:`harness.render.server.server_enabled`) its tasks'
+    POV-Ray renders go to long-lived processes (:class:`harness.render.server.ServerPool`,
+    same pixels, no 0.7 s start per render), kept until :meth:`close`.
+    """
 
     kind = "in-process"
 
-    def __init__(self, slots: int = 1):
+    def __init__(self, slots: int = 1, *, serve: bool | None = None):
         self.slots = max(1, int(slots))
         # shared by every map() call: concurrent maps (the successive orders run one per
         # discretisation class) still run at most ``slots`` tasks at once
         self._running = threading.BoundedSemaphore(self.slots)
+        self.serve = server.server_enabled() if serve is None else bool(serve)
+        self._pool: server.ServerPool | None = None
+        self._pool_lock = threading.Lock()
 
     def __repr__(self) -> str:
-        return f"InProcessBackend(slots={self.slots})"
+        return f"InProcessBackend(slots={self.slots}{', served' if self.serve else ''})"
 
     def map(self, fn, items, *, labels=None, progress=NO_PROGRESS) -> list:
         items = list(items)
         labels = _labels(items, labels)
+        if self.serve:
+            fn = functools.partial(_served, self._server_pool(), fn)
         if self.slots == 1 or len(items) <= 1:
             return self._serial(fn, items, labels, progress)
         return self._threaded(fn, items, labels, progress)
+
+    def close(self) -> None:
+        """Stop the POV-Ray processes this backend started."""
+        with self._pool_lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.close()
+
+    def _server_pool(self) -> "server.ServerPool":
+        with self._pool_lock:
+            if self._pool is None:
+                self._pool = server.ServerPool()
+                weakref.finalize(self, self._pool.close)  # a backend dropped unclosed
+            return self._pool
 
     @staticmethod
     def _serial(fn, items, labels, progress) -> list:
@@ -246,6 +271,12 @@ class DaskBackend(Backend):
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+
+
+def _served(pool: "server.ServerPool", fn: Callable[[Any], Any], item: Any) -> Any:
+    """``fn(item)`` with its POV-Ray renders sent to ``pool``."""
+    with server.serving(pool):
+        return fn(item)
 
 
 def map_renders(backend: Backend, fn, items, *, labels=None, progress: Progress = NO_PROGRESS) -> list:

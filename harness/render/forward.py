@@ -235,6 +235,7 @@ def render_batch_image(tiles: Tiles, include: str, workdir: Path, timeout_s: flo
             height=height,
             library_paths=(SCENE_DIR,),
             timeout_s=timeout_s,
+            mesh_row=True,  # nadir_detector.inc: pixel k is mesh_camera face k
         )
     )
 

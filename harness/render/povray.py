@@ -34,6 +34,8 @@ manifest records it.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import ctypes
 import functools
 import inspect
@@ -58,6 +60,7 @@ from harness.io.exr import read_exr_rgb
 __all__ = [
     "INSTALL_HINT",
     "PovrayError",
+    "ROUTE",
     "RenderJob",
     "SANDBOX_ENV",
     "SYSTEM_DEVICES",
@@ -68,7 +71,10 @@ __all__ = [
     "landlock_abi",
     "povray_binary",
     "povray_version",
+    "checked_image",
+    "registered",
     "render",
+    "render_one_shot",
     "sandbox_status",
 ]
 
@@ -92,6 +98,9 @@ _CANCELLED_STATUS = 2
 #: POV-Ray processes started by :func:`render` and still running (see :func:`cancel_running`).
 _RUNNING: set[subprocess.Popen] = set()
 _RUNNING_LOCK = threading.Lock()
+#: Where :func:`render` sends a job in this context: None for a one-shot process, else a
+#: :class:`harness.render.server.ServerPool` (set by :func:`harness.render.server.serving`).
+ROUTE: contextvars.ContextVar = contextvars.ContextVar("povleaf_render_route", default=None)
 
 
 class PovrayError(RuntimeError):
@@ -109,6 +118,9 @@ class RenderJob:
     library_paths: tuple[Path, ...]
     threads: int = 1
     timeout_s: float = 600.0
+    #: One image row from a ``mesh_camera`` of distribution 0 (pixel k is face k, whatever
+    #: the width): a render server may render it wider and keep the first ``width`` pixels.
+    mesh_row: bool = False
 
 
 def povray_binary() -> str:
@@ -185,8 +197,19 @@ def render(job: RenderJob, attempts: int = 2) -> np.ndarray:
     """Render ``job`` and return its image, float64 array (height, width, 3).
 
     Tries up to ``attempts`` times; the last failure raises :class:`PovrayError`
-    with the tail of POV-Ray's log.  A cancelled render raises at once.
+    with the tail of POV-Ray's log.  A cancelled render raises at once.  Within
+    :func:`harness.render.server.serving` (an in-process backend's tasks) the job
+    goes to a long-lived POV-Ray process, with the same pixels; else
+    :func:`render_one_shot`.
     """
+    route = ROUTE.get()
+    if route is not None:
+        return route.render(job, attempts)
+    return render_one_shot(job, attempts)
+
+
+def render_one_shot(job: RenderJob, attempts: int = 2) -> np.ndarray:
+    """:func:`render` in a POV-Ray process of its own."""
     if attempts < 1:
         raise ValueError(f"attempts must be >= 1, got {attempts}")
     binary = povray_binary()
@@ -213,18 +236,36 @@ def render(job: RenderJob, attempts: int = 2) -> np.ndarray:
                 raise PovrayError(f"{problem} (scene {job.scene}; not retried)")
             continue
         try:
-            image = read_exr_rgb(output)
-        except (OSError, RuntimeError, ValueError) as err:
-            problem = f"POV-Ray wrote no readable image {output}: {err}"
-            continue
-        if image.shape[:2] != (job.height, job.width):
-            problem = f"image {output} is {image.shape[:2]}, expected {(job.height, job.width)}"
-            continue
-        if not np.isfinite(image).all():
-            problem = f"image {output} holds non-finite pixels"
-            continue
-        return image
+            return checked_image(output, job)
+        except PovrayError as err:
+            problem = str(err)
     raise PovrayError(f"{problem} (scene {job.scene}, {attempts} attempt(s); log {log_path})")
+
+
+def checked_image(output: Path, job: RenderJob, width: int | None = None) -> np.ndarray:
+    """The image POV-Ray wrote for ``job`` (``width`` wide, default ``job.width``), or PovrayError."""
+    try:
+        image = read_exr_rgb(output)
+    except (OSError, RuntimeError, ValueError) as err:
+        raise PovrayError(f"POV-Ray wrote no readable image {output}: {err}") from err
+    expected = (job.height, width or job.width)
+    if image.shape[:2] != expected:
+        raise PovrayError(f"image {output} is {image.shape[:2]}, expected {expected}")
+    if not np.isfinite(image).all():
+        raise PovrayError(f"image {output} holds non-finite pixels")
+    return image
+
+
+@contextlib.contextmanager
+def registered(process: subprocess.Popen):
+    """Within the block, :func:`cancel_running` also signals ``process``."""
+    with _RUNNING_LOCK:
+        _RUNNING.add(process)
+    try:
+        yield process
+    finally:
+        with _RUNNING_LOCK:
+            _RUNNING.discard(process)
 
 
 def _default_interrupt() -> None:
@@ -238,17 +279,13 @@ def _run(args: list[str], env: dict, job: RenderJob) -> subprocess.CompletedProc
     with subprocess.Popen(args, cwd=job.workdir, env=env, stdin=subprocess.DEVNULL,
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, errors="replace",
                           preexec_fn=_default_interrupt) as process:
-        with _RUNNING_LOCK:
-            _RUNNING.add(process)
-        try:
-            stdout, stderr = process.communicate(timeout=job.timeout_s)
-        except BaseException:
-            process.kill()
-            process.wait()
-            raise
-        finally:
-            with _RUNNING_LOCK:
-                _RUNNING.discard(process)
+        with registered(process):
+            try:
+                stdout, stderr = process.communicate(timeout=job.timeout_s)
+            except BaseException:
+                process.kill()
+                process.wait()
+                raise
     return subprocess.CompletedProcess(args, process.returncode, stdout, stderr)
 
 

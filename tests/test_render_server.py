@@ -1,0 +1,213 @@
+"""Long-lived POV-Ray processes (harness.render.server): same pixels as one-shot renders,
+bounded waits, failures and recovery, confinement, and the backends that use them."""
+
+import dataclasses
+import os
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from harness.model.params import LeafParams
+from harness.render import povray, server
+from harness.render.backend import InProcessBackend
+from harness.render.cache import RenderCache
+from harness.render.forward import forward
+from harness.render.povray import PovrayError, RenderJob
+from harness.scene.batch import BATCH_SCENE, SCENE_DIR, MediaQuality, batch_include, image_size, pack_tiles
+
+pytestmark = pytest.mark.requires_povray
+
+GOOD = "#version 3.7;\nbackground { rgb <0.25, 0.5, 1> }\ncamera { location -z look_at 0 }\n"
+#: A small lit sphere seen in perspective: every pixel depends on the image size.
+SPHERE = ("#version 3.7;\ncamera { location <0, 0, -3> look_at 0 }\nlight_source { <2, 4, -3> rgb 1 }\n"
+          "sphere { 0, 1 pigment { rgb <1, 0.5, 0.2> } }\n")
+#: Parses for seconds (about 2e6 loop steps a second): a frame still running when it is killed.
+SLOW = "#version 3.7;\n#declare I = 0; #while (I < 3e7) #declare I = I + 1; #end\n" + GOOD.split("\n", 1)[1]
+
+
+def _scene_job(tmp_path, text, name="scene", **kw):
+    folder = tmp_path / name
+    folder.mkdir()
+    (folder / "scene.pov").write_text(text)
+    kw.setdefault("timeout_s", 60.0)
+    return RenderJob(scene=folder / "scene.pov", workdir=folder, width=kw.pop("width", 2),
+                     height=kw.pop("height", 1), library_paths=(folder,), **kw)
+
+
+def _batch_job(tmp_path, name, sets, quality, seed):
+    rng = np.random.default_rng(seed)
+    params = LeafParams(rng.uniform(0.05, 3, sets), rng.uniform(0.05, 6, sets), rng.choice([-0.3, 0.0, 0.5], sets))
+    tiles = pack_tiles(params)
+    folder = tmp_path / name
+    folder.mkdir()
+    (folder / "batch.inc").write_text(batch_include(tiles, quality))
+    width, height = image_size(tiles)
+    return RenderJob(scene=SCENE_DIR / BATCH_SCENE, workdir=folder, width=width, height=height,
+                     library_paths=(SCENE_DIR,), timeout_s=60.0, mesh_row=True)
+
+
+def _server_of(pool, job):
+    (one,) = [s for s in pool.servers if s.key == server.server_key(job, povray.povray_binary())]
+    return one
+
+
+@pytest.fixture(scope="module")
+def pool():
+    with server.ServerPool(per_key=1) as shared:
+        yield shared
+
+
+def test_batch_frames_are_bit_identical_to_one_shot_renders(tmp_path, pool):
+    # every media method (1: sample positions without jitter; 3: adaptive), widths of one
+    # widened process (64 pixels), and frames after the first: each decoded EXR equals the
+    # one-shot render's to the bit
+    jobs = [_batch_job(tmp_path, f"b{k}", sets, MediaQuality(method=method), seed=k)
+            for k, (sets, method) in enumerate([(7, 1), (25, 2), (40, 3), (13, 1), (31, 2)])]
+    served = [pool.render(job) for job in jobs]
+    one = _server_of(pool, jobs[0])
+    assert one.key.width == 64 and all(_server_of(pool, job) is one for job in jobs)
+    assert one.frames >= len(jobs) and one.starts == 1  # one process, one frame per job
+    assert all("render server" in (job.workdir / "leaf_batch.log").read_text() for job in jobs)
+    for job, image in zip(jobs, served):
+        alone = povray.render_one_shot(job)
+        assert image.shape == alone.shape == (1, job.width, 3)
+        assert np.array_equal(image, alone), job.workdir.name
+
+
+def test_perspective_frames_match_one_shot_at_their_own_size(tmp_path, pool):
+    jobs = [_scene_job(tmp_path, SPHERE, f"s{k}", width=8, height=8) for k in range(2)]
+    served = [pool.render(job) for job in jobs]
+    alone = povray.render_one_shot(jobs[0])
+    assert alone[..., 0].std() > 0  # an image with structure, not a flat background
+    for image in served:
+        assert np.array_equal(image, alone)
+
+
+def test_scene_reading_the_frame_clock_renders_one_shot(tmp_path):
+    job = _scene_job(tmp_path, GOOD.replace("rgb <0.25", "rgb <0.25 + clock"))
+    assert "clock" in server.servable(job)
+    with server.ServerPool() as own:
+        image = own.render(job)
+        assert own.servers == []
+    np.testing.assert_array_equal(image[0, 0], [0.25, 0.5, 1.0])
+
+
+def test_scene_outside_the_library_paths_renders_one_shot(tmp_path):
+    job = _scene_job(tmp_path, GOOD)
+    job = RenderJob(job.scene, job.workdir, 2, 1, library_paths=(), timeout_s=60.0)
+    assert "not a library path" in server.servable(job)
+
+
+def test_idle_server_waits_without_using_a_core(tmp_path, pool):
+    # measured: 0 clock ticks in 2 s (blocked in open() on the FIFO gate; POV-Ray's own
+    # threads wake every 50 ms for microseconds); a busy-wait would use 100%
+    job = _scene_job(tmp_path, GOOD)
+    pool.render(job)
+    process = _server_of(pool, job)
+    time.sleep(0.3)
+    before, start = _cpu_ticks(process.pid), time.monotonic()
+    time.sleep(1.0)
+    used = (_cpu_ticks(process.pid) - before) / os.sysconf("SC_CLK_TCK") / (time.monotonic() - start)
+    assert used < 0.05
+    assert process.ready()
+
+
+def _cpu_ticks(pid: int) -> int:
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])  # utime + stime
+
+
+def test_killed_process_is_restarted_by_the_next_render(tmp_path, pool):
+    job = _scene_job(tmp_path, GOOD)
+    pool.render(job)
+    process = _server_of(pool, job)
+    starts = process.starts
+    os.kill(process.pid, 9)  # while idle
+    np.testing.assert_array_equal(pool.render(job)[0, 0], [0.25, 0.5, 1.0])
+    assert process.starts == starts + 1
+
+
+def test_process_killed_mid_frame_fails_that_frame_then_recovers(tmp_path, pool):
+    slow = _scene_job(tmp_path, SLOW)
+    pool.render(dataclasses.replace(slow, scene=_write(slow.workdir / "good.pov", GOOD)))
+    process = _server_of(pool, slow)  # idle, its process started
+    killer = threading.Timer(0.5, lambda: os.kill(process.pid, 9))
+    killer.start()
+    with pytest.raises(PovrayError, match="killed"):
+        pool.render(slow, attempts=1)
+    killer.join()
+    assert not process.alive
+    (slow.workdir / "scene.pov").write_text(GOOD)
+    np.testing.assert_array_equal(pool.render(slow)[0, 0], [0.25, 0.5, 1.0])
+    assert process.starts == 2
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_frame_that_does_not_appear_in_time_kills_the_process(tmp_path, pool):
+    job = _scene_job(tmp_path, SLOW, timeout_s=0.5)
+    start = time.monotonic()
+    with pytest.raises(PovrayError, match=r"did not appear within 0.5 s; the process was killed"):
+        pool.render(job, attempts=1)
+    assert time.monotonic() - start < 5
+    assert not _server_of(pool, job).alive
+
+
+def test_parse_error_is_reported_and_the_next_job_renders(tmp_path, pool):
+    job = _scene_job(tmp_path, "#version 3.7;\nbox { <0,0,0> }\n")
+    with pytest.raises(PovrayError, match="Parse Error"):
+        pool.render(job, attempts=1)
+    (job.workdir / "scene.pov").write_text(GOOD)
+    np.testing.assert_array_equal(pool.render(job)[0, 0], [0.25, 0.5, 1.0])
+    assert _server_of(pool, job).starts == 2
+
+
+@pytest.mark.requires_landlock
+def test_served_scene_is_confined(tmp_path, pool, monkeypatch):
+    monkeypatch.setenv(povray.SANDBOX_ENV, "require")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "secret.inc").write_text("#declare Secret = 1;\n")
+    reads = _scene_job(tmp_path, f'#include "{outside / "secret.inc"}"\n' + GOOD, "reads")
+    with pytest.raises(PovrayError, match="secret.inc"):
+        pool.render(reads, attempts=1)
+    writes = _scene_job(tmp_path, f'#fopen F "{outside / "note.txt"}" write\n#fclose F\n' + GOOD, "writes")
+    with pytest.raises(PovrayError):
+        pool.render(writes, attempts=1)
+    assert not (outside / "note.txt").exists()
+    assert not (writes.workdir / "note.txt").exists()
+
+
+def test_idle_servers_are_stopped_and_restarted_on_demand(tmp_path):
+    with server.ServerPool(idle_s=0.2) as own:
+        own.render(_scene_job(tmp_path, GOOD))
+        deadline = time.monotonic() + 5
+        while own.servers and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert own.servers == []
+        np.testing.assert_array_equal(own.render(_scene_job(tmp_path, GOOD, "again"))[0, 0], [0.25, 0.5, 1.0])
+
+
+def test_forward_through_served_backend_matches_one_shot_and_cache_keys(tmp_path):
+    rng = np.random.default_rng(3)
+    params = LeafParams(rng.uniform(0.1, 2, 20), rng.uniform(0.1, 4, 20), 0.2)
+    results = {}
+    for serve in (False, True):
+        with InProcessBackend(2, serve=serve) as backend:
+            results[serve] = forward(params, cache=RenderCache(tmp_path / f"cache-{serve}"), backend=backend)
+    assert np.array_equal(results[True].reflectance, results[False].reflectance)
+    assert np.array_equal(results[True].transmittance, results[False].transmittance)
+    assert [r.cache_key for r in results[True].renders] == [r.cache_key for r in results[False].renders]
+    assert not any(r.cached for r in results[True].renders)
+
+
+def test_closed_pool_refuses_jobs(tmp_path):
+    own = server.ServerPool()
+    own.close()
+    with pytest.raises(PovrayError, match="closed"):
+        own.render(_scene_job(tmp_path, GOOD))

@@ -32,14 +32,16 @@ EXPORT_WAVELENGTHS_NM = tuple(float(w) for w in range(400, 2401, 100))
 
 def write_export(folder, leaf_id: str, leaf: LeafBiochemistry, effects: Sequence[str],
                  effect_params: Mapping[str, float], wavelength_nm, *, argv: Sequence[str], source: str,
-                 engine: Callable | None = None, model_engine: str | None = None) -> list[str]:
+                 engine: Callable | None = None, model_engine: str | None = None,
+                 command: str | None = None) -> list[str]:
     """One leaf's scene folder and its ``manifest.json`` into the existing ``folder``; the names written.
 
     ``argv``: the arguments of the command that made it (recorded in leaf.json, README.md and the
-    manifest: the export command's, or the loop's when its report exports the leaf).
+    manifest: the export command's, or the loop's when its report exports the leaf); ``command``: the
+    rerun line, default ``python -m harness`` and ``argv``.
     """
     folder = Path(folder)
-    command = "python -m harness " + " ".join(argv)
+    command = command or "python -m harness " + " ".join(argv)
     written = export_leaf(folder, leaf_id, leaf, effects, effect_params, wavelength_nm, engine=engine,
                           model_engine=model_engine, source=source, command=command)
     bands = read_leaf_folder(folder).bands
@@ -49,7 +51,7 @@ def write_export(folder, leaf_id: str, leaf: LeafBiochemistry, effects: Sequence
     manifest = build_manifest(list(argv), slabs, MediaQuality(), ForwardResult(np.zeros(0), np.zeros(0)), outputs)
     manifest.update(note="an exported leaf: scene files, the bands' optical thicknesses (the parameter hash: "
                     "every band's slab, upper layer first), no renders; render with povray leaf.ini or "
-                    "python -m harness render-scene", leaf=leaf_id, source=source)
+                    "python -m harness render-scene", leaf=leaf_id, source=source, rerun=command)
     write_manifest(folder / "manifest.json", manifest)
     return outputs
 

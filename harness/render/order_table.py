@@ -91,11 +91,11 @@ __all__ = [
 ]
 
 #: Orders of the conservative slabs: as the forward model's, but up to 200 orders and 200
-#: height nodes above tau* 8 (the thick conservative slabs have the slowest modes and sum
+#: height nodes above tau* 4 (the thick conservative slabs have the slowest modes and sum
 #: every order's discretisation error; they are rendered once per g, not once per albedo).
-#: At g 0.5, tau 20, albedo 0.999 hemispherical R was 0.0038 below adding-doubling with
-#: 96 nodes, 0.0016 with 200 (tau 9-20: 56-60 orders, 99 s -> 203 s on 2 shared cores).
-ORDER_TABLE_QUALITY = OrdersQuality(max_orders=200, thick_depth_nodes=200)
+#: At g 0.5, albedo 0.999, hemispherical R was 0.0038 below adding-doubling at tau 20 with
+#: 96 nodes, 0.0016 with 200; at tau 7.26 and albedo 1, 0.0036 below with 48 nodes.
+ORDER_TABLE_QUALITY = OrdersQuality(max_orders=200, thick_depth_nodes=200, thick_optical_depth=4.0)
 _DETECTORS = ("hemispherical", "nadir")
 _COLUMNS = {"nadir": (0, 1), "hemispherical": (2, 3)}  # in SuccessiveOrdersResult.order_exits
 

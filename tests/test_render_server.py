@@ -211,3 +211,25 @@ def test_closed_pool_refuses_jobs(tmp_path):
     own.close()
     with pytest.raises(PovrayError, match="closed"):
         own.render(_scene_job(tmp_path, GOOD))
+
+
+def test_render_uses_the_shared_pool_unless_switched_off(tmp_path, monkeypatch):
+    job = _scene_job(tmp_path, GOOD)
+    monkeypatch.setenv(server.SERVER_ENV, "on")
+    povray.render(job)
+    assert any(s.key == server.server_key(job, povray.povray_binary()) for s in server.default_pool().servers)
+    monkeypatch.setenv(server.SERVER_ENV, "off")
+    assert server.default_route() is server.ONE_SHOT
+    povray.render(job)
+    assert "attempt 1 of 2" in (job.workdir / "scene.log").read_text()  # a one-shot run's log
+    monkeypatch.setenv(server.SERVER_ENV, "sometimes")
+    with pytest.raises(PovrayError, match="must be 'on' or 'off'"):
+        povray.render(job)
+
+
+def test_pool_keeps_at_most_max_servers_idle(tmp_path):
+    with server.ServerPool(max_servers=2) as own:
+        for k in range(4):  # four sizes, four keys, one at a time
+            image = own.render(_scene_job(tmp_path, GOOD, f"w{k}", width=k + 1))
+            assert image.shape == (1, k + 1, 3)
+        assert len(own.servers) == 2

@@ -56,7 +56,6 @@ import reprlib
 import sys
 import threading
 import uuid
-import weakref
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from typing import Any, Callable, Sequence
 
@@ -135,9 +134,10 @@ class Backend:
 class InProcessBackend(Backend):
     """A thread pool in this process (serial when there is one slot or one item).
 
-    With ``serve`` (default :func:`harness.render.server.server_enabled`) its tasks'
-    POV-Ray renders go to long-lived processes (:class:`harness.render.server.ServerPool`,
-    same pixels, no 0.7 s start per render), kept until :meth:`close`.
+    Its tasks' POV-Ray renders go where :func:`harness.render.povray.render` sends
+    them: by default long-lived processes (:func:`harness.render.server.default_pool`,
+    the same pixels without a 0.7 s start per render).  ``serve=False`` makes
+    them one-shot, ``serve=True`` served whatever ``$POVLEAF_RENDER_SERVER`` says.
     """
 
     kind = "in-process"
@@ -147,35 +147,19 @@ class InProcessBackend(Backend):
         # shared by every map() call: concurrent maps (the successive orders run one per
         # discretisation class) still run at most ``slots`` tasks at once
         self._running = threading.BoundedSemaphore(self.slots)
-        self.serve = server.server_enabled() if serve is None else bool(serve)
-        self._pool: server.ServerPool | None = None
-        self._pool_lock = threading.Lock()
+        self.serve = serve
 
     def __repr__(self) -> str:
-        return f"InProcessBackend(slots={self.slots}{', served' if self.serve else ''})"
+        return f"InProcessBackend(slots={self.slots})"
 
     def map(self, fn, items, *, labels=None, progress=NO_PROGRESS) -> list:
         items = list(items)
         labels = _labels(items, labels)
-        if self.serve:
-            fn = functools.partial(_served, self._server_pool(), fn)
+        if self.serve is not None:
+            fn = functools.partial(_routed, server.default_pool() if self.serve else server.ONE_SHOT, fn)
         if self.slots == 1 or len(items) <= 1:
             return self._serial(fn, items, labels, progress)
         return self._threaded(fn, items, labels, progress)
-
-    def close(self) -> None:
-        """Stop the POV-Ray processes this backend started."""
-        with self._pool_lock:
-            pool, self._pool = self._pool, None
-        if pool is not None:
-            pool.close()
-
-    def _server_pool(self) -> "server.ServerPool":
-        with self._pool_lock:
-            if self._pool is None:
-                self._pool = server.ServerPool()
-                weakref.finalize(self, self._pool.close)  # a backend dropped unclosed
-            return self._pool
 
     @staticmethod
     def _serial(fn, items, labels, progress) -> list:
@@ -273,9 +257,9 @@ class DaskBackend(Backend):
             self.cluster.close()
 
 
-def _served(pool: "server.ServerPool", fn: Callable[[Any], Any], item: Any) -> Any:
-    """``fn(item)`` with its POV-Ray renders sent to ``pool``."""
-    with server.serving(pool):
+def _routed(route, fn: Callable[[Any], Any], item: Any) -> Any:
+    """``fn(item)`` with its POV-Ray renders sent to ``route`` (a server pool or one-shot)."""
+    with server.serving(route):
         return fn(item)
 
 

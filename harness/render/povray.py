@@ -98,8 +98,8 @@ _CANCELLED_STATUS = 2
 #: POV-Ray processes started by :func:`render` and still running (see :func:`cancel_running`).
 _RUNNING: set[subprocess.Popen] = set()
 _RUNNING_LOCK = threading.Lock()
-#: Where :func:`render` sends a job in this context: None for a one-shot process, else a
-#: :class:`harness.render.server.ServerPool` (set by :func:`harness.render.server.serving`).
+#: Where :func:`render` sends a job in this context (set by :func:`harness.render.server.serving`):
+#: a :class:`harness.render.server.ServerPool` or ``server.ONE_SHOT``; None: ``server.default_route()``.
 ROUTE: contextvars.ContextVar = contextvars.ContextVar("povleaf_render_route", default=None)
 
 
@@ -197,15 +197,18 @@ def render(job: RenderJob, attempts: int = 2) -> np.ndarray:
     """Render ``job`` and return its image, float64 array (height, width, 3).
 
     Tries up to ``attempts`` times; the last failure raises :class:`PovrayError`
-    with the tail of POV-Ray's log.  A cancelled render raises at once.  Within
-    :func:`harness.render.server.serving` (an in-process backend's tasks) the job
-    goes to a long-lived POV-Ray process, with the same pixels; else
-    :func:`render_one_shot`.
+    with the tail of POV-Ray's log.  A cancelled render raises at once.  The job
+    goes to a long-lived POV-Ray process (:mod:`harness.render.server`, the same
+    pixels) unless ``$POVLEAF_RENDER_SERVER`` is off, the job cannot be served
+    (:func:`harness.render.server.servable`) or :func:`harness.render.server.serving`
+    says otherwise; then to :func:`render_one_shot`.
     """
     route = ROUTE.get()
-    if route is not None:
-        return route.render(job, attempts)
-    return render_one_shot(job, attempts)
+    if route is None:
+        from harness.render import server  # imports this module
+
+        route = server.default_route()
+    return route.render(job, attempts)
 
 
 def render_one_shot(job: RenderJob, attempts: int = 2) -> np.ndarray:

@@ -55,8 +55,12 @@ process is stopped after :data:`IDLE_EXIT_S` and started again on demand; a
 process also dies with the thread that started it (``PR_SET_PDEATHSIG``), so a
 killed harness leaves none behind.
 
-``$POVLEAF_RENDER_SERVER`` (``on``, default, or ``off``) says whether
-:func:`harness.render.backend.get_backend`'s in-process backends use a pool.
+Where renders go: :func:`harness.render.povray.render` sends a job to this
+process's shared pool (:func:`default_pool`) unless ``$POVLEAF_RENDER_SERVER``
+is ``off`` (default ``on``), the job cannot be served (:func:`servable`: it then
+renders one-shot), or :func:`serving` names another pool or :data:`ONE_SHOT`
+for the calling context (``InProcessBackend(serve=...)`` does that for its
+tasks).  Cache keys do not change: they never depended on how a render ran.
 """
 
 from __future__ import annotations
@@ -75,6 +79,7 @@ import subprocess
 import tempfile
 import threading
 import time
+import warnings
 import weakref
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -90,13 +95,18 @@ __all__ = [
     "ANIMATION_NAMES",
     "FRAMES_PER_PROCESS",
     "IDLE_EXIT_S",
+    "MAX_SERVERS",
     "MIN_ROW_WIDTH",
+    "ONE_SHOT",
     "RenderServer",
+    "SERVERS_PER_KEY",
     "SERVER_ENV",
     "ServerKey",
-    "SERVERS_PER_KEY",
     "ServerPool",
+    "default_pool",
+    "default_route",
     "server_enabled",
+    "server_key",
     "servable",
     "serving",
 ]
@@ -107,6 +117,9 @@ FRAMES_PER_PROCESS = 100_000
 #: Processes of one :class:`ServerKey` a pool keeps: a process needs about 0.15 s after a frame
 #: before it takes the next, so a second one takes back-to-back jobs meanwhile.
 SERVERS_PER_KEY = 8
+#: Processes a pool keeps in all (more only while more jobs run at once): images of many
+#: sizes (transport renders of varying ray counts) replace the process idle longest.
+MAX_SERVERS = 16
 #: An idle process is stopped after this many seconds without a job.
 IDLE_EXIT_S = 60.0
 #: Narrowest image a ``mesh_row`` job is widened to (widths are rounded up to powers of two).
@@ -407,13 +420,17 @@ class ServerPool:
     """Render servers by :class:`ServerKey`: a job takes an idle one, or a new one.
 
     :meth:`render` has :func:`harness.render.povray.render`'s contract (attempts,
-    errors); a job that :func:`servable` refuses renders one-shot.  Servers idle
-    for ``idle_s`` are closed by a timer thread; :meth:`close` closes all.
+    errors); a job that :func:`servable` refuses renders one-shot.  It keeps up to
+    ``per_key`` processes of a key (spares, started when a job finds none at its
+    gate) and ``max_servers`` in all; servers idle for ``idle_s`` are closed by a
+    timer thread; :meth:`close` closes all.
     """
 
-    def __init__(self, idle_s: float = IDLE_EXIT_S, per_key: int = SERVERS_PER_KEY):
+    def __init__(self, idle_s: float = IDLE_EXIT_S, per_key: int = SERVERS_PER_KEY,
+                 max_servers: int = MAX_SERVERS):
         self.idle_s = float(idle_s)
         self.per_key = max(1, int(per_key))
+        self.max_servers = max(1, int(max_servers))
         self._idle: dict[ServerKey, list[RenderServer]] = {}
         self._all: set[RenderServer] = set()
         self._lock = threading.Lock()
@@ -431,6 +448,10 @@ class ServerPool:
         return f"ServerPool({len(self._all)} server(s))"
 
     @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
     def servers(self) -> list[RenderServer]:
         with self._lock:
             return list(self._all)
@@ -444,7 +465,12 @@ class ServerPool:
         key = server_key(job, povray.povray_binary())
         problem = None
         for attempt in range(1, attempts + 1):
-            server = self._take(key)
+            try:
+                server = self._take(key)
+            except OSError as err:  # no FIFO or inotify here: the job still renders
+                warnings.warn(f"POV-Ray render server unavailable ({err}); rendering one-shot", RuntimeWarning,
+                              stacklevel=2)
+                return povray.render_one_shot(job, attempts)
             try:
                 return server.render(job)
             except PovrayError as err:
@@ -474,7 +500,8 @@ class ServerPool:
             if ready:
                 idle.remove(ready[-1])
                 return ready[-1]
-            if not idle:  # all busy: one more
+            if not idle:  # all of this key busy: one more, in place of another key's idle one
+                self._evict()
                 server = RenderServer(key)
                 self._all.add(server)
                 return server
@@ -482,12 +509,21 @@ class ServerPool:
             # started now will be there for a later job
             server = min(idle, key=lambda s: s.last_used)
             idle.remove(server)
-            if sum(s.key == key for s in self._all) < self.per_key:
+            if sum(s.key == key for s in self._all) < self.per_key and len(self._all) < self.max_servers:
                 spare = RenderServer(key)
                 spare.start()
                 self._all.add(spare)
                 idle.append(spare)
             return server
+
+    def _evict(self) -> None:
+        """With ``max_servers`` processes, close the one idle longest (none while all are busy)."""
+        idle = [s for servers in self._idle.values() for s in servers]
+        if len(self._all) >= self.max_servers and idle:
+            oldest = min(idle, key=lambda s: s.last_used)
+            self._idle[oldest.key].remove(oldest)
+            self._all.discard(oldest)
+            oldest.close()
 
     def _give_back(self, server: RenderServer) -> None:
         with self._lock:
@@ -525,6 +561,8 @@ class ServerPool:
 
 #: Open pools, closed at interpreter exit (their processes die with the spawner thread anyway).
 _POOLS: "weakref.WeakSet[ServerPool]" = weakref.WeakSet()
+_DEFAULT: ServerPool | None = None
+_DEFAULT_LOCK = threading.Lock()
 
 
 @atexit.register
@@ -533,21 +571,58 @@ def _close_pools() -> None:
         pool.close()
 
 
-@contextlib.contextmanager
-def serving(pool: ServerPool | None = None) -> Iterator[ServerPool]:
-    """Within the block, :func:`harness.render.povray.render` in this thread (and its context) uses ``pool``.
+def _forget_pools() -> None:
+    """In a forked child: the parent's pools and processes are not this process's."""
+    global _DEFAULT, _SPAWNER, _DEFAULT_LOCK, _SPAWNER_LOCK
+    _POOLS.clear()
+    _DEFAULT, _SPAWNER = None, None
+    _DEFAULT_LOCK, _SPAWNER_LOCK = threading.Lock(), threading.Lock()
 
-    Without ``pool``, a new one is opened and closed with the block.
+
+class _OneShot:
+    """The route of a render that gets a POV-Ray process of its own."""
+
+    def __repr__(self) -> str:
+        return "ONE_SHOT"
+
+    @staticmethod
+    def render(job: RenderJob, attempts: int = 2) -> np.ndarray:
+        return povray.render_one_shot(job, attempts)
+
+
+#: Route of :func:`serving` for one-shot renders.
+ONE_SHOT = _OneShot()
+
+
+def default_pool() -> ServerPool:
+    """This process's shared pool (its idle processes stop after :data:`IDLE_EXIT_S`)."""
+    global _DEFAULT
+    with _DEFAULT_LOCK:
+        if _DEFAULT is None or _DEFAULT.closed:
+            _DEFAULT = ServerPool()
+        return _DEFAULT
+
+
+def default_route() -> "ServerPool | _OneShot":
+    """Where :func:`harness.render.povray.render` sends a job outside :func:`serving`: the shared
+    pool, or one-shot where ``$POVLEAF_RENDER_SERVER`` is off or the kernel lacks what a server needs."""
+    return default_pool() if server_enabled() else ONE_SHOT
+
+
+@contextlib.contextmanager
+def serving(route: "ServerPool | _OneShot | None" = None) -> Iterator["ServerPool | _OneShot"]:
+    """Within the block, :func:`harness.render.povray.render` in this context sends jobs to ``route``:
+    a :class:`ServerPool`, or :data:`ONE_SHOT`.  Without ``route``, a pool opened and closed with the block.
     """
-    own = pool is None
-    pool = ServerPool() if own else pool
-    token = povray.ROUTE.set(pool)
+    own = route is None
+    route = ServerPool() if own else route
+    token = povray.ROUTE.set(route)
     try:
-        yield pool
+        yield route
     finally:
         povray.ROUTE.reset(token)
         if own:
-            pool.close()
+            route.close()
 
 
 # --- processes and files ------------------------------------------------------------
@@ -622,3 +697,6 @@ def _kernel_support() -> bool:
     except (OSError, PovrayError):
         return False
     return True
+
+
+os.register_at_fork(after_in_child=_forget_pools)

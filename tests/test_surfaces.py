@@ -5,6 +5,7 @@ renderer's oracle), so these tests render no POV-Ray scene and stay fast.
 """
 
 import inspect
+import re
 
 import numpy as np
 import pytest
@@ -111,6 +112,7 @@ def test_inversion_comparison_scores_every_method(surface_setup):
         assert s.rmse_t >= exact.rmse_t  # the fast methods are not more accurate
 
 
+@pytest.mark.slow  # two renders and HTML exports (trame's server starts on the first): 10-20 s on 2 shared cores
 def test_surface_png_has_size_content_and_the_fitted_range(surface_setup, tmp_path):
     pytest.importorskip("pyvista")
     from PIL import Image
@@ -135,5 +137,117 @@ def test_surface_png_has_size_content_and_the_fitted_range(surface_setup, tmp_pa
     np.testing.assert_allclose(info["points_range"], (ad.min(), ad.max()), rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(info["r_range"], (data.r.min(), data.r.max()), rtol=1e-6)
     np.testing.assert_allclose(info["t_range"], (data.t.min(), data.t.max()), rtol=1e-6)
+    # the HTML view: pyvista's vtk.js export, the scene embedded, nothing loaded from elsewhere
     html = (tmp_path / "ad.html").read_text()
-    assert "<canvas" in html and "<script src" not in html and "ad = " in html
+    assert "OfflineLocalView.load(container, { base64Str })" in html and "<title>ad over (R, T): ad = " in html
+    assert not re.search(r'<(script|link|img)[^>]+(src|href)="?(https?:)?//', html)
+    assert "kitware.github.io/vtk-js/icon" not in html  # the viewer's favicons: empty data URLs instead
+    assert f"R {data.r.min():.3g}-{data.r.max():.3g}" in html  # the caption: what the 0-1 axes stand for
+    # the same scene exported again (a rerun) gives the same bytes
+    plot_surface(data, function, tmp_path / "again.png", html_path=tmp_path / "again.html", window_size=(640, 480))
+    assert (tmp_path / "again.html").read_bytes() == (tmp_path / "ad.html").read_bytes()
+
+
+def test_reproducible_scene_renames_addresses_and_fixes_the_date():
+    """Two exports of one scene differ only in VTK's memory addresses and the render window's count."""
+    import io
+    import json
+    import zipfile
+
+    from harness.report.surfaces import reproducible_scene
+
+    def scene(base, window):
+        a, b = f"{base:016x}", f"{base + 0x40:016x}"
+        return json.dumps({"hashes": {}, "scene": {"parent": "0x0", "id": window, "dependencies": [
+            {"parent": a, "id": b, "calls": [["setMapper", [f"instance:${{{b}}}"]]]},
+            {"parent": b, "id": f"{b}-dataset", "properties": {"points": {"hash": "80fa39dc56ef89d74411666a0e601e75_2526f"}}}]}}).encode()
+
+    first, second = reproducible_scene(scene(0x55c8716e4be0, 1)), reproducible_scene(scene(0x7f00aa000010, 2))
+    assert first == second
+    with zipfile.ZipFile(io.BytesIO(first)) as archive:
+        assert archive.infolist()[0].date_time == (1980, 1, 1, 0, 0, 0)
+        text = archive.read("index.json").decode()
+    assert '"instance:${0000000000000002}"' in text and '"0000000000000002-dataset"' in text
+    assert "80fa39dc56ef89d74411666a0e601e75_2526f" in text  # content hashes are not addresses: kept
+
+
+def _magenta_labels(plotter) -> np.ndarray:
+    """The plotter's screenshot with the cube axes' labels drawn magenta: a mask of their pixels."""
+    for axis in range(3):
+        plotter.renderer.cube_axes_actor.GetLabelTextProperty(axis).SetColor(1, 0, 1)
+    plotter.render()
+    img = plotter.screenshot(return_img=True).astype(int)
+    return (img[..., 0] > 150) & (img[..., 1] < 100) & (img[..., 2] > 150)
+
+
+def _text_heights(mask: np.ndarray, upright_only: bool) -> list[float]:
+    """Extent across the line of text of each label in ``mask`` (its glyphs merged by a 5 px dilation):
+    the spread of its pixels along the minor principal axis."""
+    from scipy import ndimage
+
+    labels, _ = ndimage.label(ndimage.binary_dilation(mask, iterations=5))
+    heights = []
+    for box in ndimage.find_objects(labels):
+        ys, xs = np.nonzero(mask[box])
+        if ys.size < 20 or (upright_only and np.ptp(ys) < 2.5 * np.ptp(xs)):
+            continue
+        xy = np.vstack([xs, ys]).astype(float)
+        minor = np.linalg.eigh(np.cov(xy))[1][:, 0]
+        heights.append(float(np.ptp(minor @ xy)) + 1)
+    return heights
+
+
+def test_axis_labels_are_at_least_as_tall_as_16_px_text(surface_setup):
+    """At the saved size (1024 x 768) the value labels of the upright (z) axis, whose line of text runs
+    up the image so that the extent across it is the glyphs' height plus the perspective's slant, are at
+    least as tall as the digits of 16 px screen text drawn by the same VTK.  Measured: 16 px text's digits
+    12 px; labels at AXIS_FONT_SIZE 18 15-18 px (at the former size 10: 8-11 px)."""
+    pytest.importorskip("pyvista")
+    import vtk
+
+    from harness.report.surfaces import surface_plotter
+
+    _, data, model = surface_setup
+    plotter, _ = surface_plotter(data, model.functions[0], window_size=(1024, 768))
+    try:
+        heights = _text_heights(_magenta_labels(plotter), upright_only=True)
+        for actor in plotter.renderer.GetViewProps():  # the reference alone: 16 px text, magenta
+            actor.SetVisibility(False)
+        for k, text in enumerate(("0.0147", "0.557", "0.376")):
+            ref = vtk.vtkTextActor()
+            ref.SetInput(text)
+            ref.GetTextProperty().SetFontSize(16)
+            ref.GetTextProperty().SetColor(1, 0, 1)
+            ref.SetPosition(100 + 250 * k, 300)
+            plotter.renderer.AddViewProp(ref)
+        plotter.render()
+        img = plotter.screenshot(return_img=True).astype(int)
+        reference = _text_heights((img[..., 0] > 150) & (img[..., 1] < 100) & (img[..., 2] > 150), upright_only=False)
+    finally:
+        plotter.close()
+    assert len(heights) >= 3 and len(reference) == 3
+    assert min(heights) >= max(reference), (heights, reference)
+
+
+@pytest.mark.requires_chromium
+def test_surface_view_renders_in_a_browser(surface_setup, tmp_path):
+    """The exported view, opened from disk in headless Chromium (software WebGL), draws the scene."""
+    import subprocess
+
+    from PIL import Image
+
+    from conftest import chromium_binary
+
+    _, data, model = surface_setup
+    plot_surface(data, model.functions[0], tmp_path / "ad.png", html_path=tmp_path / "ad.html", window_size=(640, 480))
+    shot = tmp_path / "shot.png"
+    done = subprocess.run([chromium_binary(), "--headless=new", "--no-sandbox", "--enable-unsafe-swiftshader",
+                           "--enable-logging=stderr", "--v=0", f"--user-data-dir={tmp_path / 'profile'}",
+                           "--virtual-time-budget=5000", f"--screenshot={shot}", "--window-size=800,600",
+                           (tmp_path / "ad.html").as_uri()], capture_output=True, text=True, timeout=90)
+    assert done.returncode == 0 and shot.is_file(), done.stderr[-2000:]
+    assert "Uncaught" not in done.stderr
+    img = np.asarray(Image.open(shot).convert("RGB"), dtype=int)
+    coloured = (img.max(axis=2) - img.min(axis=2)) > 40  # the viridis surface and the crimson points
+    # measured: 3.0% of the 800 x 600 page is coloured; a page that failed to load is blank (0%)
+    assert coloured.mean() > 0.01

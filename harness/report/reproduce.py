@@ -513,7 +513,7 @@ def write_reproduction(folder, rep: Reproduction, argv: list[str]) -> list[str]:
     manifest["targets"] = {"description": rep.targets.description, "ids": list(rep.targets.ids),
                            "wavelengths_nm": [float(wl[0]), float(wl[-1]), float(rep.config.step_nm)]}
     manifest["unavailable_scattering"] = rep.unavailable
-    manifest["packages"].update(package_versions(("prosail", "pyvista", "vtk")))
+    manifest["packages"].update(package_versions(("prosail", "pyvista", "vtk", "trame-pyvista")))
     write_manifest(folder / "manifest.json", manifest, run_record(fitted))
     write_index_html(folder)
     return outputs + ["manifest.json", "index.html"]

@@ -1,32 +1,65 @@
-"""Figures of the parameter surfaces (:mod:`harness.fit.surfaces`): pyvista PNGs and an interactive HTML view.
+"""Figures of the parameter surfaces (:mod:`harness.fit.surfaces`): pyvista PNGs and interactive HTML views.
 
 * :func:`plot_surface` -- an off-screen pyvista PNG of one parameter surface
-  with its fitted points, and a self-contained interactive HTML view
-  (:func:`write_surface_html`);
+  with its fitted points and, optionally, the same scene as an interactive
+  HTML view (:func:`export_scene_html`);
+* :func:`export_scene_html` -- pyvista's own vtk.js export of a plotter
+  (``plotter.trame.export_html`` of trame-pyvista: one self-contained HTML file,
+  the scene embedded), made reproducible;
 * :func:`check_headless_rendering` -- whether VTK can render off screen here.
 
 Headless rendering: the VTK 9.x wheel from PyPI renders off screen through EGL
 (Mesa's llvmpipe here) when there is no X display; :func:`plot_surface` selects
-``vtkEGLRenderWindow`` in that case so VTK does not first try X.  pyvista's own
-HTML export (``plotter.trame.export_html``) needs trame, a local trame server
-and, in trame-vtklocal, a download: the HTML here is written by this module
-instead (a canvas viewer, data embedded, no network).
+``vtkEGLRenderWindow`` in that case so VTK does not first try X.
+
+The HTML export starts trame's server in this process (local, no port is
+opened to the outside) to serialise the scene.  Three things are done to
+pyvista's output so that a rerun writes the same bytes and the page needs no
+network: the scene's object ids (memory addresses) are renumbered in order,
+its zip archive is written with a fixed date, and the viewer's favicon links
+(to the vtk.js web site) are made empty data URLs.  trame-vtklocal, which
+trame-pyvista loads, downloads VTK's WebAssembly build when its server starts;
+the vtk.js export does not use it, so an empty folder is named instead
+(``VTK_WASM_DIR_OVERRIDE``) and nothing is downloaded.
 """
 
 from __future__ import annotations
 
+import contextlib
+import html
+import io
 import json
 import os
+import re
+import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from harness.fit.surfaces import ParameterTable, SurfaceData, SurfaceFunction
 
-__all__ = ["HEADLESS_PACKAGES", "check_headless_rendering", "plot_surface", "surface_grid", "write_surface_html"]
+__all__ = ["AXIS_FONT_SIZE", "HEADLESS_PACKAGES", "TITLE_FONT_SIZE", "check_headless_rendering", "export_scene_html",
+           "plot_surface", "reproducible_scene", "surface_grid", "surface_plotter"]
 
 #: Debian packages VTK's off-screen EGL rendering needs.
 HEADLESS_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri"
+#: pyvista font size of the axis titles and labels and the colour bar's text.  VTK scales the cube
+#: axes' text with the window: at the default 1024 x 768 the labels' digits come out 15-18 px tall
+#: across the line of text (measured in tests/test_surfaces.py), 16 px text's digits are 12 px; the
+#: old size 10 gave 8-11 px.
+AXIS_FONT_SIZE = 18
+#: pyvista font size of the title line (a corner annotation, which VTK scales up too: about 19 px digits).
+TITLE_FONT_SIZE = 10
+#: What the exported viewer would fetch from the vtk.js web site (favicons), and what replaces it.
+_OFFLINE = {"https://kitware.github.io/vtk-js/icon/favicon-": "data:,favicon-"}
+#: The caption over an exported view, in the top left corner above vtk.js's canvas; the viewer empties
+#: the element it draws in (``.content``, else ``<body>``), so it is given a ``.content`` of its own.
+_CAPTION = ('<div style="position:fixed;top:4px;left:8px;right:8px;z-index:10;font:14px sans-serif;color:#000;'
+            'background:rgba(255,255,255,0.8);padding:2px 4px">{}</div>'
+            '<div class="content" style="position:absolute;top:0;left:0;width:100vw;height:100vh"></div>')
+#: A VTK object id in the exported scene: a 16-hex-digit address, quoted, in ``${...}`` or before ``-dataset``.
+_SCENE_ID = re.compile(r'(?<=["{])([0-9a-f]{16})(?=["}-])')
 
 _PROBE = """
 import os, sys
@@ -80,15 +113,20 @@ def surface_grid(data: SurfaceData, function: SurfaceFunction, table: ParameterT
     return rr, tt, np.where(outside, np.nan, z)
 
 
-def plot_surface(data: SurfaceData, function: SurfaceFunction, path, *, html_path=None,
-                 window_size: tuple[int, int] = (1024, 768), title: str | None = None,
-                 table: ParameterTable | None = None) -> dict:
-    """Off-screen pyvista PNG of one parameter surface (fitted function) with its fitted points.
+def surface_plotter(data: SurfaceData, function: SurfaceFunction, *, window_size: tuple[int, int] = (1024, 768),
+                    title: str | None = None, table: ParameterTable | None = None):
+    """The off-screen pyvista scene of one parameter surface and its fitted points, not yet rendered.
 
     Axes are drawn in the data's own ranges (each axis scaled to unit length for
-    display).  Returns what was plotted: ``{"png", "html", "window_size",
-    "points_range", "surface_range", "r_range", "t_range", "points"}``, the
-    ranges read back from the pyvista meshes.
+    display), their text at :data:`AXIS_FONT_SIZE`, the title at
+    :data:`TITLE_FONT_SIZE`.
+
+    Returns
+    -------
+    (pyvista.Plotter, dict)
+        The plotter (the caller closes it) and what it shows: ``{"window_size", "points",
+        "points_range", "surface_range", "r_range", "t_range"}``, read back from the meshes, and
+        ``"z_range"``, the parameter's axis.
     """
     _prepare_headless()
     import pyvista as pv
@@ -115,30 +153,57 @@ def plot_surface(data: SurfaceData, function: SurfaceFunction, path, *, html_pat
     plotter.set_background("white")
     plotter.add_mesh(surface, scalars=name, cmap="viridis", opacity=0.8, clim=(z_lo, z_hi),
                      scalar_bar_args={"title": f"{name} (surface)", "vertical": True, "color": "black",
-                                      "position_x": 0.88, "position_y": 0.2, "height": 0.6})
+                                      "position_x": 0.86, "position_y": 0.2, "height": 0.6, "width": 0.1,
+                                      "title_font_size": AXIS_FONT_SIZE, "label_font_size": AXIS_FONT_SIZE,
+                                      "fmt": "%.3g"})
     plotter.add_mesh(points, color="crimson", point_size=7, render_points_as_spheres=True, label="fitted points")
     plotter.show_grid(axes_ranges=[r_lo, r_hi, t_lo, t_hi, z_lo, z_hi], xtitle="R", ytitle="T", ztitle=name,
-                      color="black", font_size=10, fmt="%.3g")
-    plotter.add_text(title or function.formula, font_size=10, color="black", position="upper_left")
+                      color="black", font_size=AXIS_FONT_SIZE, fmt="%.3g", n_xlabels=4, n_ylabels=4, n_zlabels=4)
+    plotter.add_text(title or function.formula, font_size=TITLE_FONT_SIZE, color="black", position="upper_left")
     plotter.camera_position = [(2.7, -1.6, 1.6), (0.5, 0.5, 0.42), (0, 0, 1)]
-    image = plotter.screenshot(str(path), return_img=True)
-    plotter.close()
     pts_z = points[name]
-    info = {
-        "png": str(path),
-        "html": None,
+    shown = {
         "window_size": tuple(int(v) for v in window_size),
-        "image_shape": tuple(int(v) for v in image.shape),
         "points": int(points.n_points),
         "points_range": (float(np.min(pts_z)), float(np.max(pts_z))),
         "surface_range": (float(np.nanmin(surface[name])), float(np.nanmax(surface[name]))),
         "r_range": (r_lo + span[0] * points.bounds[0], r_lo + span[0] * points.bounds[1]),
         "t_range": (t_lo + span[1] * points.bounds[2], t_lo + span[1] * points.bounds[3]),
+        "z_range": (z_lo, z_hi),
     }
-    if html_path is not None:
-        write_surface_html(html_path, data, function, rr, tt, zz)
-        info["html"] = str(html_path)
-    return info
+    return plotter, shown
+
+
+def plot_surface(data: SurfaceData, function: SurfaceFunction, path, *, html_path=None,
+                 window_size: tuple[int, int] = (1024, 768), title: str | None = None,
+                 table: ParameterTable | None = None) -> dict:
+    """Off-screen pyvista PNG of one parameter surface (fitted function) with its fitted points.
+
+    The scene is :func:`surface_plotter`'s.  With ``html_path``, the same scene is
+    written there as pyvista's interactive vtk.js view (:func:`export_scene_html`).
+    Returns what was plotted: ``{"png", "html", "window_size", "image_shape",
+    "points_range", "surface_range", "r_range", "t_range", "points"}``, the ranges
+    read back from the pyvista meshes.
+    """
+    plotter, shown = surface_plotter(data, function, window_size=window_size, title=title, table=table)
+    try:
+        image = plotter.screenshot(str(path), return_img=True)
+        if html_path is not None:
+            export_scene_html(plotter, html_path, title=f"{function.parameter} over (R, T): {function.formula}",
+                              caption=_axes_caption(function, shown))
+    finally:
+        plotter.close()
+    return {"png": str(path), "html": None if html_path is None else str(html_path),
+            "image_shape": tuple(int(v) for v in image.shape), **shown}
+
+
+def _axes_caption(function: SurfaceFunction, shown: dict) -> str:
+    """What the HTML view's axes (0-1 each: vtk.js labels the display box, not the data) stand for."""
+    (r0, r1), (t0, t1) = shown["r_range"], shown["t_range"]
+    z0, z1 = shown["z_range"]
+    return (f"{function.formula}. Surface: the fitted function; points: the fitted values. Axes scaled to 0-1: "
+            f"R {r0:.3g}-{r1:.3g}, T {t0:.3g}-{t1:.3g}, {function.parameter} {z0:.3g}-{z1:.3g}. "
+            "Drag to rotate, wheel to zoom.")
 
 
 def _cell_values(z: np.ndarray) -> np.ndarray:
@@ -148,83 +213,74 @@ def _cell_values(z: np.ndarray) -> np.ndarray:
     return np.where(cells.ravel(order="F"), 1.0, np.nan)
 
 
-_HTML = """<!DOCTYPE html>
-<html><head><meta charset="utf-8"><title>{title}</title>
-<style>body{{font-family:sans-serif;margin:12px}} canvas{{border:1px solid #ccc;cursor:grab}}</style></head>
-<body><h3>{title}</h3><p>{formula}. Drag to rotate, wheel to zoom. Surface: fitted function over the reachable
-region; red: fitted points ({count}). Axes: R {r0:.4g}-{r1:.4g}, T {t0:.4g}-{t1:.4g}, {name} {z0:.4g}-{z1:.4g}.</p>
-<canvas id="c" width="900" height="650"></canvas>
-<script>
-const D = {data};
-const cv = document.getElementById('c'), g = cv.getContext('2d');
-let az = -0.9, el = 0.5, zoom = 1.0, drag = null;
-function proj(p) {{
-  const x = p[0] - 0.5, y = p[1] - 0.5, z = p[2] - 0.5;
-  const ca = Math.cos(az), sa = Math.sin(az), ce = Math.cos(el), se = Math.sin(el);
-  const x1 = ca * x - sa * y, y1 = sa * x + ca * y;
-  const y2 = ce * y1 - se * z, z2 = se * y1 + ce * z;
-  const s = 420 * zoom;
-  return [cv.width / 2 + s * x1, cv.height / 2 - s * z2, y2];
-}}
-function colour(v) {{
-  const t = Math.max(0, Math.min(1, v)); const r = Math.round(68 + t * 185), gg = Math.round(1 + t * 230), b = Math.round(84 + t * (37 - 84) + (1 - t) * 60);
-  return 'rgb(' + r + ',' + gg + ',' + b + ')';
-}}
-function draw() {{
-  g.clearRect(0, 0, cv.width, cv.height);
-  const quads = [];
-  for (const q of D.quads) {{
-    const ps = q.map(i => proj(D.vertices[i]));
-    const depth = ps.reduce((a, p) => a + p[2], 0) / 4;
-    const v = q.reduce((a, i) => a + D.vertices[i][2], 0) / 4;
-    quads.push([depth, ps, v]);
-  }}
-  const pts = D.points.map(p => [proj(p)[2], proj(p)]);
-  const items = quads.map(q => ['q', q[0], q]).concat(pts.map(p => ['p', p[0], p]));
-  items.sort((a, b) => b[1] - a[1]);
-  for (const it of items) {{
-    if (it[0] === 'q') {{
-      const ps = it[2][1]; g.beginPath(); g.moveTo(ps[0][0], ps[0][1]);
-      for (let k = 1; k < 4; k++) g.lineTo(ps[k][0], ps[k][1]);
-      g.closePath(); g.fillStyle = colour(it[2][2]); g.globalAlpha = 0.8; g.fill(); g.globalAlpha = 1;
-    }} else {{
-      const p = it[2][1]; g.beginPath(); g.arc(p[0], p[1], 3, 0, 2 * Math.PI); g.fillStyle = 'crimson'; g.fill();
-    }}
-  }}
-  const axes = [[[0,0,0],[1,0,0],'R'],[[0,0,0],[0,1,0],'T'],[[0,0,0],[0,0,1],D.name]];
-  g.strokeStyle = 'black'; g.fillStyle = 'black'; g.font = '14px sans-serif';
-  for (const a of axes) {{
-    const p0 = proj(a[0]), p1 = proj(a[1]);
-    g.beginPath(); g.moveTo(p0[0], p0[1]); g.lineTo(p1[0], p1[1]); g.stroke(); g.fillText(a[2], p1[0] + 4, p1[1]);
-  }}
-}}
-cv.onmousedown = e => {{ drag = [e.clientX, e.clientY]; }};
-window.onmouseup = () => {{ drag = null; }};
-window.onmousemove = e => {{ if (!drag) return; az += (e.clientX - drag[0]) * 0.01; el += (e.clientY - drag[1]) * 0.01;
-  el = Math.max(-1.5, Math.min(1.5, el)); drag = [e.clientX, e.clientY]; draw(); }};
-cv.onwheel = e => {{ e.preventDefault(); zoom *= e.deltaY < 0 ? 1.1 : 1 / 1.1; draw(); }};
-draw();
-</script></body></html>
-"""
+def reproducible_scene(scene_json: bytes) -> bytes:
+    """The vtksz archive (a zip of ``index.json``) of an exported scene, the same bytes for the same scene.
+
+    ``scene_json`` is what ``plotter.trame.export_vtksz(format="json")`` returns.
+    Its object ids are memory addresses, different on every run: each is renamed
+    to its order of first appearance (``0000000000000001``, ...), everywhere it
+    is used; the render window's id (a count of the process's exports) and its
+    ``mtime`` (VTK's modification counter) are 1; the zip entry gets a fixed date.
+    """
+    scene = json.loads(scene_json.decode("utf-8"))
+    scene["scene"]["id"] = 1  # the render window: trame counts the views of the process
+    if "mtime" in scene["scene"]:
+        scene["scene"]["mtime"] = 1  # VTK's modification counter, process-wide
+    text = json.dumps(scene)
+    order: dict[str, str] = {}
+    text = _SCENE_ID.sub(lambda m: order.setdefault(m.group(1), f"{len(order) + 1:016x}"), text)
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w") as archive:
+        archive.writestr(zipfile.ZipInfo("index.json", date_time=(1980, 1, 1, 0, 0, 0)), text,
+                         compress_type=zipfile.ZIP_DEFLATED)
+    return buffer.getvalue()
 
 
-def write_surface_html(path, data: SurfaceData, function: SurfaceFunction, rr, tt, zz) -> None:
-    """A self-contained interactive HTML view (canvas, no external scripts) of one surface and its points."""
-    name = function.parameter
-    values = data.value(name)
-    r0, r1, t0, t1 = float(rr.min()), float(rr.max()), float(tt.min()), float(tt.max())
-    z0 = float(min(values.min(), np.nanmin(zz)))
-    z1 = float(max(values.max(), np.nanmax(zz)))
-    s = [max(r1 - r0, 1e-12), max(t1 - t0, 1e-12), max(z1 - z0, 1e-12)]
-    ni, nj = rr.shape
-    vertices = [[(rr[i, j] - r0) / s[0], (tt[i, j] - t0) / s[1], (zz[i, j] - z0) / s[2] if np.isfinite(zz[i, j]) else None]
-                for i in range(ni) for j in range(nj)]
-    quads = [[i * nj + j, (i + 1) * nj + j, (i + 1) * nj + j + 1, i * nj + j + 1]
-             for i in range(ni - 1) for j in range(nj - 1)
-             if all(vertices[k][2] is not None for k in (i * nj + j, (i + 1) * nj + j, (i + 1) * nj + j + 1, i * nj + j + 1))]
-    points = [[(a - r0) / s[0], (b - t0) / s[1], (c - z0) / s[2]] for a, b, c in zip(data.r, data.t, values)]
-    payload = {"name": name, "vertices": [[round(v, 5) if v is not None else 0.0 for v in p] for p in vertices],
-               "quads": quads, "points": [[round(v, 5) for v in p] for p in points]}
-    Path(path).write_text(_HTML.format(title=f"{name} over (R, T)", formula=function.formula, count=len(points),
-                                       r0=r0, r1=r1, t0=t0, t1=t1, z0=z0, z1=z1, name=name,
-                                       data=json.dumps(payload, separators=(",", ":"))))
+def export_scene_html(plotter, path, title: str | None = None, caption: str | None = None) -> None:
+    """pyvista's vtk.js export of ``plotter`` (trame-pyvista), as one HTML file at ``path``.
+
+    The scene is serialised by trame's server, started in this process the
+    first time; the page embeds it and vtk.js, and loads nothing from elsewhere.
+    Rerunning with the same scene writes the same bytes (:func:`reproducible_scene`).
+
+    Parameters
+    ----------
+    plotter : pyvista.Plotter
+        The scene, before it is closed.
+    path : path
+        The ``.html`` file to write.
+    title : str, optional
+        The page's title (its browser tab); default: the viewer's own.
+    caption : str, optional
+        A line of text over the view's top left corner (what the axes mean, say).
+
+    Raises
+    ------
+    ImportError
+        Where trame-pyvista (a dependency of the harness) is not installed.
+    """
+    try:
+        from trame_vtk.tools.vtksz2html import write_html
+    except ImportError as err:
+        raise ImportError(f"the surface HTML view needs trame-pyvista ({err}); pip install trame-pyvista") from err
+    os.environ.setdefault("VTK_WASM_DIR_OVERRIDE", _empty_wasm_dir())
+    with contextlib.redirect_stdout(io.StringIO()):  # trame prints its server's start and the wasm folder
+        scene = plotter.trame.export_vtksz(filename=None, format="json")
+    page = io.StringIO()
+    write_html(reproducible_scene(scene), page)
+    text = page.getvalue()
+    for remote, local in _OFFLINE.items():
+        text = text.replace(remote, local)
+    if title is not None:
+        text = re.sub(r"<title>.*?</title>", lambda _: f"<title>{html.escape(title)}</title>", text, count=1)
+    if caption is not None:
+        text = re.sub(r"<body[^>]*>", lambda m: m.group(0) + _CAPTION.format(html.escape(caption)), text, count=1)
+    Path(path).write_text(text, encoding="utf-8")
+
+
+def _empty_wasm_dir() -> str:
+    """An empty folder, for trame-vtklocal to take as its WebAssembly build (so that it downloads none)."""
+    folder = Path(tempfile.gettempdir()) / "povleaf-no-vtk-wasm"
+    folder.mkdir(exist_ok=True)
+    return str(folder)
+

@@ -6,7 +6,7 @@ Run: python benchmarks/render_server.py [--renders 15] [--sets 10000] [--repeats
 Printed, each case one-shot and served in the same run (alternating, so that the
 load of a shared machine falls on both alike):
 
-* the median wall time of one small render (10 sets, a 64-pixel row) one-shot
+* the median wall time of one small render (10 sets, a 12-pixel row) one-shot
   (``harness.render.povray.render_one_shot``) and through a
   :class:`harness.render.server.ServerPool`, back to back, with one process and
   with the pool's spare processes, and the ratios;
@@ -50,7 +50,7 @@ from harness.scene.batch import BATCH_SCENE, SCENE_DIR, MediaQuality, batch_incl
 
 
 def small_job(folder: Path) -> povray.RenderJob:
-    """A batch render of 10 sets: 4 tiles and the whites, a 12-pixel row (served 64 wide)."""
+    """A batch render of 10 sets: 4 tiles and the whites, a 12-pixel row (served MIN_ROW_WIDTH wide)."""
     rng = np.random.default_rng(5)
     tiles = pack_tiles(LeafParams(rng.uniform(0.1, 3, 10), rng.uniform(0.1, 5, 10), 0.0))
     (folder / "batch.inc").write_text(batch_include(tiles, MediaQuality()))
@@ -161,6 +161,7 @@ def inversion(args) -> None:
                 own0 = resource.getrusage(resource.RUSAGE_SELF)
                 kids0 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 run = inversion_speed.one_run(leaf_args, r, t)
+                server.default_pool().close()  # its processes reaped, so that their CPU time counts
                 own1 = resource.getrusage(resource.RUSAGE_SELF)
                 kids1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             own = own1.ru_utime + own1.ru_stime - own0.ru_utime - own0.ru_stime

@@ -61,13 +61,13 @@ def pool():
 
 def test_batch_frames_are_bit_identical_to_one_shot_renders(tmp_path, pool):
     # every media method (1: sample positions without jitter; 3: adaptive), widths of one
-    # widened process (64 pixels), and frames after the first: each decoded EXR equals the
+    # widened process (MIN_ROW_WIDTH pixels), and frames after the first: each decoded EXR equals the
     # one-shot render's to the bit
     jobs = [_batch_job(tmp_path, f"b{k}", sets, MediaQuality(method=method), seed=k)
             for k, (sets, method) in enumerate([(7, 1), (25, 2), (40, 3), (13, 1), (31, 2)])]
     served = [pool.render(job) for job in jobs]
     one = _server_of(pool, jobs[0])
-    assert one.key.width == 64 and all(_server_of(pool, job) is one for job in jobs)
+    assert one.key.width == server.MIN_ROW_WIDTH and all(_server_of(pool, job) is one for job in jobs)
     assert one.frames >= len(jobs) and one.starts == 1  # one process, one frame per job
     assert all("render server" in (job.workdir / "leaf_batch.log").read_text() for job in jobs)
     for job, image in zip(jobs, served):

@@ -122,8 +122,11 @@ SERVERS_PER_KEY = 8
 MAX_SERVERS = 16
 #: An idle process is stopped after this many seconds without a job.
 IDLE_EXIT_S = 60.0
-#: Narrowest image a ``mesh_row`` job is widened to (widths are rounded up to powers of two).
-MIN_ROW_WIDTH = 64
+#: Narrowest image a ``mesh_row`` job is widened to (wider ones to the next power of two):
+#: every batch render of ``harness.render.forward`` (at most 4,004 pixels) shares one kind of
+#: process.  Pixels without a face cost nothing measurable: a 12-pixel job took 0.077 s
+#: served 64 wide and 0.080 s 4,096 or 16,384 wide (benchmarks/render_server.py's small job).
+MIN_ROW_WIDTH = 4096
 SERVER_ENV = "POVLEAF_RENDER_SERVER"
 #: SDL names whose value in a served frame differs from a one-shot render's.
 ANIMATION_NAMES = ("clock", "clock_delta", "clock_on", "final_clock", "final_frame", "frame_number",

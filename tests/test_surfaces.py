@@ -201,7 +201,7 @@ def test_axis_labels_are_at_least_as_tall_as_16_px_text(surface_setup):
     """At the saved size (1024 x 768) the value labels of the upright (z) axis, whose line of text runs
     up the image so that the extent across it is the glyphs' height plus the perspective's slant, are at
     least as tall as the digits of 16 px screen text drawn by the same VTK.  Measured: 16 px text's digits
-    12 px; labels at AXIS_FONT_SIZE 18 15-18 px (at the former size 10: 8-11 px)."""
+    12 px; labels at AXIS_FONT_SIZE 18 17-19 px (at the former size 10: 8-11 px)."""
     pytest.importorskip("pyvista")
     import vtk
 

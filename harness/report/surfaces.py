@@ -45,7 +45,7 @@ __all__ = ["AXIS_FONT_SIZE", "HEADLESS_PACKAGES", "TITLE_FONT_SIZE", "check_head
 #: Debian packages VTK's off-screen EGL rendering needs.
 HEADLESS_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri"
 #: pyvista font size of the axis titles and labels and the colour bar's text.  VTK scales the cube
-#: axes' text with the window: at the default 1024 x 768 the labels' digits come out 15-18 px tall
+#: axes' text with the window: at the default 1024 x 768 the labels' digits come out 17-19 px tall
 #: across the line of text (measured in tests/test_surfaces.py), 16 px text's digits are 12 px; the
 #: old size 10 gave 8-11 px.
 AXIS_FONT_SIZE = 18

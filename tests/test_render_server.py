@@ -233,3 +233,13 @@ def test_pool_keeps_at_most_max_servers_idle(tmp_path):
             image = own.render(_scene_job(tmp_path, GOOD, f"w{k}", width=k + 1))
             assert image.shape == (1, k + 1, 3)
         assert len(own.servers) == 2
+
+
+def test_cancel_running_stops_a_served_frame_without_retry(tmp_path, pool):
+    job = _scene_job(tmp_path, SLOW)
+    canceller = threading.Timer(0.5, povray.cancel_running)
+    canceller.start()
+    with pytest.raises(PovrayError, match="not retried"):
+        pool.render(job, attempts=3)
+    canceller.join()
+    assert _server_of(pool, job).starts == 1  # not started again for a second attempt

@@ -137,11 +137,15 @@ _PREFIX = "povleaf_"
 _GATE = _PREFIX + "gate"
 _SCENE = _PREFIX + "server.pov"
 _IN_CLOSE_WRITE = 0x00000008
+#: A process's log is emptied at the start of a frame once it is this long, bytes (about 2 kB a frame).
+_LOG_LIMIT = 1 << 20
 _PR_SET_PDEATHSIG = 1
 #: A path that enters a POV-Ray string: no quote, backslash (an escape) or control character.
 _PLAIN_PATH = re.compile(r'^[^"\\\x00-\x1f\x7f]+$')
 _INCLUDE = re.compile(r'#\s*include\s+"([^"]+)"')
-_COMMENTS = re.compile(r"//[^\n]*|/\*.*?\*/", re.S)
+_COMMENTS = re.compile(rb"//[^\n]*|/\*.*?\*/", re.S)
+#: bytes.translate table: letters and '_' kept, every other byte a space.
+_LETTERS = bytes(c if chr(c).isascii() and (chr(c).isalpha() or chr(c) == "_") else 32 for c in range(256))
 
 _SERVER_SCENE = f"""// {_SCENE} -- written by harness.render.server: each animation frame renders one job.
 #version 3.7;
@@ -203,9 +207,9 @@ def servable(job: RenderJob) -> str | None:
     files = [p for p in Path(job.workdir).iterdir() if p.is_file()]
     if any(p.name.startswith(_PREFIX) for p in files):
         return f"a file of {job.workdir} starts with {_PREFIX!r}"
-    names = ANIMATION_NAMES + (_WIDTH_NAMES if job.mesh_row else ())
+    names = set(ANIMATION_NAMES + (_WIDTH_NAMES if job.mesh_row else ()))
     for path in [*_included(scene, Path(job.workdir), tuple(library)), *files]:
-        used = _names_used(path, names)
+        used = sorted(_words(path) & names)
         if used:
             return f"{path} uses {', '.join(used)}, which a served frame sets differently"
     return None
@@ -222,16 +226,18 @@ def _starts_with_shebang(binary: str, mtime_ns: int, size: int) -> bool:
         return program.read(2) == b"#!"
 
 
-def _names_used(path: Path, names: tuple[str, ...]) -> tuple[str, ...]:
-    """The SDL names of ``names`` that ``path`` mentions outside comments (cached by size and mtime)."""
+def _words(path: Path) -> frozenset[str]:
+    """The identifiers ``path`` holds outside comments (cached by path, size and mtime)."""
     stat = path.stat()
-    return _names_in(str(path), stat.st_mtime_ns, stat.st_size, names)
+    return _words_in(str(path), stat.st_mtime_ns, stat.st_size)
 
 
-@functools.lru_cache(maxsize=256)
-def _names_in(path: str, mtime_ns: int, size: int, names: tuple[str, ...]) -> tuple[str, ...]:
-    text = _COMMENTS.sub(" ", Path(path).read_text(errors="replace"))
-    return tuple(sorted(set(re.findall(r"\b(" + "|".join(names) + r")\b", text))))
+@functools.lru_cache(maxsize=64)
+def _words_in(path: str, mtime_ns: int, size: int) -> frozenset[str]:
+    # digits separate words too: a name with digits may split into false matches (then the
+    # job renders one-shot), never hide a true one; 1.3 ms for a 734 kB batch include
+    text = _COMMENTS.sub(b" ", Path(path).read_bytes()).translate(_LETTERS)
+    return frozenset(word.decode() for word in text.split())
 
 
 def _included(scene: Path, workdir: Path, library: tuple[Path, ...]) -> list[Path]:
@@ -243,7 +249,7 @@ def _included(scene: Path, workdir: Path, library: tuple[Path, ...]) -> list[Pat
         if path in found:
             continue
         found.append(path)
-        for name in _INCLUDE.findall(_COMMENTS.sub(" ", path.read_text(errors="replace"))):
+        for name in _INCLUDE.findall(_COMMENTS.sub(b" ", path.read_bytes()).decode(errors="replace")):
             places = [Path(name)] if os.path.isabs(name) else [workdir / name, *(d / name for d in library)]
             todo += [p.resolve() for p in places if p.is_file()][:1]
     return found
@@ -316,6 +322,9 @@ class RenderServer:
         self._frame += 1
         frame = self._frame
         output = self.output / f"frame{frame:0{len(str(FRAMES_PER_PROCESS))}d}.exr"
+        self._watch.clear()  # nothing written before this frame's staging is this frame's
+        if self.log_path.stat().st_size > _LOG_LIMIT:
+            os.truncate(self.log_path, 0)  # POV-Ray appends (O_APPEND): it writes on from 0
         log_from = self.log_path.stat().st_size
         self._stage(job, frame)
         try:
@@ -674,6 +683,11 @@ class _Watch:
             self._names.add(data[offset : offset + size].rstrip(b"\0").decode(errors="replace"))
             offset += size
         return True
+
+    def clear(self) -> None:
+        """Forget the names reported so far."""
+        self.read()
+        self._names.clear()
 
     def seen(self, name: str) -> bool:
         """Whether ``name`` was closed after writing (each name is reported once)."""

@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
 def _write(folder: Path, args, command: str, config: LoopConfig, ids, rows, summary) -> None:
     header = ["leaf", "wavelength_nm", "model_R", "model_T", "rendered_R", "rendered_T", "diff_R", "diff_T"]
     write_csv(folder / "comparison.csv", header, rows)
-    sum_header = ["leaf", "effects", "wavelengths", "bands", "slabs rendered", "max |dR|", "max |dT|",
+    sum_header = ["leaf", "effects", "wavelengths", "bands", "slabs rendered", "max abs dR", "max abs dT",
                   "leaf.json model vs loop", f"within {TARGET:g}"]
     worst_r = max(s[5] for s in summary)
     worst_t = max(s[6] for s in summary)
@@ -124,14 +124,19 @@ def _write(folder: Path, args, command: str, config: LoopConfig, ids, rows, summ
         "written here: `comparison.csv` holds the loop's modelled R and T (leaf.json's `model`) and the "
         "re-render, per leaf and wavelength.",
         "",
-        f"Rerun: `{command}` (the loop's fits take about a minute, the renders a few minutes on 2 cores; "
-        "wall times in the untracked `run.json`).",
+        f"Rerun: `{command}` (on a shared 2-core machine the loop's fits took about 4 minutes and the "
+        "renders of a leaf's 42 slabs 65-86 s from an empty render cache; each run's wall times are in the "
+        "untracked `run.json`).",
         "",
         markdown_table(sum_header, summary, digits=5),
         f"Largest |re-render - model| over all leaves and wavelengths: R {worst_r:.5f}, T {worst_t:.5f}; "
         f"{passed} of {len(summary)} leaves within the target {TARGET:g}.  The difference is the POV-Ray slab "
         "engine's against the adding-doubling one the loop fitted with (the effect chain is the same code); "
         "`leaf.json model vs loop` is the exported model against the loop's FitResult at the same wavelengths.",
+        "",
+        "Effects the loop chose: " + "; ".join(f"{s[0]}: {s[1]}" for s in summary) + ".  "
+        + ("None of these leaves took the bandpass, whose folders carry the 1 nm grid around each wavelength "
+           "(`tests/test_export.py` checks that path)." if not any("bandpass" in s[1] for s in summary) else ""),
         "",
     ]
     (folder / "report.md").write_text("\n".join(lines))

@@ -204,7 +204,10 @@ def servable(job: RenderJob) -> str | None:
         return f"the scene's folder {scene.parent} is not a library path"
     if not _PLAIN_PATH.match(str(scene)):
         return f"the scene path {scene} cannot enter a POV-Ray string"
-    files = [p for p in Path(job.workdir).iterdir() if p.is_file()]
+    entries = list(Path(job.workdir).iterdir())
+    files = [p for p in entries if p.is_file()]
+    if len(files) < len(entries):
+        return f"{job.workdir} holds more than files (only its files are copied for a frame)"
     if any(p.name.startswith(_PREFIX) for p in files):
         return f"a file of {job.workdir} starts with {_PREFIX!r}"
     names = set(ANIMATION_NAMES + (_WIDTH_NAMES if job.mesh_row else ()))
@@ -485,6 +488,8 @@ class ServerPool:
                 return povray.render_one_shot(job, attempts)
             try:
                 return server.render(job)
+            except OSError as err:  # staging the job's files: the frame never started
+                problem = PovrayError(f"POV-Ray render server could not stage {job.scene}: {err}")
             except PovrayError as err:
                 problem = err
                 if "(not retried)" in str(err):

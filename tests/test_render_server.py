@@ -16,6 +16,7 @@ from harness.render.cache import RenderCache
 from harness.render.forward import forward
 from harness.render.povray import PovrayError, RenderJob
 from harness.scene.batch import BATCH_SCENE, SCENE_DIR, MediaQuality, batch_include, image_size, pack_tiles
+from harness.scene.transport import TRANSPORT_SCENE, TransportBatch, transport_include
 
 pytestmark = pytest.mark.requires_povray
 
@@ -74,6 +75,26 @@ def test_batch_frames_are_bit_identical_to_one_shot_renders(tmp_path, pool):
         alone = povray.render_one_shot(job)
         assert image.shape == alone.shape == (1, job.width, 3)
         assert np.array_equal(image, alone), job.workdir.name
+
+
+@pytest.mark.parametrize("mesh_row", [False, True], ids=["own width", "widened"])
+def test_transport_frames_are_bit_identical_to_one_shot_renders(tmp_path, pool, mesh_row):
+    # the successive orders' scene: rays leaving and crossing an emitting slab, up and down
+    heights = np.linspace(0, 1, 9)
+    rays = [(0.0, 0.5, 2.0, (0.0, 0.5001, 0.0), (0.6, -0.8, 0.0)), (0.25, 1.0, 2.0, (0.0, 0.2499, 0.0), (0.0, 1.0, 0.0)),
+            (0.0, 1.0, 2.0, (0.0, 1.0001, 0.0), (0.0, -1.0, 0.0))]
+    batch = TransportBatch(heights=heights, extinction=np.array([[1.5, 0.5, 3.0]]),
+                           source=np.linspace(0.1, 1, 27).reshape(1, 9, 3), ray_tile=np.zeros(3, dtype=int),
+                           ray_bottom=np.array([r[0] for r in rays]), ray_top=np.array([r[1] for r in rays]),
+                           ray_half_width=np.array([r[2] for r in rays]), ray_origin=np.array([r[3] for r in rays]),
+                           ray_direction=np.array([r[4] for r in rays]))
+    (tmp_path / "transport.inc").write_text(transport_include(batch, MediaQuality()))
+    job = RenderJob(SCENE_DIR / TRANSPORT_SCENE, tmp_path, batch.ray_count, 1, (SCENE_DIR,), timeout_s=60.0,
+                    mesh_row=mesh_row)
+    served = [pool.render(job) for _ in range(2)]
+    alone = povray.render_one_shot(job)
+    assert alone.max() > 0
+    assert all(np.array_equal(image, alone) for image in served)
 
 
 def test_perspective_frames_match_one_shot_at_their_own_size(tmp_path, pool):

@@ -23,7 +23,8 @@ From an empty render cache (a temporary ``POVLEAF_CACHE``), at one g:
   cache: ``RenderedSlabTable.build(g)`` (192 slabs) and the nadir table's 90 slabs at
   that g (``rendered_values``, as ``TabulatedModel.build`` renders them).
 
-Not a timed test: it prints wall times on whatever machine it runs on.
+Not a timed test: it prints wall and CPU times (this process and its POV-Ray
+processes) on whatever machine it runs on, with the load average.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import psutil
 from scipy.interpolate import CubicSpline
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -53,6 +55,26 @@ from harness.render.slab_table import RenderedSlabTable  # noqa: E402
 from harness.render.tabulated import TABLE_TAU, TABLE_U, rendered_values  # noqa: E402
 
 
+def cpu_seconds() -> float:
+    """CPU time (user + system, s) of this process, its reaped children and its live
+    descendants (the render server's POV-Ray processes live on between renders): wall
+    time on a shared machine depends on the other load, CPU time does not."""
+    me = psutil.Process()
+    times = me.cpu_times()
+    total = times.user + times.system + times.children_user + times.children_system
+    for child in me.children(recursive=True):
+        try:
+            t = child.cpu_times()
+            total += t.user + t.system
+        except psutil.NoSuchProcess:
+            pass
+    return total
+
+
+def load() -> str:
+    return "load average %.1f" % os.getloadavg()[0]
+
+
 def worst(label: str, error: np.ndarray, tau: np.ndarray, albedo: np.ndarray) -> None:
     """Print the largest |error| over finite entries and where it is."""
     finite = np.isfinite(error)
@@ -62,15 +84,16 @@ def worst(label: str, error: np.ndarray, tau: np.ndarray, albedo: np.ndarray) ->
 
 
 def hemispherical(g: float, n_tau: int, cache: RenderCache) -> None:
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), cpu_seconds()
     orders = OrderTable.build(g, n_tau, cache=cache)
-    built = time.perf_counter() - start
+    built, cpu = time.perf_counter() - start, cpu_seconds() - cpu
     start = time.perf_counter()
     table = RenderedSlabTable.from_orders(orders)
     nodes_s = time.perf_counter() - start
     print(f"hemispherical, g {g}: {orders.tau_star.size} conservative slabs, {orders.renders} renders, "
           f"orders {orders.orders.min()}-{orders.orders.max()}, max truncation {orders.truncation.max():.1e}: "
-          f"{built:.1f} s; RenderedSlabTable.from_orders (16 x 12 nodes, no render): {nodes_s:.2f} s")
+          f"{built:.1f} s wall, {cpu:.0f} s CPU ({load()}); RenderedSlabTable.from_orders (16 x 12 nodes, "
+          f"no render): {nodes_s:.2f} s")
     log_tau, u = table_nodes(n_tau, 12)
     tt, uu = (a.ravel() for a in np.meshgrid(np.exp(log_tau), u, indexing="ij"))
     albedo = 1.0 - uu**2
@@ -84,14 +107,15 @@ def hemispherical(g: float, n_tau: int, cache: RenderCache) -> None:
 
 
 def nadir(g: float, cache: RenderCache) -> None:
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), cpu_seconds()
     orders = OrderTable.build(g, tau=TABLE_TAU, detector="nadir", cache=cache)
-    built = time.perf_counter() - start
+    built, cpu = time.perf_counter() - start, cpu_seconds() - cpu
     tt, uu = (a.ravel() for a in np.meshgrid(TABLE_TAU, TABLE_U, indexing="ij"))
     albedo = 1.0 - uu**2
     values = orders.slab(tt, albedo)
     print(f"nadir, g {g}: {orders.tau_star.size} conservative slabs + 1 first-order render, {orders.renders} renders, "
-          f"orders {orders.orders.min()}-{orders.orders.max()}: {built:.1f} s for {tt.size} nodes")
+          f"orders {orders.orders.min()}-{orders.orders.max()}: {built:.1f} s wall, {cpu:.0f} s CPU ({load()}) for "
+          f"{tt.size} nodes")
     ad = slab_nadir_adding_doubling(LeafParams(tt * (1 - albedo), tt * albedo, g))
     worst("nadir R vs adding-doubling", values.reflectance - ad.reflectance, tt, albedo)
     worst("nadir T vs adding-doubling", values.transmittance - ad.transmittance, tt, albedo)
@@ -150,17 +174,18 @@ def spline_error(g: float, n_tau: int) -> None:
 
 
 def baseline(g: float, n_tau: int, root: Path) -> None:
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), cpu_seconds()
     RenderedSlabTable.build(g, n_tau, cache=RenderCache(root / "baseline-hemispherical"))
-    hemispherical_s = time.perf_counter() - start
+    hemispherical_s, hemispherical_cpu = time.perf_counter() - start, cpu_seconds() - cpu
     tt, uu = (a.ravel() for a in np.meshgrid(TABLE_TAU, TABLE_U, indexing="ij"))
     albedo = 1.0 - uu**2
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), cpu_seconds()
     rendered_values(LeafParams(tt * (1 - albedo), tt * albedo, g), "multiple", "nadir",
                     cache=RenderCache(root / "baseline-nadir"))
-    nadir_s = time.perf_counter() - start
-    print(f"baseline, albedo by albedo: RenderedSlabTable.build ({n_tau * 12} slabs) {hemispherical_s:.1f} s; "
-          f"nadir table at one g ({tt.size} slabs) {nadir_s:.1f} s")
+    nadir_s, nadir_cpu = time.perf_counter() - start, cpu_seconds() - cpu
+    print(f"baseline, albedo by albedo: RenderedSlabTable.build ({n_tau * 12} slabs) {hemispherical_s:.1f} s wall, "
+          f"{hemispherical_cpu:.0f} s CPU; nadir table at one g ({tt.size} slabs) {nadir_s:.1f} s wall, "
+          f"{nadir_cpu:.0f} s CPU ({load()})")
 
 
 def main() -> None:

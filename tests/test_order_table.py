@@ -212,3 +212,16 @@ def test_every_albedo_of_the_cross_validation_grid_from_its_conservative_slabs(t
     ad = slab_adding_doubling(grid)
     assert np.abs(rt.reflectance - ad.reflectance).max() <= 0.003
     assert np.abs(rt.transmittance - ad.transmittance).max() <= 0.003
+
+
+def test_asymmetry_engine_reads_each_table_at_its_own_g():
+    from harness.render.order_table import asymmetry_engine
+
+    log_tau, _ = table_nodes(4, 4)
+    tables = [synthetic_table(np.exp(log_tau), g) for g in (0.0, 0.2, 0.4, 0.6)]
+    engine = asymmetry_engine(tables, n_albedo=4)
+    leaf = LeafParams(sigma_a=0.1, sigma_s=0.9, g=0.4)
+    from harness.render.slab_table import RenderedSlabTable
+
+    alone = RenderedSlabTable.from_orders(tables[2], n_albedo=4)(leaf)
+    np.testing.assert_allclose(engine(leaf).reflectance, alone.reflectance, rtol=1e-12)

@@ -49,7 +49,9 @@ gives any albedo without a render:
 :func:`hemispherical_nodes` and :func:`tabulated_model` give the node values of
 the closed loop's tables (:class:`harness.render.slab_table.RenderedSlabTable`,
 :class:`harness.render.tabulated.TabulatedModel`) from order tables with no
-further render.  All fluxes are unitless fractions of the incident flux (nadir:
+further render, and :func:`asymmetry_engine` the free-g slab engine
+(:class:`harness.physics.asymmetry_interpolation.AsymmetryInterpolated`) from one
+order table per g node.  All fluxes are unitless fractions of the incident flux (nadir:
 reflectance and transmittance factors), the unscattered beam ``exp(-tau)`` not
 included.
 
@@ -85,6 +87,7 @@ __all__ = [
     "OrderTable",
     "hemispherical_nodes",
     "order_sum",
+    "asymmetry_engine",
     "scaled_variables",
     "star_nodes",
     "tabulated_model",
@@ -379,3 +382,16 @@ def tabulated_model(tables: Sequence[OrderTable], axes=None):
         r[:, :, j], t[:, :, j] = values.reflectance, values.transmittance
     seconds = sum(table.seconds for table in tables)
     return TabulatedModel(axes, r, t, "multiple", "nadir", seconds)
+
+
+def asymmetry_engine(tables: Sequence[OrderTable], n_albedo: int = 12, quad_pts: int = 32):
+    """A slab engine for any g between the tables' g: one
+    :class:`harness.render.slab_table.RenderedSlabTable` per hemispherical order table
+    (:meth:`~harness.render.slab_table.RenderedSlabTable.from_orders`, no render),
+    interpolated in g by :class:`harness.physics.asymmetry_interpolation.AsymmetryInterpolated`
+    (at least 4 tables; :data:`harness.physics.asymmetry_interpolation.G_NODES` for the fit's range).
+    """
+    from harness.physics.asymmetry_interpolation import AsymmetryInterpolated
+    from harness.render.slab_table import RenderedSlabTable
+
+    return AsymmetryInterpolated({t.g: RenderedSlabTable.from_orders(t, n_albedo, quad_pts) for t in tables})

@@ -264,3 +264,31 @@ def test_cancel_running_stops_a_served_frame_without_retry(tmp_path, pool):
         pool.render(job, attempts=3)
     canceller.join()
     assert _server_of(pool, job).starts == 1  # not started again for a second attempt
+
+
+def test_interrupted_frame_leaves_a_clean_server(tmp_path, pool, monkeypatch):
+    # a KeyboardInterrupt while waiting ends the process: its half-done frame cannot meet the next job
+    job = _scene_job(tmp_path, GOOD)
+    pool.render(job)
+    process = _server_of(pool, job)
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(server.select, "select", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        pool.render(job)
+    assert not process.alive
+    monkeypatch.undo()
+    np.testing.assert_array_equal(pool.render(job)[0, 0], [0.25, 0.5, 1.0])
+
+
+def test_orphaned_server_folders_are_removed(tmp_path, monkeypatch):
+    monkeypatch.setattr(server.tempfile, "gettempdir", lambda: str(tmp_path))
+    dead = tmp_path / f"povleaf-server-{2**22 + 7}-abc"  # above the kernel's default pid_max
+    alive = tmp_path / f"povleaf-server-{os.getpid()}-abc"
+    for folder in (dead, alive):
+        folder.mkdir()
+        os.utime(folder, (0, 0))
+    server._remove_orphaned_folders()
+    assert not dead.exists() and alive.exists()

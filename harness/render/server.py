@@ -134,6 +134,10 @@ ANIMATION_NAMES = ("clock", "clock_delta", "clock_on", "final_clock", "final_fra
 #: ... and those that differ when a ``mesh_row`` job is widened.
 _WIDTH_NAMES = ("image_width",)
 _PREFIX = "povleaf_"
+_ROOT_PREFIX = "povleaf-server-"
+#: A server folder whose harness is gone is deleted once this old, s (in case /tmp is shared
+#: with another pid namespace, where that pid may be alive).
+_ORPHAN_AGE_S = 3600.0
 _GATE = _PREFIX + "gate"
 _SCENE = _PREFIX + "server.pov"
 _IN_CLOSE_WRITE = 0x00000008
@@ -267,7 +271,7 @@ class RenderServer:
 
     def __init__(self, key: ServerKey):
         self.key = key
-        self.root = Path(tempfile.mkdtemp(prefix="povleaf-server-"))
+        self.root = Path(tempfile.mkdtemp(prefix=f"{_ROOT_PREFIX}{os.getpid()}-"))
         if not _PLAIN_PATH.match(str(self.root)):
             shutil.rmtree(self.root, ignore_errors=True)
             raise PovrayError(f"temporary folder {self.root} cannot enter a POV-Ray string (set TMPDIR)")
@@ -342,6 +346,9 @@ class RenderServer:
         except PovrayError:
             self._save_log(job, log_from)
             raise
+        except BaseException:  # KeyboardInterrupt mid-frame: a half-done frame would confuse the next
+            self._stop()
+            raise
         finally:
             output.unlink(missing_ok=True)
             (self.output / f"{_PREFIX}started{frame}").unlink(missing_ok=True)
@@ -373,8 +380,10 @@ class RenderServer:
 
     def _stop(self) -> None:
         if self._process is not None:
-            if self._process.poll() is None:
-                self._process.kill()
+            try:
+                os.killpg(self._process.pid, signal.SIGKILL)  # its group: a wrapper's children too
+            except ProcessLookupError:
+                pass
             self._process.wait()
             self._process = None
         if self._pidfd >= 0:
@@ -616,8 +625,22 @@ def default_pool() -> ServerPool:
     global _DEFAULT
     with _DEFAULT_LOCK:
         if _DEFAULT is None or _DEFAULT.closed:
+            _remove_orphaned_folders()
             _DEFAULT = ServerPool()
         return _DEFAULT
+
+
+def _remove_orphaned_folders() -> None:
+    """Delete the folders of servers whose harness process was killed (its pid is in the name)."""
+    for folder in Path(tempfile.gettempdir()).glob(f"{_ROOT_PREFIX}*-*"):
+        pid = folder.name[len(_ROOT_PREFIX):].split("-")[0]
+        try:
+            log = folder / "povray.log"  # a live server's process writes it every frame
+            stale = time.time() - (log if log.exists() else folder).stat().st_mtime > _ORPHAN_AGE_S
+        except FileNotFoundError:
+            continue
+        if pid.isdigit() and not Path(f"/proc/{pid}").exists() and stale:
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def default_route() -> "ServerPool | _OneShot":
@@ -656,12 +679,12 @@ def _spawn(args: list[str], env: dict, cwd: Path, log) -> subprocess.Popen:
         if _SPAWNER is None:
             _SPAWNER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="povleaf-server-spawner")
     return _SPAWNER.submit(subprocess.Popen, args, cwd=cwd, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                           stderr=subprocess.STDOUT, preexec_fn=_child_setup).result()
+                           stderr=subprocess.STDOUT, preexec_fn=_child_setup, process_group=0).result()
 
 
 def _child_setup() -> None:
-    """In the child: die with the spawner thread, and let Ctrl-C stop POV-Ray (see povray._default_interrupt)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    """In the child: die with the spawner thread.  (Its own process group: Ctrl-C reaches the
+    harness, which cancels the frames running, :func:`harness.render.povray.cancel_running`.)"""
     ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
 
 

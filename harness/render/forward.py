@@ -3,8 +3,9 @@
 ``forward(params)`` packs N parameter sets three to a tile (one per colour
 channel), cuts the tiles into renders of ``TILES_PER_RENDER`` tiles each (fixed,
 so the renders and their cache keys do not depend on the number of workers or on
-where they run), renders each in one POV-Ray process (the process start costs
-about 0.65 s of wall time, mostly waiting, a media tile about 0.4 ms of CPU) on a
+where they run), renders each as a frame of a long-lived POV-Ray process
+(:mod:`harness.render.server`; a one-shot process's start costs about 0.65 s of
+wall time, mostly waiting, a media tile about 0.4 ms of CPU) on a
 :mod:`harness.render.backend` (in process, a local Dask cluster, or a remote one), and
 divides each leaf pixel by the white reference pixel of the same render and
 channel.

@@ -80,7 +80,7 @@ def per_render(renders: int) -> None:
         for label, values in times.items():
             median = statistics.median(values)
             print(f"| {label} | {median:.3f} | {min(values):.3f} | {max(values):.3f} | {base / median:.1f} |")
-        print(f"\nspare processes started: {len(spares.servers)}")
+        print(f"\nprocesses in the pool with spares: {len(spares.servers)}")
         idle_cost(spares)
 
 

@@ -38,13 +38,17 @@
 #include "white_transmitter.inc"
 #include "nadir_detector.inc"
 
-global_settings { assumed_gamma 1.0 ambient_light 0 max_trace_level 8 }
-background { rgb 0 }
+global_settings {
+  assumed_gamma 1.0    // linear output: pixel values are radiances, not display colours
+  ambient_light 0      // no light but the sun's
+  max_trace_level 8    // rays cross at most the leaf's boxes and a white
+}
+background { rgb 0 }   // nothing behind the leaf: rays that miss every object count 0
 
 #debug concat("band ", str(Band, 0, 0), " of ", str(BandCount, 0, 0), ": ",
               str(BandWavelength[Band - 1], 0, 3), " nm\n")
 
-#declare I = Band - 1;
+#declare I = Band - 1;  // array index of the band (0-based)
 #if (LayerCount = 2)
   object { LeafTwoLayer(AbsorptionDepth[I][0], ScatteringDepth[I][0], AbsorptionDepth[I][1],
                         ScatteringDepth[I][1], Asymmetry) }

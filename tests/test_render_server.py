@@ -115,6 +115,14 @@ def test_scene_reading_the_frame_clock_renders_one_shot(tmp_path):
     np.testing.assert_array_equal(image[0, 0], [0.25, 0.5, 1.0])
 
 
+def test_scene_that_opens_files_or_names_its_folder_renders_one_shot(tmp_path):
+    writes = _scene_job(tmp_path, '#fopen F "note.txt" write\n#fclose F\n' + GOOD, "writes")
+    assert "#fopen" in server.servable(writes)
+    named = _scene_job(tmp_path, GOOD, "named")
+    (named.workdir / "extra.inc").write_text(f'#include "{named.workdir / "other.inc"}"\n')
+    assert "names the working folder" in server.servable(named)
+
+
 def test_scene_outside_the_library_paths_renders_one_shot(tmp_path):
     job = _scene_job(tmp_path, GOOD)
     job = RenderJob(job.scene, job.workdir, 2, 1, library_paths=(), timeout_s=60.0)

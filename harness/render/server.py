@@ -194,8 +194,10 @@ def servable(job: RenderJob) -> str | None:
 
     A served frame sees the animation values of its process, and a relative
     include finds the spool folder before the library paths, so the scene must
-    lie in a library path, name no animation value, and every path entering the
-    frame include must be a plain POV-Ray string.  A script in POV-Ray's place
+    lie in a library path, name no animation value, open no file with ``#fopen``
+    (a served process writes only its output folder, and reads the job's files
+    only as copies, by relative name), and every path entering the frame include
+    must be a plain POV-Ray string.  A script in POV-Ray's place
     (``$POVRAY``: a wrapper, or a test's stand-in) may expect a process per
     render, so it is only run one-shot.
     """
@@ -209,17 +211,28 @@ def servable(job: RenderJob) -> str | None:
     if not _PLAIN_PATH.match(str(scene)):
         return f"the scene path {scene} cannot enter a POV-Ray string"
     entries = list(Path(job.workdir).iterdir())
-    files = [p for p in entries if p.is_file()]
-    if len(files) < len(entries):
+    if not all(p.is_file() for p in entries):
         return f"{job.workdir} holds more than files (only its files are copied for a frame)"
+    files = _job_files(Path(job.workdir))
     if any(p.name.startswith(_PREFIX) for p in files):
         return f"a file of {job.workdir} starts with {_PREFIX!r}"
     names = set(ANIMATION_NAMES + (_WIDTH_NAMES if job.mesh_row else ()))
+    workdir = os.fsencode(Path(job.workdir).resolve())
     for path in [*_included(scene, Path(job.workdir), tuple(library)), *files]:
-        used = sorted(_words(path) & names)
+        words = _words(path)
+        used = sorted(words & names)
         if used:
             return f"{path} uses {', '.join(used)}, which a served frame sets differently"
+        if "fopen" in words:
+            return f"{path} opens files (#fopen): a served frame may write only its own output folder"
+        if path in files and workdir in path.read_bytes():
+            return f"{path} names the working folder, which a served frame cannot read"
     return None
+
+
+def _job_files(workdir: Path) -> list[Path]:
+    """The files a frame needs from the job's working folder: all but a render's image and log."""
+    return [p for p in workdir.iterdir() if p.is_file() and p.suffix not in (".exr", ".log")]
 
 
 def _is_script(binary: str) -> bool:
@@ -395,10 +408,9 @@ class RenderServer:
         for path in self._staged:
             path.unlink(missing_ok=True)
         self._staged = []
-        for path in Path(job.workdir).iterdir():
-            if path.is_file() and path.suffix not in (".exr", ".log"):
-                shutil.copyfile(path, self.spool / path.name)
-                self._staged.append(self.spool / path.name)
+        for path in _job_files(Path(job.workdir)):
+            shutil.copyfile(path, self.spool / path.name)
+            self._staged.append(self.spool / path.name)
         started = self.output / f"{_PREFIX}started{frame}"
         text = (f"// frame {frame}: written by harness.render.server\n"
                 f'#fopen PovleafStarted "{started}" write  // tells the driver the frame include was read\n'

@@ -47,6 +47,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from harness.model.biochemistry import BOUNDS, DEFAULT_FREE, FREE_G, SCALES, LeafBiochemistry
+from harness.model.prospect_coefficients import ProspectCoefficients
 from harness.model.regions import region_masks
 from harness.tools import rmse
 from harness.loop.effects import EFFECTS, HELD_PARAMETERS, compatible, effect_parameters, simulate
@@ -189,12 +190,15 @@ def fit_leaf(
     mask=None,
     engine: Callable | None = None,
     max_nfev: int = 400,
+    coefficients: ProspectCoefficients | None = None,
 ) -> FitResult:
     """Fit ``effects`` + biochemistry to one leaf's R and T (unweighted least squares).
 
     ``mask``: boolean array, points to fit (default all finite ones); ``start``:
     the initial leaf (default :class:`LeafBiochemistry()`), whose non-free fields
-    are kept; ``engine``: slab model passed to :func:`harness.loop.effects.simulate`.
+    are kept; ``engine``: slab model passed to :func:`harness.loop.effects.simulate`;
+    ``coefficients``: the specific absorption coefficients (default PROSPECT-D's; e.g. the
+    slab's own, :func:`harness.model.prospect_coefficients.read_slab_coefficients`).
     Bounded trust-region reflective least squares (scipy), variables scaled by
     :data:`harness.model.biochemistry.SCALES`, forward-difference Jacobian.
     """
@@ -209,13 +213,13 @@ def fit_leaf(
     def residuals(x):
         counter[0] += 1
         leaf, ep = problem.unpack(x)
-        sim = simulate(leaf, wl_fit, problem.effects, ep, engine=engine)
+        sim = simulate(leaf, wl_fit, problem.effects, ep, engine=engine, coefficients=coefficients)
         return np.concatenate([sim.reflectance - r[use], sim.transmittance - t[use]])
 
     solution = least_squares(residuals, problem.x0, bounds=(problem.lower, problem.upper),
                              method="trf", diff_step=1e-4, max_nfev=max_nfev, x_scale=1.0)
     leaf, ep = problem.unpack(solution.x)
-    sim = simulate(leaf, wl, problem.effects, ep, engine=engine)
+    sim = simulate(leaf, wl, problem.effects, ep, engine=engine, coefficients=coefficients)
     res_r = np.where(use, sim.reflectance - r, np.nan)
     res_t = np.where(use, sim.transmittance - t, np.nan)
     rss = float(np.nansum(res_r**2) + np.nansum(res_t**2))

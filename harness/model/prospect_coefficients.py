@@ -46,9 +46,12 @@ __all__ = [
     "CONSTITUENTS",
     "ProspectCoefficients",
     "REFERENCE",
+    "SLAB_TABLE",
     "TABLE_NAME",
+    "format_table",
     "parse_table",
     "read_prospect_d",
+    "read_slab_coefficients",
     "table_path",
 ]
 
@@ -165,3 +168,34 @@ def read_prospect_d() -> ProspectCoefficients:
     """The PROSPECT-D table from the installed ``prosail`` package (read once, cached)."""
     resource = importlib.resources.files("prosail").joinpath(TABLE_NAME)
     return parse_table(resource.read_text(encoding="latin-1"), source=table_path())
+
+
+#: The slab model's own coefficients, calibrated on ANGERS (``python -m harness calibrate``),
+#: shipped as package data of ``harness`` (pyproject.toml, ``[tool.setuptools.package-data]``).
+SLAB_TABLE = "data/slab_coefficients_v1.txt"
+
+
+def format_table(coefficients: ProspectCoefficients, comments=()) -> str:
+    """The text :func:`parse_table` reads: ``# `` + each comment line, then 8 columns a row.
+
+    Columns as PROSPECT-D's table (module docstring): wavelength [nm], refractive
+    index, then the six specific absorption coefficients in :data:`COEFFICIENT_UNITS`.
+    """
+    lines = [("# " + str(c)).rstrip() for c in comments]
+    lines.append("# wavelength_nm refractive_index " + " ".join(CONSTITUENTS))
+    table = np.column_stack([coefficients.wavelength_nm, coefficients.refractive_index, coefficients.matrix()])
+    for row in table:
+        lines.append(f"{row[0]:.1f} {row[1]:.6f} " + " ".join(f"{v:.6e}" for v in row[2:]))
+    return "\n".join(lines) + "\n"
+
+
+@functools.lru_cache(maxsize=1)
+def read_slab_coefficients() -> ProspectCoefficients:
+    """The slab model's calibrated coefficients (:data:`SLAB_TABLE`; read once, cached).
+
+    Same columns and units as PROSPECT-D's table, on the calibration's wavelengths
+    (its header says which leaves, model and command made it).  Anthocyanins and
+    brown pigments are PROSPECT-D's (ANGERS has no measured values for them).
+    """
+    resource = importlib.resources.files("harness").joinpath(SLAB_TABLE)
+    return parse_table(resource.read_text(encoding="utf-8"), source=str(resource))

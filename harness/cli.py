@@ -221,6 +221,7 @@ def _parser() -> argparse.ArgumentParser:
     page.add_argument("folders", type=Path, nargs="+", metavar="RUN_FOLDER", help="run folders, e.g. results/validation")
     page.set_defaults(run=_report_html, default_run_id=None)
     _export_commands(sub)
+    _calibrate_command(sub)
     return parser
 
 
@@ -589,4 +590,81 @@ def _render_scene(args, argv) -> int:
     diff = rendering.model_difference()
     print(f"{rendering.slabs} slabs rendered in {rendering.seconds:.0f} s; wrote {out}"
           + (f"; largest |rendered - modelled|: R {diff[0]:.4f}, T {diff[1]:.4f}" if diff else ""))
+    return 0
+
+
+# --------------------------------------------------------------------------- calibrate
+
+def _calibrate_command(sub) -> None:
+    """The ``calibrate`` subcommand: leave-species-out calibration of the slab's coefficients."""
+    cal = sub.add_parser(
+        "calibrate",
+        help="recalibrate the slab's specific absorption coefficients on ANGERS, leave-species-out, beside PROSPECT-D",
+        description="Leave-species-out folds of the ANGERS leaves: per fold recalibrate K (chlorophyll, carotenoids, "
+        "water, dry matter) for the slab model on the other folds, retrieve Cab, Car, EWT, LMA of the held-out leaves "
+        "with those coefficients, with PROSPECT-D's and with PROSPECT-D itself; then calibrate on every leaf and write "
+        "the package's coefficient table.  Writes results/retrieval-species-cv/.")
+    cal.add_argument("--angers", type=Path, required=True, help="ANGERS folder (metadata.csvy, spectra/)")
+    cal.add_argument("--step", type=_positive, default=5, help="wavelength step, whole nm (default 5)")
+    cal.add_argument("--iterations", type=_positive, default=2, help="calibration passes (default 2)")
+    cal.add_argument("--leaves", type=_positive, default=None, help="only this many leaves, every k-th by id "
+                     "(default all; a smaller set does not write the package's table unless --table is given)")
+    cal.add_argument("--jobs", type=_positive, default=1, help="leaves at once: Dask worker processes (default 1)")
+    cal.add_argument("--table", type=Path, default=None, help="where to write the all-leaves coefficient table "
+                     "(default: the package's harness/data/slab_coefficients_v1.txt when every leaf is used)")
+    cal.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
+    cal.add_argument("--run-id", default="retrieval-species-cv", help="sub-folder of --results")
+    cal.add_argument("--force", action="store_true", help=FORCE_HELP)
+    cal.set_defaults(run=_calibrate, default_run_id="retrieval-species-cv")
+
+
+def _calibrate(args, argv) -> int:
+    """``calibrate``: folds, calibrations, retrievals, report, and the all-leaves table."""
+    import numpy as np
+
+    from harness.io.spectra import SpectraError, read_angers
+    from harness.loop.calibration import TrainingLeaf
+    from harness.loop.runner import every_kth
+    from harness.loop.species_cv import species_cv
+    from harness.model import prospect_coefficients
+    from harness.model.biochemistry import angers_truth
+    from harness.render.backend import get_backend
+    from harness.report.species_cv import coefficient_table_text, write_species_cv
+
+    if not (args.angers / "metadata.csvy").is_file():
+        raise InputError(f"{args.angers}: no metadata.csvy here (expected an ANGERS folder)")
+    ids = sorted(p.stem for p in (args.angers / "spectra").glob("*.csvy"))
+    if args.leaves is not None:
+        ids = every_kth(ids, args.leaves)
+    try:
+        spectra = read_angers(args.angers, ids, wavelength_range_nm=(400.0, 2450.0))
+    except SpectraError as err:
+        raise InputError(str(err)) from err
+    leaves, species = [], []
+    for s in spectra:
+        keep = np.abs(s.wavelength_nm / args.step - np.rint(s.wavelength_nm / args.step)) < 1e-9
+        try:
+            leaves.append(TrainingLeaf(s.sample_id, s.wavelength_nm[keep], s.reflectance[keep], s.transmittance[keep],
+                                       angers_truth(s.metadata)))
+        except ValueError as err:
+            raise InputError(str(err)) from err
+        species.append(str(s.metadata.get("scientific_name") or s.metadata.get("species_code") or ""))
+    _refuse_foreign_files(args.results, args.run_id, args.force)
+    table = args.table
+    if table is None and args.leaves is None:
+        table = Path(prospect_coefficients.__file__).resolve().parents[1] / prospect_coefficients.SLAB_TABLE
+    start = time.perf_counter()
+    with get_backend(None, args.jobs, threads=1, cluster=args.jobs > 1) as backend:
+        cv = species_cv(leaves, species, iterations=args.iterations, backend=backend, progress=terminal_progress())
+    wall = time.perf_counter() - start
+    source = f"ANGERS ({args.angers.name}/, {len(leaves)} leaves, {len(set(species))} species)"
+    with _run_folder(args.results, args.run_id, force=args.force) as folder:
+        write_species_cv(folder, cv, argv=argv, step_nm=float(args.step), source=source, wall_seconds=wall,
+                         workers=args.jobs)
+    if table is not None:
+        table.parent.mkdir(parents=True, exist_ok=True)
+        table.write_text(coefficient_table_text(cv.full, command="python -m harness " + " ".join(argv),
+                                                training=f"all {len(leaves)} leaves of {source}"), encoding="utf-8")
+        print(f"wrote {table}")
+    print(f"{len(cv.leaves)} held-out leaves in {len(cv.folds)} folds, {wall:.0f} s; wrote {args.results / args.run_id}")
     return 0

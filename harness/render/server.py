@@ -691,12 +691,13 @@ def _spawn(args: list[str], env: dict, cwd: Path, log) -> subprocess.Popen:
         if _SPAWNER is None:
             _SPAWNER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="povleaf-server-spawner")
     return _SPAWNER.submit(subprocess.Popen, args, cwd=cwd, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                           stderr=subprocess.STDOUT, preexec_fn=_child_setup, process_group=0).result()
+                           stderr=subprocess.STDOUT, preexec_fn=_child_setup).result()
 
 
 def _child_setup() -> None:
     """In the child: die with the spawner thread.  (Its own process group: Ctrl-C reaches the
     harness, which cancels the frames running, :func:`harness.render.povray.cancel_running`.)"""
+    os.setpgid(0, 0)  # (Popen's process_group is Python 3.11 and later)
     ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
 
 

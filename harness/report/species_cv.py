@@ -137,7 +137,9 @@ def _retrieval_figure(cv: SpeciesCV):
             s = _scores(cv.leaves, m, q)
             ax.scatter(measured, est, s=9, marker=marker, color=colour, alpha=0.6,
                        label=f"{m}: RMSE {s['rmse'] * scale:.3g}, R² {s['r2']:.2f}")
-        lo, hi = 0.0, max(measured.max(), 1e-12) * 1.3
+        every = np.concatenate([measured] + [np.array([leaf.estimated[m][q] for leaf in cv.leaves]) * scale
+                                             for m in MODELS])
+        lo, hi = 0.0, max(float(np.nanmax(every)), 1e-12) * 1.05  # every point on the axes, outliers too
         ax.plot([lo, hi], [lo, hi], color="k", lw=0.8)
         ax.set_xlim(lo, hi), ax.set_ylim(lo, hi)
         ax.set_xlabel(f"measured {q} [{shown}]")
@@ -148,22 +150,25 @@ def _retrieval_figure(cv: SpeciesCV):
     return fig
 
 
-def _coefficient_figure(cv: SpeciesCV):
+def _coefficient_figure(cal: Calibration):
+    """The all-leaves K beside PROSPECT-D's: pigments on a linear axis over 400-800 nm, water and dry
+    matter on a log axis over the whole range."""
     plt = pyplot()
     fig, axes = plt.subplots(1, 4, figsize=(16, 4.0))
-    wl = cv.full.coefficients.wavelength_nm
+    wl = cal.coefficients.wavelength_nm
     base = read_prospect_d().at(wl)
     for ax, c in zip(axes, CALIBRATED):
-        for o in cv.folds:
-            ax.plot(wl, o.calibration.coefficients.specific[c], color="tab:red", lw=0.6, alpha=0.4)
-        ax.plot(wl, cv.full.coefficients.specific[c], color="tab:red", lw=1.4, label="slab, all leaves "
-                "(thin: without each fold)")
+        ax.plot(wl, cal.coefficients.specific[c], color="tab:red", lw=1.4, marker=".", ms=3,
+                label=f"slab, {len(cal.training)} leaves")
         ax.plot(wl, base.specific[c], color="k", lw=1.0, ls="--", label="PROSPECT-D")
-        ax.set_yscale("log")
+        if c in ("chlorophyll", "carotenoids"):
+            ax.set_xlim(400, 800)
+        else:
+            ax.set_yscale("log")
+            positive = base.specific[c][base.specific[c] > 0]
+            ax.set_ylim(positive.max() * 1e-4, positive.max() * 5)
         ax.set_xlabel("wavelength [nm]")
         ax.set_ylabel(f"K {c} [{COEFFICIENT_UNITS[c]}]")
-        positive = base.specific[c][base.specific[c] > 0]
-        ax.set_ylim(max(positive.max() * 1e-4, positive.min()), positive.max() * 5)
         ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
@@ -252,7 +257,7 @@ def write_species_cv(folder, cv: SpeciesCV, *, argv: Sequence[str], step_nm: flo
     tables = {"retrieval.csv": retrieval_rows(cv), "folds.csv": fold_rows(cv), "calibration.csv": calibration_rows(cv),
               "coefficients.csv": coefficient_rows(cv.full)}
     outputs = write_tables(folder, tables)
-    outputs += save_figures(folder, {"retrieval.png": _retrieval_figure(cv), "coefficients.png": _coefficient_figure(cv)})
+    outputs += save_figures(folder, {"retrieval.png": _retrieval_figure(cv), "coefficients.png": _coefficient_figure(cv.full)})
     command = "python -m harness " + " ".join(argv)
     (folder / "report.md").write_text(markdown(cv, command=command, step_nm=step_nm, n_leaves=len(cv.leaves)))
     outputs += ["report.md", "manifest.json"]

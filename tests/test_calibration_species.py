@@ -1,0 +1,234 @@
+"""The slab's coefficient calibration (harness.loop.calibration), its leave-species-out folds
+(harness.validate.species_cv), the shipped table and the fit's coefficients pass-through.
+
+(The radiometric calibration of the POV-Ray scenes is tests/test_calibration.py.)
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from harness.loop.calibration import (CALIBRATED, STRUCTURE_EFFECTS, TrainingLeaf, calibrate, coefficients_from_matrix,
+                                      fit_coefficients, invert_absorption, support)
+from harness.loop.closed_loop import fit_leaf
+from harness.loop.effects import simulate
+from harness.model.biochemistry import LeafBiochemistry
+from harness.model.prospect_coefficients import (CONSTITUENTS, format_table, parse_table, read_prospect_d,
+                                                 read_slab_coefficients)
+from harness.validate.species_cv import species_folds
+
+# --------------------------------------------------------------------------- folds
+
+
+def _labels():
+    rng = np.random.default_rng(3)
+    names = ["Acer"] * 30 + [f"sp{k:02d}" for k in range(12) for _ in range(1 + k % 3)]
+    return list(rng.permutation(names))
+
+
+def test_folds_never_split_a_species_and_hold_every_leaf_once():
+    labels = _labels()
+    folds = species_folds(labels, n_other=4)
+    assert folds[0].name == "Acer" and folds[0].species == ("Acer",)
+    assert len(folds) == 5
+    seen = [i for f in folds for i in f.indices]
+    assert sorted(seen) == list(range(len(labels)))
+    owner = {}
+    for f in folds:
+        for i in f.indices:
+            assert labels[i] in f.species
+            assert owner.setdefault(labels[i], f.name) == f.name  # a species in one fold only
+
+
+def test_folds_are_deterministic_and_balanced():
+    labels = _labels()
+    a, b = species_folds(labels), species_folds(list(labels))
+    assert a == b
+    # the same species in another leaf order: the same species per fold
+    order = np.random.default_rng(1).permutation(len(labels))
+    c = species_folds([labels[i] for i in order])
+    assert [f.species for f in c] == [f.species for f in a]
+    sizes = [len(f) for f in a[1:]]
+    # 12 species of 1-3 leaves dealt greedily: the folds differ by at most one species' size
+    assert max(sizes) - min(sizes) <= 3
+
+
+def test_folds_refuse_bad_labels():
+    with pytest.raises(ValueError, match="species label"):
+        species_folds(["a", "", "b"])
+    with pytest.raises(ValueError, match="no leaf"):
+        species_folds(["a", "b"], own_fold="c")
+    with pytest.raises(ValueError, match="n_other"):
+        species_folds(["a", "b"], n_other=0)
+
+
+# --------------------------------------------------------------------------- step (c) and the table
+
+
+def test_weighted_nnls_recovers_exact_coefficients_and_keeps_fixed_ones():
+    rng = np.random.default_rng(0)
+    conc = np.column_stack([rng.uniform(10, 70, 40), rng.uniform(2, 15, 40), rng.uniform(0.005, 0.03, 40),
+                            rng.uniform(0.002, 0.012, 40)])
+    k_true = np.column_stack([rng.uniform(0.0, 0.05, 7), rng.uniform(0, 0.1, 7), rng.uniform(0, 50, 7),
+                              rng.uniform(0, 30, 7)])
+    mask = np.ones_like(k_true, dtype=bool)
+    mask[3:, :2] = False  # pigments not fitted at the last four wavelengths
+    k_true[3:, :2] = [0.01, 0.002]
+    tau = conc @ k_true.T
+    weight = rng.uniform(0.1, 2.0, tau.shape)
+    k, misfit = fit_coefficients(conc, tau, weight, mask=mask, fixed=k_true)
+    np.testing.assert_allclose(k, k_true, rtol=1e-8, atol=1e-12)
+    assert misfit.max() < 1e-9
+    # an unmeasured point (NaN, weight 0) changes nothing
+    tau_nan, w0 = tau.copy(), weight.copy()
+    tau_nan[5, 2], w0[5, 2] = np.nan, 0.0
+    np.testing.assert_allclose(fit_coefficients(conc, tau_nan, w0, mask=mask, fixed=k_true)[0], k_true, rtol=1e-8,
+                               atol=1e-12)
+
+
+def test_support_of_prospect_d():
+    table = read_prospect_d()
+    mask = support(table)
+    wl = table.wavelength_nm
+    assert wl[mask[:, CALIBRATED.index("chlorophyll")]].max() == 766
+    assert wl[mask[:, CALIBRATED.index("carotenoids")]].max() == 558
+    assert wl[mask[:, CALIBRATED.index("water")]].min() == 932
+    assert mask[:, CALIBRATED.index("dry_matter")].all()
+
+
+def test_table_text_round_trips():
+    base = read_prospect_d().at(np.arange(400.0, 2451.0, 50.0))
+    text = format_table(base, ["made by a test"])
+    back = parse_table(text)
+    np.testing.assert_allclose(back.wavelength_nm, base.wavelength_nm)
+    np.testing.assert_allclose(back.matrix(), base.matrix(), rtol=1e-6)  # 7 significant digits written
+    np.testing.assert_allclose(back.refractive_index, base.refractive_index, atol=1e-6)
+
+
+def test_shipped_slab_table():
+    slab = read_slab_coefficients()
+    base = read_prospect_d().at(slab.wavelength_nm)
+    assert slab.wavelength_nm[0] == 400 and 2400 <= slab.wavelength_nm[-1] <= 2450  # the calibration grid
+    np.testing.assert_allclose(slab.refractive_index, base.refractive_index, atol=1e-6)
+    for name in ("anthocyanins", "brown"):  # not measured in ANGERS: PROSPECT-D's
+        np.testing.assert_allclose(slab.specific[name], base.specific[name], rtol=1e-6, atol=1e-12)
+    assert all((slab.specific[c] >= 0).all() for c in CONSTITUENTS)
+    assert any(not np.allclose(slab.specific[c], base.specific[c], rtol=1e-3) for c in CALIBRATED)
+
+
+# --------------------------------------------------------------------------- the slab model
+
+
+def _scaled(wl, factors):
+    base = read_prospect_d().at(wl)
+    m = base.matrix().copy()
+    for name, f in factors.items():
+        m[:, CONSTITUENTS.index(name)] *= f
+    return coefficients_from_matrix(wl, base.refractive_index, m, "scaled")
+
+
+def test_fit_leaf_uses_the_coefficients_it_is_given():
+    wl = np.arange(400.0, 2451.0, 25.0)
+    table = _scaled(wl, {"water": 1.3})
+    truth = LeafBiochemistry(chlorophyll=35, carotenoids=8, anthocyanins=0, brown=0, water=0.012, dry_matter=0.005,
+                             scattering=3.0, g=0.5)
+    sim = simulate(truth, wl, STRUCTURE_EFFECTS, coefficients=table)
+    free = ("chlorophyll", "water", "dry_matter", "scattering")
+    start = truth.replace(chlorophyll=20, water=0.02, dry_matter=0.01, scattering=2.0)
+    right = fit_leaf(wl, sim.reflectance, sim.transmittance, STRUCTURE_EFFECTS, free=free, start=start,
+                     coefficients=table, effect_start={"surface.alpha_deg": 40.0})
+    wrong = fit_leaf(wl, sim.reflectance, sim.transmittance, STRUCTURE_EFFECTS, free=free, start=start,
+                     effect_start={"surface.alpha_deg": 40.0})
+    assert right.leaf.water == pytest.approx(0.012, rel=1e-3)
+    # PROSPECT-D's water K is 1/1.3 of the truth: the same absorption needs 1.3 x the water
+    assert wrong.leaf.water == pytest.approx(0.012 * 1.3, rel=0.05)
+
+
+def test_absorption_inversion_recovers_a_known_depth():
+    wl = np.arange(400.0, 2451.0, 25.0)
+    table = read_prospect_d().at(wl)
+    leaf = LeafBiochemistry(chlorophyll=40, carotenoids=9, anthocyanins=0, brown=0, water=0.012, dry_matter=0.005,
+                            scattering=3.0, g=0.5)
+    params = {"surface.alpha_deg": 50.0}
+    sim = simulate(leaf, wl, STRUCTURE_EFFECTS, params, coefficients=table)
+    tau, weight, r, t = invert_absorption(wl, sim.reflectance, sim.transmittance, leaf, params, table)
+    truth = table.matrix() @ leaf.concentrations()
+    sensitive = weight > 1e-3  # where tau_a still changes R or T (not the opaque visible)
+    # measured: within 2e-3 relative where sensitive (the slab table's 1e-5 error over dR/dtau)
+    np.testing.assert_allclose(tau[sensitive], truth[sensitive], rtol=2e-3)
+    assert sensitive.sum() > 0.8 * wl.size
+    np.testing.assert_allclose(r, sim.reflectance, atol=2e-5)
+    np.testing.assert_allclose(t, sim.transmittance, atol=2e-5)
+
+
+def _synthetic_leaves(table, n=16, seed=7, noise=0.001):
+    rng = np.random.default_rng(seed)
+    wl = table.wavelength_nm
+    leaves = []
+    for k in range(n):
+        truth = LeafBiochemistry(chlorophyll=rng.uniform(15, 70), carotenoids=rng.uniform(3, 15), anthocyanins=0,
+                                 brown=0, water=rng.uniform(0.006, 0.025), dry_matter=rng.uniform(0.002, 0.012),
+                                 scattering=rng.uniform(1.5, 5.0), scattering_exponent=rng.uniform(-0.3, 0.5),
+                                 g=rng.uniform(0.4, 0.8))
+        sim = simulate(truth, wl, STRUCTURE_EFFECTS, {"surface.alpha_deg": rng.uniform(30, 70)}, coefficients=table)
+        r = sim.reflectance + rng.normal(0, noise, wl.size)
+        t = sim.transmittance + rng.normal(0, noise, wl.size)
+        leaves.append(TrainingLeaf(f"syn{k}", wl, r, t, {c: getattr(truth, c) for c in CALIBRATED}))
+    return leaves
+
+
+@pytest.mark.slow
+def test_calibration_recovers_a_known_water_scaling():
+    """Leaves made with PROSPECT-D's K but water x 1.3, through the calibration's own slab model,
+    with white noise 0.001; the calibration starts from PROSPECT-D's K.
+
+    Measured (seed 8, 16 leaves, 20 nm, 2 passes, structure by variable projection): median
+    ratio to PROSPECT-D's K 1.306 for water (1100-2400 nm), 0.981 for dry matter (same band),
+    1.004 for chlorophyll (560-700 nm), 0.994 for carotenoids (440-520 nm); median structure
+    RMSE 0.0184 with PROSPECT-D's K, 0.00104 with the calibrated K (the noise: 0.001).  With the
+    structure fitted plainly at tau_a = sum C K instead (``projected=False``) the same leaves give
+    water 1.223 after 2 passes and 1.262 after 5, carotenoids 0.82 after 5: the structure absorbs
+    part of the K error.
+    """
+    wl = np.arange(400.0, 2451.0, 20.0)
+    truth = _scaled(wl, {"water": 1.3})
+    cal = calibrate(_synthetic_leaves(truth, seed=8), iterations=2)
+    base = read_prospect_d().at(wl)
+
+    def ratio(name, lo, hi):
+        band = (wl >= lo) & (wl <= hi)
+        return np.median(cal.coefficients.specific[name][band] / base.specific[name][band])
+
+    assert ratio("water", 1100, 2400) == pytest.approx(1.3, rel=0.02)  # measured 0.5%
+    assert ratio("chlorophyll", 560, 700) == pytest.approx(1.0, rel=0.02)  # measured 0.4%
+    assert ratio("carotenoids", 440, 520) == pytest.approx(1.0, rel=0.03)  # measured 0.6%
+    assert ratio("dry_matter", 1100, 2400) == pytest.approx(1.0, rel=0.05)  # measured 1.9%
+    first, second = cal.iterations
+    assert second.structure_rmse < 0.0015 < first.structure_rmse  # measured 0.00104 and 0.0184
+
+
+@pytest.mark.slow
+@pytest.mark.requires_angers
+def test_calibration_on_a_few_angers_leaves(angers_dir):
+    from harness.io.spectra import read_angers
+    from harness.model.biochemistry import angers_truth
+
+    spectra = read_angers(angers_dir, ["an03r0001", "an03r0010", "an03r0052", "an03r0099", "an03r0187",
+                                       "an03r0273"], wavelength_range_nm=(400.0, 2450.0))
+    leaves = []
+    for s in spectra:
+        keep = s.wavelength_nm % 50 == 0
+        leaves.append(TrainingLeaf(s.sample_id, s.wavelength_nm[keep], s.reflectance[keep], s.transmittance[keep],
+                                   angers_truth(s.metadata)))
+    species = Counter(str(s.metadata["scientific_name"]) for s in spectra)
+    assert sum(species.values()) == 6
+    cal = calibrate(leaves, iterations=2)
+    k = cal.coefficients.matrix()
+    assert np.isfinite(k).all() and (k >= 0).all()
+    # the recalibrated K fit their own training leaves better than PROSPECT-D's (measured with the
+    # plain structure fit: median RMSE of R and T 0.018 -> 0.014 on 8 leaves, 0.0186 -> 0.0175 on 35)
+    assert cal.iterations[1].structure_rmse < cal.iterations[0].structure_rmse
+    assert cal.iterations[1].inverted_rmse <= cal.iterations[1].structure_rmse

@@ -1,10 +1,21 @@
-"""Small numerical helpers shared by every floor of the package (the lowest floor: imports numpy only)."""
+"""Small helpers shared by every floor of the package (the lowest floor: imports numpy and the standard library only)."""
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 
-__all__ = ["rmse"]
+__all__ = ["cache_dir", "rmse"]
+
+
+def cache_dir() -> Path:
+    """``$POVLEAF_CACHE``, else ``$XDG_CACHE_HOME/povleaf``, else ``~/.cache/povleaf``: renders and tables."""
+    if "POVLEAF_CACHE" in os.environ:
+        return Path(os.environ["POVLEAF_CACHE"])
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    return base / "povleaf"
 
 
 def rmse(x, axis: int | None = None):

@@ -178,3 +178,19 @@ def test_an_independent_leaf_with_faces_is_fitted_to_its_noise():
     assert fit.rmse_r < 5e-4 and fit.rmse_t < 5e-4
     n_800 = 1.437 + fit.effect_params["dielectric_faces.index_shift"]
     assert n_800 == pytest.approx(1.45, abs=0.02)
+
+
+def test_table_nodes_are_stored_and_read_back(tmp_path, monkeypatch):
+    from harness.physics import dielectric_slab as module
+
+    monkeypatch.setenv("POVLEAF_CACHE", str(tmp_path))
+    calls = []
+    solve = module._solve_nodes
+    monkeypatch.setattr(module, "_solve_nodes", lambda *a: calls.append(a) or solve(*a))
+    first = module._stored_nodes(0.3, 5, 4, 8)
+    second = module._stored_nodes(0.3, 5, 4, 8)
+    assert len(calls) == 1 and np.array_equal(first, second)
+    (stored,) = (tmp_path / "dielectric").glob("*.npy")
+    stored.write_bytes(b"not an array")  # a damaged file is solved again, not trusted
+    np.testing.assert_array_equal(module._stored_nodes(0.3, 5, 4, 8), first)
+    assert len(calls) == 2

@@ -31,6 +31,8 @@ All fluxes are unitless fractions of the incident flux.
 from __future__ import annotations
 
 import functools
+import os
+import tempfile
 import time
 from dataclasses import dataclass
 
@@ -42,6 +44,7 @@ from harness.model.params import MAX_OPTICAL_THICKNESS
 from harness.physics.adding_doubling import single_threaded_blas
 from harness.physics.asymmetry_interpolation import G_MAX, G_NODES, lagrange_weights
 from harness.physics.slab_table import TABLE_TAU_MIN
+from harness.tools import cache_dir
 
 __all__ = [
     "INDEX_NODES",
@@ -143,17 +146,51 @@ def _axes(n_tau: int, n_albedo: int) -> tuple[np.ndarray, np.ndarray]:
             np.linspace(0.0, 1.0, n_albedo))
 
 
-@functools.lru_cache(maxsize=len(G_NODES))
-def _coefficients(g: float, n_tau: int, n_albedo: int, quad_pts: int) -> tuple[np.ndarray, float]:
-    """(B-spline coefficients (2, n_tau, n_albedo, n_index) of [R, T - beam], seconds) at one g."""
+def _solve_nodes(g: float, n_tau: int, n_albedo: int, quad_pts: int) -> np.ndarray:
+    """[R, T - beam] at the table's nodes, shape (2, n_tau, n_albedo, n_index)."""
     log_tau, u = _axes(n_tau, n_albedo)
     tt, uu = np.meshgrid(np.exp(log_tau), u, indexing="ij")
-    start = time.perf_counter()
     values = np.empty((2, n_tau, n_albedo, len(INDEX_NODES)))
     for k, n in enumerate(INDEX_NODES):
         faces = dielectric_slab(tt.ravel(), 1.0 - uu.ravel() ** 2, g, n, quad_pts)
         values[0, ..., k] = faces.reflectance.reshape(tt.shape)
         values[1, ..., k] = (faces.transmittance - faces.unscattered_transmittance).reshape(tt.shape)
+    return values
+
+
+def _stored_nodes(g: float, n_tau: int, n_albedo: int, quad_pts: int) -> np.ndarray:
+    """The node values, from ``<cache>/dielectric/`` where an earlier process stored them.
+
+    The file name holds everything the values depend on (g, grid, quadrature, index
+    nodes, iadpython's version); it is written to a temporary name and renamed, so
+    concurrent workers see a whole file or none.  An unwritable cache is skipped.
+    """
+    nodes = "-".join(f"{n:g}" for n in INDEX_NODES)
+    name = f"g{g:.6f}_{n_tau}x{n_albedo}_q{quad_pts}_n{nodes}_iad{iadpython.__version__}.npy"
+    path = cache_dir() / "dielectric" / name
+    shape = (2, n_tau, n_albedo, len(INDEX_NODES))
+    try:
+        values = np.load(path, allow_pickle=False)
+        if values.shape == shape and np.isfinite(values).all():
+            return values
+    except (OSError, ValueError):
+        pass
+    values = _solve_nodes(g, n_tau, n_albedo, quad_pts)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{name}.", suffix=".tmp", delete=False) as f:
+            np.save(f, values, allow_pickle=False)
+        os.replace(f.name, path)
+    except OSError:
+        pass
+    return values
+
+
+@functools.lru_cache(maxsize=len(G_NODES))
+def _coefficients(g: float, n_tau: int, n_albedo: int, quad_pts: int) -> tuple[np.ndarray, float]:
+    """(B-spline coefficients (2, n_tau, n_albedo, n_index) of [R, T - beam], seconds) at one g."""
+    start = time.perf_counter()
+    values = _stored_nodes(g, n_tau, n_albedo, quad_pts)
     seconds = time.perf_counter() - start
     coefficients = np.stack([spline_filter(_padded(v), order=3, mode="mirror") for v in values])
     return coefficients, seconds
@@ -186,8 +223,8 @@ class DielectricSlabTable:
 
     Call it with per-slab arrays; tau is clipped to [TABLE_TAU_MIN,
     MAX_OPTICAL_THICKNESS] and n to :data:`INDEX_RANGE`.  A g node's table
-    takes about 18 s to build (26,752 iadpython solutions on one core) and is kept
-    per process.
+    takes about 18 s to build (26,752 iadpython solutions on one core); it is kept
+    per process and its node values in the cache folder (:func:`harness.tools.cache_dir`).
 
     Parameters
     ----------

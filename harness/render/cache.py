@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.tools import cache_dir
+
 __all__ = ["RenderCache", "STALE_TEMPORARY_S", "cache_key", "default_cache_dir"]
 
 #: A temporary entry file older than this [s] belongs to a writer that died.
@@ -38,11 +40,8 @@ _KEY_FIELD = "__key__"
 
 
 def default_cache_dir() -> Path:
-    """``$POVLEAF_CACHE``, else ``$XDG_CACHE_HOME/povleaf``, else ``~/.cache/povleaf``."""
-    if "POVLEAF_CACHE" in os.environ:
-        return Path(os.environ["POVLEAF_CACHE"])
-    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
-    return base / "povleaf"
+    """``$POVLEAF_CACHE``, else ``$XDG_CACHE_HOME/povleaf``, else ``~/.cache/povleaf`` (:func:`harness.tools.cache_dir`)."""
+    return cache_dir()
 
 
 def cache_key(description: dict) -> str:

@@ -46,10 +46,11 @@ def _stand_in_povray(tmp_path, monkeypatch, script):
 
 
 def test_timeout_is_retried_then_reported(tmp_path, monkeypatch):
-    # counts its calls in the run's folder; exec, so that the kill reaches the sleep
+    # counts its calls in the run's folder; exec, so that the kill reaches the sleep.  2 s, not
+    # less: on a loaded machine (load 20 on 2 cores) the shell took over 0.5 s to reach its echo
     _stand_in_povray(tmp_path, monkeypatch, f'echo >> "{tmp_path}/calls"\nexec sleep 30\n')
-    with pytest.raises(PovrayError, match="timed out after 0.5 s .*2 attempt"):
-        povray.render(_job(tmp_path, GOOD, timeout_s=0.5), attempts=2)
+    with pytest.raises(PovrayError, match="timed out after 2.0 s .*2 attempt"):
+        povray.render(_job(tmp_path, GOOD, timeout_s=2.0), attempts=2)
     assert len((tmp_path / "calls").read_text().splitlines()) == 2
 
 

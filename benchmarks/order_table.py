@@ -1,7 +1,7 @@
 """Slab tables from the rendered orders of conservative slabs (harness.render.order_table).
 
 Run: nice -n 10 python benchmarks/order_table.py [--g 0.5] [--n-tau 16] [--albedos 1000]
-     [--skip hemispherical,nadir,albedos] [--baseline]
+     [--skip hemispherical,nadir,albedos] [--baseline] [--forward-quality]
 
 From an empty render cache (a temporary ``POVLEAF_CACHE``), at one g:
 
@@ -19,6 +19,9 @@ From an empty render cache (a temporary ``POVLEAF_CACHE``), at one g:
   against adding-doubling at the midpoints and at the tau* that the table's nodes
   read (``tau (1 - omega f)``), the interpolation error of a function as smooth as
   the order sums;
+* ``--forward-quality``: the order tables with the forward model's discretisation
+  (``OrdersQuality(max_orders=200)``: 48 height nodes, 96 above tau* 8) instead of
+  :data:`harness.render.order_table.ORDER_TABLE_QUALITY`, the baseline's;
 * ``--baseline``: the same tables rendered albedo by albedo as before, from an empty
   cache: ``RenderedSlabTable.build(g)`` (192 slabs) and the nadir table's 90 slabs at
   that g (``rendered_values``, as ``TabulatedModel.build`` renders them).
@@ -48,7 +51,7 @@ from harness.model.params import LeafParams  # noqa: E402
 from harness.physics.adding_doubling import index_matched_fluxes, slab_nadir_adding_doubling  # noqa: E402
 from harness.physics.slab_table import table_nodes  # noqa: E402
 from harness.render.cache import RenderCache  # noqa: E402
-from harness.render.multiple_scattering import successive_orders  # noqa: E402
+from harness.render.multiple_scattering import OrdersQuality, successive_orders  # noqa: E402
 from harness.physics.phase import delta_m_fraction  # noqa: E402
 from harness.render.order_table import ORDER_TABLE_QUALITY, OrderTable, order_sum, scaled_variables  # noqa: E402
 from harness.render.slab_table import RenderedSlabTable  # noqa: E402
@@ -83,9 +86,9 @@ def worst(label: str, error: np.ndarray, tau: np.ndarray, albedo: np.ndarray) ->
           f"{int(finite.sum())} nodes)")
 
 
-def hemispherical(g: float, n_tau: int, cache: RenderCache) -> None:
+def hemispherical(g: float, n_tau: int, cache: RenderCache, quality: OrdersQuality) -> None:
     start, cpu = time.perf_counter(), cpu_seconds()
-    orders = OrderTable.build(g, n_tau, cache=cache)
+    orders = OrderTable.build(g, n_tau, quality=quality, cache=cache)
     built, cpu = time.perf_counter() - start, cpu_seconds() - cpu
     start = time.perf_counter()
     table = RenderedSlabTable.from_orders(orders)
@@ -106,9 +109,9 @@ def hemispherical(g: float, n_tau: int, cache: RenderCache) -> None:
     worst("diffuse T, one-geometric-series tail", geometric.transmittance - ad[:, 1] + np.exp(-tt), tt, albedo)
 
 
-def nadir(g: float, cache: RenderCache) -> None:
+def nadir(g: float, cache: RenderCache, quality: OrdersQuality) -> None:
     start, cpu = time.perf_counter(), cpu_seconds()
-    orders = OrderTable.build(g, tau=TABLE_TAU, detector="nadir", cache=cache)
+    orders = OrderTable.build(g, tau=TABLE_TAU, detector="nadir", quality=quality, cache=cache)
     built, cpu = time.perf_counter() - start, cpu_seconds() - cpu
     tt, uu = (a.ravel() for a in np.meshgrid(TABLE_TAU, TABLE_U, indexing="ij"))
     albedo = 1.0 - uu**2
@@ -195,15 +198,17 @@ def main() -> None:
     parser.add_argument("--albedos", type=int, default=1000)
     parser.add_argument("--skip", default="", help="comma-separated parts to leave out")
     parser.add_argument("--baseline", action="store_true", help="also the tables rendered albedo by albedo")
+    parser.add_argument("--forward-quality", action="store_true", help="the forward model's discretisation")
     args = parser.parse_args()
     skip = set(filter(None, args.skip.split(",")))
+    quality = OrdersQuality(max_orders=200) if args.forward_quality else ORDER_TABLE_QUALITY
     print(f"{platform.node()} ({os.cpu_count()} CPUs), {time.strftime('%Y-%m-%d')}")
     with tempfile.TemporaryDirectory() as cache_dir, PeakMemory() as memory:
         os.environ["POVLEAF_CACHE"] = cache_dir  # an empty cache for every part
         if "hemispherical" not in skip:
-            hemispherical(args.g, args.n_tau, RenderCache(Path(cache_dir) / "hemispherical"))
+            hemispherical(args.g, args.n_tau, RenderCache(Path(cache_dir) / "hemispherical"), quality)
         if "nadir" not in skip:
-            nadir(args.g, RenderCache(Path(cache_dir) / "nadir"))
+            nadir(args.g, RenderCache(Path(cache_dir) / "nadir"), quality)
         if "albedos" not in skip:
             albedos(args.g, args.albedos)
         spline_error(args.g, args.n_tau)

@@ -16,7 +16,7 @@ orders are tabulated in the scaled variables: the delta-M problem of
 ``(tau, omega, g)`` is a slab of ``tau* = tau (1 - omega f)`` and
 ``omega* = omega (1 - f) / (1 - omega f)`` with the truncated phase function
 (``f = g**(2M)``, fixed by g and the stream count), and its orders are
-``omega***k A*_k(tau*, g)``, where ``A*_k`` are the orders of the conservative
+``(omega*)**k A*_k(tau*, g)``, where ``A*_k`` are the orders of the conservative
 delta-M slab (omega* = 1, rendered as the physical slab of omega = 1 and
 ``tau = tau* / (1 - f)``).  Since ``tau*`` depends on omega, the orders are
 rendered at a grid of ``tau*`` and read at ``tau*(tau, omega)`` by a cubic
@@ -28,8 +28,8 @@ and keeps, per tau* node and detector, the per-order exitant fluxes ``A*_k`` and
 the Krylov coordinates of the orders' sources.  :meth:`OrderTable.slab` then
 gives any albedo without a render:
 
-* orders rendered: ``sum_k omega***k A*_k(tau*)``;
-* tail: the sources of the omega* problem are ``omega***k S_k``, so the
+* orders rendered: ``sum_k (omega*)**k A*_k(tau*)``;
+* tail: the sources of the omega* problem are ``(omega*)**k S_k``, so the
   minimal polynomial extrapolation that the renders of that slab would have
   made (:func:`harness.render.multiple_scattering._extrapolate`, Cabay and
   Jackson 1976) is solved again in the stored Krylov coordinates, with the
@@ -54,6 +54,20 @@ further render, and :func:`asymmetry_engine` the free-g slab engine
 order table per g node.  All fluxes are unitless fractions of the incident flux (nadir:
 reflectance and transmittance factors), the unscattered beam ``exp(-tau)`` not
 included.
+
+Measured (tests/test_order_table.py, benchmarks/order_table.py, README): the
+direct render of an albedo equals ``(omega*)**k A*_k`` order by order to 2e-15
+(its transport renders get the same source, normalised to max 1), and its
+extrapolated sum is matched to 7e-6 (tau 5, omega 0.9, g 0.5); omega**k times the
+conservative slab of the same physical tau misses order 2 by 33% (f 0.43).  With
+:data:`ORDER_TABLE_QUALITY`, the 192 nodes of the 16 x 12 hemispherical table at
+g 0.5 are within 0.0014 (R) and 0.0006 (T) of adding-doubling (worst at tau 20,
+albedo 1), where a one-geometric-series tail leaves 0.018 and 0.044.  The spline
+in ln tau*, checked on adding-doubling through the same nodes, adds up to 4e-5
+at a table's nodes for g <= 0.9 (tau* within 0.12% of tau) and 3e-4 (R), 9e-4
+(T) at g 0.95; between nodes (16 nodes over 0.01-20) up to 6e-4 (R), 3.3e-3 (T).
+:meth:`OrderTable.slab` solves one small least-squares problem per tau* node and
+distinct albedo (about a millisecond each).
 
 References
 ----------

@@ -69,6 +69,9 @@ def test_build_refuses_bad_input(tmp_path):
         OrderTable.build(float("nan"), 4, cache=RenderCache(tmp_path))
     with pytest.raises(ParameterError, match="tau nodes"):
         OrderTable.build(0.5, tau=[1.0, 0.5, 2.0, 3.0], cache=RenderCache(tmp_path))
+    with pytest.raises(ParameterError, match="tau nodes"):  # np.unique of sums: 0.1 twice, 1e-17 apart
+        OrderTable.build(0.5, tau=[0.1, 0.1 + 1e-15, 1.0, 5.0], cache=RenderCache(tmp_path))
+    assert star_nodes(np.array([0.1, 0.1 + 1e-15, 1.0, 5.0]), delta_m_fraction(0.5, 32)).size == 4
 
 
 # --- against direct renders -----------------------------------------------------------
@@ -207,7 +210,7 @@ def test_every_albedo_of_the_cross_validation_grid_from_its_conservative_slabs(t
 
     grid = crossval_grid()
     grid = grid[np.flatnonzero(grid.g == g)]
-    table = OrderTable.build(g, tau=np.unique(grid.optical_thickness), cache=RenderCache(tmp_path))
+    table = OrderTable.build(g, tau=np.unique(grid.optical_thickness.round(9)), cache=RenderCache(tmp_path))
     rt = table.slab(grid.optical_thickness, grid.albedo)
     ad = slab_adding_doubling(grid)
     assert np.abs(rt.reflectance - ad.reflectance).max() <= 0.003

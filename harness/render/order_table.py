@@ -273,8 +273,10 @@ class OrderTable:
         if not (isinstance(g, (int, float)) and np.isfinite(g) and 0.0 <= g < 1.0):
             raise ParameterError(f"g must be a number in [0, 1), got {g!r}")
         tau = np.exp(table_nodes(n_tau, 2)[0]) if tau is None else np.asarray(tau, dtype=float)
-        if tau.ndim != 1 or tau.size < 4 or not np.isfinite(tau).all() or tau[0] <= 0 or np.any(np.diff(tau) <= 0):
-            raise ParameterError(f"tau nodes must be >= 4 ascending positive numbers, got {tau}")
+        if tau.ndim != 1 or tau.size < 4 or not np.isfinite(tau).all() or tau[0] <= 0 \
+                or np.any(np.diff(tau) <= 1e-3 * tau[:-1]):
+            raise ParameterError(f"tau nodes must be >= 4 ascending positive numbers, each > 0.1% above the last "
+                                 f"(a spline through closer nodes is ill-conditioned), got {tau}")
         cache = cache if cache is not None else RenderCache(default_cache_dir())
         f = delta_m_fraction(g, 2 * (quality.forward_streams if g >= quality.forward_g else quality.streams))
         conservative = star_nodes(tau, f)
@@ -347,7 +349,7 @@ class OrderTable:
 def star_nodes(tau: np.ndarray, f: float) -> np.ndarray:
     """Physical optical thicknesses of the conservative slabs (omega = 1) that give the tau* nodes.
 
-    The tau* nodes are the physical nodes, preceded by nodes at the first ln spacing
+    The tau* nodes are the physical nodes, preceded by nodes at their mean ln spacing
     down to ``tau[0] (1 - f)`` (none where f is below a tenth of a spacing, so that
     for small f they are the physical nodes and a table's nodes need no spline).  A
     conservative slab's ``tau* / (1 - f)`` may not exceed
@@ -356,7 +358,7 @@ def star_nodes(tau: np.ndarray, f: float) -> np.ndarray:
     only for albedos below 1, where tau* < tau.
     """
     log = np.log(tau)
-    step = log[1] - log[0]
+    step = (log[-1] - log[0]) / (log.size - 1)  # the mean: a close first pair must not make thousands
     extra = max(0, int(np.ceil(-np.log1p(-f) / step - 0.1)))
     nodes = np.concatenate([log[0] - step * np.arange(extra, 0, -1), log])
     return np.unique(np.minimum(np.exp(nodes) / (1.0 - f), MAX_OPTICAL_THICKNESS))

@@ -35,17 +35,18 @@ _SHOWN = {"Cab": (1.0, "ug/cm2"), "Car": (1.0, "ug/cm2"), "EWT": (1000.0, "mg/cm
 
 
 def retrieval_rows(cv: SpeciesCV) -> tuple[list[str], list[list]]:
-    """One row per held-out leaf: fold, species, measured and retrieved quantities, fit RMSEs."""
+    """One row per held-out leaf: fold, species, measured and retrieved quantities, fit RMSEs (no times:
+    they change from run to run, and the table is tracked)."""
     header = ["sample_id", "species", "fold"]
     for q, (_, _, unit) in QUANTITIES.items():
         header += [f"{q}_measured_{unit}"] + [f"{q}_{m}" for m in MODELS]
-    header += [f"rmse_{rt}_{m}" for m in MODELS for rt in ("r", "t")] + ["seconds"]
+    header += [f"rmse_{rt}_{m}" for m in MODELS for rt in ("r", "t")]
     rows = []
     for leaf in cv.leaves:
         row = [leaf.sample_id, leaf.species, leaf.fold]
         for q in QUANTITIES:
             row += [leaf.measured[q]] + [leaf.estimated[m][q] for m in MODELS]
-        row += [v for m in MODELS for v in leaf.fit_rmse[m]] + [leaf.seconds]
+        row += [v for m in MODELS for v in leaf.fit_rmse[m]]
         rows.append(row)
     return header, rows
 
@@ -78,14 +79,15 @@ def pooled_scores(cv: SpeciesCV) -> dict[str, dict[str, dict]]:
 
 def calibration_rows(cv: SpeciesCV) -> tuple[list[str], list[list]]:
     """Each calibration's passes: median structure-fit RMSE, median RMSE with per-wavelength tau_a,
-    median NNLS misfit, median relative change of the calibrated K, seconds."""
+    median NNLS misfit, median relative change of the calibrated K (no times: they change from run
+    to run, and the table is tracked)."""
     header = ["calibration", "training_leaves", "pass", "structure_rmse", "inverted_rmse", "nnls_misfit",
-              "k_change", "seconds"]
+              "k_change"]
     rows = []
     for name, cal in [(f"without {o.fold.name}", o.calibration) for o in cv.folds] + [("all leaves", cv.full)]:
         for it in cal.iterations:
             rows.append([name, len(cal.training), it.iteration, it.structure_rmse, it.inverted_rmse, it.misfit,
-                         it.change, it.seconds])
+                         it.change])
     return header, rows
 
 

@@ -205,7 +205,9 @@ def test_tabulated_model_from_nadir_order_tables():
 def test_every_albedo_of_the_cross_validation_grid_from_its_conservative_slabs(tmp_path, g):
     """harness.validate.cross_validation's grid (tau 0.1, 1, 5, 20 x albedo 0.3-0.999) at one
     g from the 4 conservative slabs alone, against adding-doubling (hemispherical R and
-    diffuse T).  Budget 0.003; measured worst RESULT."""
+    diffuse T).  Budget 0.003 (the rendered orders' discretisation; the forward model's
+    own renders of this grid miss by up to 0.0035); measured worst, all at tau 20,
+    albedo 0.999: g 0 R -0.0013, T -0.0006; g 0.5 -0.0013, -0.0005; g 0.9 -0.0011, -0.0010."""
     from harness.validate.cross_validation import crossval_grid
 
     grid = crossval_grid()

@@ -300,3 +300,22 @@ def test_orphaned_server_folders_are_removed(tmp_path, monkeypatch):
         os.utime(folder, (0, 0))
     server._remove_orphaned_folders()
     assert not dead.exists() and alive.exists()
+
+
+def test_a_served_failure_is_retried_one_shot(tmp_path, pool, monkeypatch):
+    # the server fails the frame (as a crashed POV-Ray would); the last attempt renders one-shot
+    job = _scene_job(tmp_path, GOOD)
+    pool.render(job)
+    process = _server_of(pool, job)
+
+    def crash(served_job):
+        raise PovrayError("POV-Ray render server process died (signal 6)")
+
+    monkeypatch.setattr(type(process), "render", lambda self, served_job: crash(served_job))
+    one_shot = []
+    real = povray.render_one_shot
+    monkeypatch.setattr(povray, "render_one_shot", lambda j, a: one_shot.append(a) or real(j, a))
+    np.testing.assert_array_equal(pool.render(job, attempts=2)[0, 0], [0.25, 0.5, 1.0])
+    assert one_shot == [1]
+    with pytest.raises(PovrayError, match="died"):
+        pool.render(job, attempts=1)

@@ -500,7 +500,10 @@ class ServerPool:
             return povray.render_one_shot(job, attempts)
         key = server_key(job, povray.povray_binary())
         problem = None
-        for attempt in range(1, attempts + 1):
+        # the last of two or more attempts runs one-shot: a served process that crashed (POV-Ray 3.7
+        # once aborted on its message queue's sanity check, vfepovms.cpp, under load 16) or a fault of
+        # the server itself then costs one render, not the run
+        for attempt in range(1, max(attempts - 1, 1) + 1):
             try:
                 server = self._take(key)
             except OSError as err:  # no FIFO or inotify here: the job still renders
@@ -517,6 +520,11 @@ class ServerPool:
                     raise
             finally:
                 self._give_back(server)
+        if attempts > 1:
+            try:
+                return povray.render_one_shot(job, 1)
+            except PovrayError as err:
+                raise PovrayError(f"served: {problem}; then one-shot: {err} ({attempts} attempt(s))") from err
         raise PovrayError(f"{problem} ({attempts} attempt(s))") from problem
 
     def close(self) -> None:

@@ -7,12 +7,12 @@ from harness.loop.effects import EFFECTS, compatible, simulate
 from harness.model.biochemistry import LeafBiochemistry
 from harness.physics.adding_doubling import slab_adding_doubling
 from harness.model.params import LeafParams
+from harness.physics.plate import normal_fresnel_reflectance
 from harness.physics.dielectric_slab import (
     INDEX_RANGE,
     TABLE_TOLERANCE,
     DielectricSlabTable,
     dielectric_slab,
-    normal_fresnel_reflectance,
     unscattered_transmittance,
 )
 

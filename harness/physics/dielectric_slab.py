@@ -43,7 +43,8 @@ from scipy.ndimage import map_coordinates, spline_filter
 from harness.model.params import MAX_OPTICAL_THICKNESS
 from harness.physics.adding_doubling import single_threaded_blas
 from harness.physics.asymmetry_interpolation import G_MAX, G_NODES, lagrange_weights
-from harness.physics.slab_table import TABLE_TAU_MIN
+from harness.physics.plate import normal_fresnel_reflectance
+from harness.physics.slab_table import TABLE_TAU_MIN, table_nodes
 from harness.tools import cache_dir
 
 __all__ = [
@@ -54,7 +55,6 @@ __all__ = [
     "DielectricFaces",
     "DielectricSlabTable",
     "dielectric_slab",
-    "normal_fresnel_reflectance",
     "unscattered_transmittance",
 ]
 
@@ -82,17 +82,6 @@ class DielectricFaces:
     reflectance: np.ndarray
     transmittance: np.ndarray
     unscattered_transmittance: np.ndarray
-
-
-def normal_fresnel_reflectance(n) -> np.ndarray:
-    """Fresnel reflectance at normal incidence, ((n - 1) / (n + 1))**2 (unitless).
-
-    References
-    ----------
-    M. Born and E. Wolf, Principles of Optics, 7th ed., Cambridge 1999, section 1.5.
-    """
-    n = np.asarray(n, dtype=float)
-    return ((n - 1.0) / (n + 1.0)) ** 2
 
 
 def unscattered_transmittance(tau, n) -> np.ndarray:
@@ -141,14 +130,9 @@ def dielectric_slab(tau, albedo, g: float, n: float, quad_pts: int = QUAD_PTS) -
     return DielectricFaces(r.reshape(tau.shape), t.reshape(tau.shape), unscattered_transmittance(tau, n))
 
 
-def _axes(n_tau: int, n_albedo: int) -> tuple[np.ndarray, np.ndarray]:
-    return (np.linspace(np.log(TABLE_TAU_MIN), np.log(MAX_OPTICAL_THICKNESS), n_tau),
-            np.linspace(0.0, 1.0, n_albedo))
-
-
 def _solve_nodes(g: float, n_tau: int, n_albedo: int, quad_pts: int) -> np.ndarray:
     """[R, T - beam] at the table's nodes, shape (2, n_tau, n_albedo, n_index)."""
-    log_tau, u = _axes(n_tau, n_albedo)
+    log_tau, u = table_nodes(n_tau, n_albedo)
     tt, uu = np.meshgrid(np.exp(log_tau), u, indexing="ij")
     values = np.empty((2, n_tau, n_albedo, len(INDEX_NODES)))
     for k, n in enumerate(INDEX_NODES):

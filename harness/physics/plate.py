@@ -34,7 +34,7 @@ import numpy as np
 
 from harness.model.result import SlabOptics
 
-__all__ = ["Body", "add_interfaces", "add_layers", "average_transmissivity"]
+__all__ = ["Body", "add_interfaces", "add_layers", "average_transmissivity", "normal_fresnel_reflectance"]
 
 
 @dataclass(frozen=True)
@@ -97,6 +97,17 @@ def add_layers(top: Body, bottom: Body) -> Body:
     rd_bottom = bottom.rd_bottom + bottom.td * top.rd_bottom * bottom.td * k
     td = top.td * bottom.td * k
     return Body(r, t_total - t_direct, t_direct, rd_top, rd_bottom, td)
+
+
+def normal_fresnel_reflectance(n) -> np.ndarray:
+    """Fresnel reflectance at normal incidence, ((n - 1) / (n + 1))**2 (unitless).
+
+    References
+    ----------
+    M. Born and E. Wolf, Principles of Optics, 7th ed., Cambridge 1999, section 1.5.
+    """
+    n = np.asarray(n, dtype=float)
+    return ((n - 1.0) / (n + 1.0)) ** 2
 
 
 def average_transmissivity(alpha_deg: float, n) -> np.ndarray:
@@ -172,7 +183,7 @@ def add_interfaces(body: Body, n, alpha_deg: float = 40.0):
     t_alpha = average_transmissivity(alpha_deg, n)
     t21 = average_transmissivity(90.0, n) / n**2
     r21 = 1.0 - t21
-    r0 = ((n - 1.0) / (n + 1.0)) ** 2
+    r0 = normal_fresnel_reflectance(n)
     kb = 1.0 / (1.0 - body.rd_bottom * r21)
     back = r21 * body.t_diffuse + r0 * body.t_direct  # reflected up by the bottom face
     t_b = t21 * body.t_diffuse + (1.0 - r0) * body.t_direct + back * body.rd_bottom * t21 * kb

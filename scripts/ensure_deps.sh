@@ -5,37 +5,38 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
-if ! command -v povray >/dev/null 2>&1; then
+# apt_install WHAT PACKAGE...: install Debian packages as root, else return 1 (the caller says what to do)
+apt_install() {
+  local what=$1; shift
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    echo "installing POV-Ray (Debian package povray)..." >&2
-    apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq povray >/dev/null
+    echo "installing $what..." >&2
+    # called in an `||` list, where set -e is off: a failed apt-get still stops the script
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null; } || {
+      echo "error: apt-get could not install $*" >&2
+      exit 1
+    }
   else
+    return 1
+  fi
+}
+
+if ! command -v povray >/dev/null 2>&1; then
+  apt_install "POV-Ray (Debian package povray)" povray || {
     echo "error: POV-Ray 3.7 is missing; install it with: sudo apt-get install povray" >&2
     exit 1
-  fi
+  }
 fi
 
 # pyvista renders its surface figures off screen through EGL (Mesa's software renderer)
 if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1'; then
-  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    echo "installing EGL and Mesa (for off-screen pyvista figures)..." >&2
-    apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null
-  else
+  apt_install "EGL and Mesa (for off-screen pyvista figures)" libegl1 libegl-mesa0 libgl1-mesa-dri ||
     echo "warning: libEGL is missing, pyvista figures will fail; install: sudo apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri" >&2
-  fi
 fi
 
 # a headless browser for the report-page test (tests/test_html_report.py, marker requires_chromium)
 if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1; then
-  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    echo "installing Chromium (Debian package chromium, for the report-page test)..." >&2
-    apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
-  else
+  apt_install "Chromium (Debian package chromium, for the report-page test)" chromium ||
     echo "warning: Chromium is missing, the report-page browser test will be skipped; install: sudo apt-get install chromium" >&2
-  fi
 fi
 
 if ! command -v python3 >/dev/null 2>&1; then

@@ -154,6 +154,9 @@ def test_killed_process_is_restarted_by_the_next_render(tmp_path, pool):
     process = _server_of(pool, job)
     starts = process.starts
     os.kill(process.pid, 9)  # while idle
+    # the kill is asynchronous: under load the process can still look alive when the next job
+    # arrives, and that job then dies with it and renders one-shot (a different path)
+    _wait_until_dead(process)
     np.testing.assert_array_equal(pool.render(job)[0, 0], [0.25, 0.5, 1.0])
     assert process.starts == starts + 1
 
@@ -171,6 +174,13 @@ def test_process_killed_mid_frame_fails_that_frame_then_recovers(tmp_path, pool)
     (slow.workdir / "scene.pov").write_text(GOOD)
     np.testing.assert_array_equal(pool.render(slow)[0, 0], [0.25, 0.5, 1.0])
     assert process.starts == 2
+
+
+def _wait_until_dead(process, timeout_s=10.0):
+    deadline = time.monotonic() + timeout_s
+    while process.alive:
+        assert time.monotonic() < deadline, f"{process!r} still alive {timeout_s} s after SIGKILL"
+        time.sleep(0.01)
 
 
 def _write(path, text):

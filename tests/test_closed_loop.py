@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from harness.model.biochemistry import LeafBiochemistry, angers_truth
+from harness.model.biochemistry import FREE_G, LeafBiochemistry, angers_truth
 from harness.loop.closed_loop import (
     blocked_cv_rmse,
     closed_loop,
@@ -266,3 +266,19 @@ def test_loop_on_one_angers_leaf_adds_the_surface(angers_dir):
     assert result.added == ("surface",)
     truth = angers_truth(leaf.metadata)
     assert abs(result.final.leaf.chlorophyll - truth["chlorophyll"]) < 8
+
+
+def test_fit_with_the_plate_stack_recovers_a_prospect_d_leaf():
+    # an independent engine's leaf (prosail), noise-free: the pile of plates is its structure, so
+    # the fit reaches it, with the slab's structure fields not counted as parameters
+    prosail = pytest.importorskip("prosail")
+    wl = np.arange(400.0, 2451.0, 10.0)
+    _, r, t = prosail.run_prospect(2.1, 38.0, 7.0, 0.0, 0.013, 0.0055, ant=0.8, prospect_version="D")
+    index = (wl - 400).astype(int)
+    fit = fit_leaf(wl, r[index], t[index], ("multiple_scattering", "sphere_detection", "plate_stack"),
+                   free=FREE_G)
+    assert fit.n_params == len(FREE_G) - 3 + 1
+    assert fit.rmse_r < 1e-5 and fit.rmse_t < 1e-5
+    assert fit.effect_params["plate_stack.plates"] == pytest.approx(2.1, rel=1e-3)
+    assert fit.leaf.chlorophyll == pytest.approx(38.0, rel=1e-3)
+    assert fit.leaf.water == pytest.approx(0.013, rel=1e-3)

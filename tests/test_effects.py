@@ -64,7 +64,7 @@ def test_simulate_switches():
     sphere = simulate(leaf, wl, ("multiple_scattering", "sphere_detection"))
     assert np.all(sphere.transmittance >= plain.transmittance)
     np.testing.assert_array_equal(sphere.reflectance, plain.reflectance)
-    everything = simulate(leaf, wl, tuple(e for e in EFFECTS if e != "dielectric_faces"),
+    everything = simulate(leaf, wl, tuple(e for e in EFFECTS if e not in ("dielectric_faces", "plate_stack")),
                           {"surface.alpha_deg": 50.0, "bandpass.fwhm_nm": 8.0})
     assert np.all(everything.reflectance + everything.transmittance <= 1.0)
     single = simulate(leaf, wl, ("sphere_detection",))
@@ -147,3 +147,32 @@ def test_free_g_engine_over_rendered_tables_is_the_adding_doubling_one():
     got, want = engine(p), _default_engine()(p)
     for name in ("reflectance", "transmittance", "diffuse_reflectance", "diffuse_transmittance"):
         np.testing.assert_allclose(getattr(got, name), getattr(want, name), atol=1e-12)
+
+
+def test_plate_stack_in_the_chain_is_prospect_d():
+    prosail = pytest.importorskip("prosail")
+    leaf = LeafBiochemistry(chlorophyll=45.0, carotenoids=9.0, anthocyanins=1.5, brown=0.1, water=0.015,
+                            dry_matter=0.006, scattering=3.0, g=0.8)  # slab fields: no influence
+    wl = np.arange(400.0, 2501.0, 7.0)
+    sim = simulate(leaf, wl, ("multiple_scattering", "sphere_detection", "plate_stack"), {"plate_stack.plates": 1.8})
+    _, r, t = prosail.run_prospect(1.8, 45.0, 9.0, 0.1, 0.015, 0.006, ant=1.5, prospect_version="D")
+    np.testing.assert_allclose(sim.reflectance, r[(wl - 400).astype(int)], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(sim.transmittance, t[(wl - 400).astype(int)], rtol=0, atol=1e-12)
+    other = simulate(leaf.replace(scattering=0.5, scattering_exponent=1.0, g=0.1), wl,
+                     ("multiple_scattering", "sphere_detection", "plate_stack"), {"plate_stack.plates": 1.8})
+    assert np.array_equal(other.reflectance, sim.reflectance)
+
+
+def test_plate_stack_excludes_the_slab_structures_and_needs_the_sphere():
+    from harness.loop.effects import compatible, fitted_fields
+
+    base = ("multiple_scattering", "sphere_detection")
+    assert compatible(base + ("plate_stack", "bandpass"))
+    for other in ("surface", "two_layer", "dielectric_faces"):
+        assert not compatible(base + ("plate_stack", other))
+    assert not compatible(("multiple_scattering", "plate_stack"))
+    with pytest.raises(ValueError, match="sphere_detection"):
+        simulate(LeafBiochemistry(), [800.0], ("multiple_scattering", "plate_stack"))
+    free = ("chlorophyll", "water", "scattering", "scattering_exponent", "g")
+    assert fitted_fields(free, base + ("plate_stack",)) == ("chlorophyll", "water")
+    assert fitted_fields(free, base + ("surface",)) == free

@@ -10,6 +10,7 @@ from harness.loop.closed_loop import CORRELATION_LENGTH_NM, effective_points
 from harness.loop.generalisation import (STABILITY_FWHM_NM, STABILITY_STEPS_NM, CaseOutcome, expected_effects, rates,
                                          stability_variants)
 from harness.loop.runner import LeafInput
+from harness.model.biochemistry import LeafBiochemistry
 
 
 def _fit(step_nm: float, n_params: int = 9):
@@ -76,3 +77,42 @@ def test_stability_variants_resample_and_smooth():
                                * np.exp(-0.5 * (10.0 / 2.3548 / 50.0) ** 2), atol=2e-5)
     with pytest.raises(ValueError, match="1 nm"):
         stability_variants(LeafInput("y", wl[::2], r[::2], r[::2]))
+
+
+def _scored(engine, added, n=1.45):
+    from harness.loop.generalisation import score_case
+
+    case = SimpleNamespace(name="c", engine=engine, effects=(), in_library=True, truth={"n": n, "g": 0.6})
+    leaf = LeafBiochemistry()
+    verdict = SimpleNamespace(label="explained within noise", ratio=1.0, where="-")
+    result = SimpleNamespace(loop=SimpleNamespace(added=added, final=SimpleNamespace(leaf=leaf), verdict=verdict),
+                             anchor=None, leaf=SimpleNamespace(truth={}), seconds=1.0)
+    return score_case(case, result)
+
+
+def test_a_pile_of_plates_is_the_surface_answer_and_only_prospects_structure():
+    from harness.loop.generalisation import claims
+
+    assert claims(("plate_stack", "bandpass")) == ("surface", "plate_stack", "bandpass")
+    assert claims(("dielectric_faces", "surface")) == ("surface",)
+    on_prospect = _scored("prospect-d", ("plate_stack",))
+    assert on_prospect.false_claims == () and on_prospect.missed == ()
+    on_slab = _scored("iadpython", ("plate_stack",))
+    assert on_slab.false_claims == ("plate_stack",) and on_slab.missed == ()
+    assert _scored("prospect-5", ("surface", "two_layer")).false_claims == ("two_layer",)
+    assert _scored("iadpython", ("bandpass",), n=1.0).false_claims == ("bandpass",)
+
+
+@pytest.mark.slow
+def test_prospect_d_null_gets_its_own_structure_and_nothing_else():
+    # the fast subset of the independent-engine suite for PROSPECT: the first PROSPECT-D null of the
+    # committed suite (seed 0), through the free-g loop as `generalise` runs it
+    from harness.loop.generalisation import case_input, score_case
+    from harness.loop.runner import LoopConfig, analyse_leaf
+    from harness.validate.synthetic_leaves import suite
+
+    case = next(c for c in suite(seed=0, n_null=3, n_in_library=0, n_out_of_library=0) if c.engine == "prospect-d")
+    config = LoopConfig(model="free-g", engine="adding-doubling", anchor=False)
+    outcome = score_case(case, analyse_leaf(case_input(case), config))
+    assert outcome.added == ("surface", "plate_stack")
+    assert outcome.false_claims == () and outcome.verdict == "explained within noise", outcome

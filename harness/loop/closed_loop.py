@@ -50,7 +50,7 @@ from harness.model.biochemistry import BOUNDS, DEFAULT_FREE, FREE_G, SCALES, Lea
 from harness.model.prospect_coefficients import ProspectCoefficients
 from harness.model.regions import region_masks
 from harness.tools import rmse
-from harness.loop.effects import EFFECTS, HELD_PARAMETERS, compatible, effect_parameters, simulate
+from harness.loop.effects import EFFECTS, HELD_PARAMETERS, compatible, effect_parameters, fitted_fields, simulate
 from harness.loop.noise import NoiseEstimate, estimate_noise
 from harness.loop.verdict import VERDICT_RATIO, Verdict, judge
 
@@ -81,7 +81,7 @@ __all__ = [
 ADAPTIVE_FREE = FREE_G + ("surface.n_scale",)
 #: Effects the loop may add, in the order they are tried.
 CANDIDATE_EFFECTS = ("multiple_scattering", "sphere_detection", "surface", "bandpass", "two_layer",
-                     "dielectric_faces")
+                     "dielectric_faces", "plate_stack")
 
 
 @dataclass(frozen=True)
@@ -138,7 +138,7 @@ class _Problem:
 
     def __init__(self, effects, free, start: LeafBiochemistry, effect_start: Mapping[str, float]):
         self.effects = tuple(effects)
-        self.free = tuple(f for f in free if "." not in f)
+        self.free = fitted_fields((f for f in free if "." not in f), self.effects)
         self.start = start
         self.effect_start = dict(effect_parameters(self.effects))
         self.effect_start.update(effect_start)
@@ -332,7 +332,8 @@ def _fit_jacobian(fit: FitResult) -> np.ndarray:
     wl_fit = fit.wavelength_nm[use]
     base = np.concatenate([fit.model_r[use], fit.model_t[use]])
     cols = []
-    for name in (f for f in fit.free if "." not in f):  # the biochemistry; effect columns come from _signature
+    # the biochemistry; effect columns come from _signature
+    for name in fitted_fields((f for f in fit.free if "." not in f), fit.effects):
         lo, hi = BOUNDS[name]
         step = 0.01 * SCALES[name]
         value = getattr(fit.leaf, name)

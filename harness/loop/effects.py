@@ -45,6 +45,14 @@ Effects (each off unless switched on)
     ``surface`` assumes isotropic light at the faces; ``dispersion`` 0 is a
     constant index.  It replaces the slab engine (adding-doubling only) and
     excludes ``surface`` and ``two_layer`` (:data:`EXCLUSIVE`).
+``plate_stack``  (``plates``) -- no volume scattering: the leaf is a pile of ``plates``
+    compact absorbing plates of index n(lambda) (PROSPECT-D's) separated by air, all
+    scattering at their faces (Allen et al. 1970; Stokes' pile formula, real N;
+    :func:`harness.physics.plate_stack.plate_stack`), the top face taking the beam over a
+    cone of 40 deg as in PROSPECT.  It replaces the slab, so the slab's structure fields
+    (:data:`IDLE_FIELDS`) are not fitted with it; it excludes ``surface``,
+    ``dielectric_faces`` and ``two_layer``, and needs ``sphere_detection`` (its light
+    inside is isotropic: no part of T is the unscattered beam).
 ``two_layer``  (``absorption_share``, ``scattering_share``) -- the leaf is two
     slabs (palisade above, spongy below): the upper one holds those fractions of
     tau_a and tau_s, the lower the rest, combined by flux adding
@@ -71,12 +79,13 @@ from harness.model.params import LeafParams
 from harness.model.prospect_coefficients import ProspectCoefficients, read_prospect_d
 from harness.model.result import SlabOptics
 from harness.physics.plate import Body, add_interfaces, add_layers
+from harness.physics.plate_stack import plate_stack
 from harness.physics.single_scattering import single_scattering_optics
 from harness.physics.dielectric_slab import DielectricSlabTable
 from harness.physics.slab_table import AddingDoublingTable
 from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
 
-__all__ = ["EFFECTS", "EXCLUSIVE", "HELD_PARAMETERS", "compatible", "Effect", "Simulation", "bandpass", "effect_parameters", "simulate"]
+__all__ = ["EFFECTS", "EXCLUSIVE", "HELD_PARAMETERS", "IDLE_FIELDS", "REQUIRES", "compatible", "fitted_fields", "Effect", "Simulation", "bandpass", "effect_parameters", "simulate"]
 
 
 def bandpass(spectrum: np.ndarray, grid_nm: np.ndarray, wavelength_nm: np.ndarray,
@@ -126,6 +135,9 @@ EFFECTS: Mapping[str, Effect] = MappingProxyType({
         "dielectric_faces", "exact Fresnel boundaries on both faces (adding-doubling with the faces' index)",
         {"index_shift": 0.0, "dispersion": 1.0}, {"index_shift": (-0.3, 0.3), "dispersion": (0.0, 2.0)},
         {"index_shift": 0.05, "dispersion": 0.5}),
+    "plate_stack": Effect(
+        "plate_stack", "a pile of N absorbing plates separated by air, no volume scattering (PROSPECT's structure)",
+        {"plates": 1.5}, {"plates": (1.0, 4.0)}, {"plates": 0.5}),
     "two_layer": Effect(
         "two_layer", "two slabs with different shares of absorption and scattering (leaf asymmetry)",
         {"absorption_share": 0.5, "scattering_share": 0.5},
@@ -140,17 +152,33 @@ EFFECTS: Mapping[str, Effect] = MappingProxyType({
 HELD_PARAMETERS = frozenset({"surface.n_scale"})
 
 
-#: Pairs of effects that cannot be on together: the exact faces are solved with a single slab.
-EXCLUSIVE = frozenset({frozenset({"dielectric_faces", "surface"}), frozenset({"dielectric_faces", "two_layer"})})
+#: Pairs of effects that cannot be on together: the exact faces are solved with a single slab,
+#: and the plate pile has its own faces and no slab.
+EXCLUSIVE = frozenset({frozenset({"dielectric_faces", "surface"}), frozenset({"dielectric_faces", "two_layer"}),
+                       frozenset({"plate_stack", "surface"}), frozenset({"plate_stack", "dielectric_faces"}),
+                       frozenset({"plate_stack", "two_layer"})})
+#: Effects that need another switched on.
+REQUIRES = MappingProxyType({"plate_stack": frozenset({"sphere_detection"})})
+#: Leaf fields an effect leaves without influence on R and T (a fit holds them).
+IDLE_FIELDS = MappingProxyType({"plate_stack": frozenset({"scattering", "scattering_exponent", "g"})})
+#: Half-width of the cone of incidence on the plate pile's top face, degrees (PROSPECT's).
+PLATE_ALPHA_DEG = 40.0
 
 #: Wavelength at which ``dielectric_faces.index_shift`` is read (nm).
 FACES_REFERENCE_NM = 800.0
 
 
 def compatible(effects) -> bool:
-    """Whether ``effects`` can be switched on together (:data:`EXCLUSIVE`)."""
+    """Whether ``effects`` can be switched on together (:data:`EXCLUSIVE`, :data:`REQUIRES`)."""
     names = set(effects)
-    return not any(pair <= names for pair in EXCLUSIVE)
+    return (not any(pair <= names for pair in EXCLUSIVE)
+            and all(REQUIRES[e] <= names for e in names if e in REQUIRES))
+
+
+def fitted_fields(free, effects) -> tuple[str, ...]:
+    """The leaf fields of ``free`` that change R and T with ``effects`` on (:data:`IDLE_FIELDS`)."""
+    idle = set().union(*(IDLE_FIELDS.get(e, ()) for e in effects))
+    return tuple(f for f in free if f not in idle)
 
 
 def faces_index(refractive_index: np.ndarray, reference_index: float, index_shift: float,
@@ -201,7 +229,8 @@ def simulate(
     effects = tuple(effects)
     if not compatible(effects):
         raise ValueError(f"effects {sorted(effects)} cannot be on together: "
-                         f"{[sorted(p) for p in EXCLUSIVE if p <= set(effects)]}")
+                         f"excluded pairs {[sorted(p) for p in EXCLUSIVE if p <= set(effects)]}, "
+                         f"missing {[f'{sorted(REQUIRES[e])} for {e}' for e in effects if not REQUIRES.get(e, set()) <= set(effects)]}")
     values = effect_parameters(effects)
     for key, value in (effect_params or {}).items():
         if key not in values:
@@ -217,7 +246,10 @@ def simulate(
         sub = table.at(wl)
     grid = sub.wavelength_nm
     tau_a, tau_s = optical_depths(leaf, sub)
-    if "dielectric_faces" in effects:
+    if "plate_stack" in effects:
+        stack = plate_stack(tau_a, sub.refractive_index, values["plate_stack.plates"], PLATE_ALPHA_DEG)
+        r, t, t_unscattered = stack.reflectance, stack.transmittance, stack.unscattered_transmittance
+    elif "dielectric_faces" in effects:
         r, t, t_unscattered = _dielectric_faces(leaf, tau_a, tau_s, sub, table, values, effects, engine)
     else:
         if "multiple_scattering" not in effects:

@@ -20,11 +20,12 @@ of these engines' leaves (homogeneous slabs, or plates of one material).  The
 instrument effect ``bandpass`` (a Gaussian slit and a wavelength offset) is
 present when the case has a bandpass or an offset.  Effects outside the library
 (stray light, a reflectance gain) should end in "unexplained residual" and no
-claim in their place.  A PROSPECT leaf is a stack of N plates whose scattering
-comes from their faces, a structure the slab library does not hold: a
-``two_layer`` added there is the library's nearest stand-in and counts as a
-false claim, but the rate that matters to an instrument's user is that of
-instrument effects claimed on nulls (``false_instrument_nulls``).
+claim in their place.  A PROSPECT leaf is a pile of N plates whose scattering
+comes from their faces: ``plate_stack`` is that structure, faces included, so on
+a PROSPECT leaf it counts as ``surface`` and is no false claim
+(:data:`ENGINE_STRUCTURES`); on an iadpython slab it is one.  A ``two_layer``
+is a false claim everywhere.  The rate that matters most to an instrument's user
+is that of instrument effects claimed on nulls (``false_instrument_nulls``).
 
 Pure functions over typed results; :mod:`harness.report.generalisation` writes the tables.
 """
@@ -40,13 +41,18 @@ from harness.loop.effects import bandpass
 from harness.loop.runner import QUANTITIES, LeafInput, LeafLoop
 
 __all__ = ["CaseOutcome", "expected_effects", "case_input", "score_case", "rates", "stability_variants",
-           "STABILITY_STEPS_NM", "STABILITY_FWHM_NM", "PHYSICAL_EFFECTS", "FACE_EFFECTS"]
+           "STABILITY_STEPS_NM", "STABILITY_FWHM_NM", "PHYSICAL_EFFECTS", "FACE_EFFECTS", "ENGINE_STRUCTURES",
+           "STRUCTURES_WITH_FACES", "claims"]
 
 #: Physical (leaf-structure) effects of the library; the rest are instrument effects.
-PHYSICAL_EFFECTS = ("surface", "two_layer", "dielectric_faces")
+PHYSICAL_EFFECTS = ("surface", "two_layer", "dielectric_faces", "plate_stack")
 #: Effects that are the right answer to an index step at the faces: PROSPECT's plate
 #: interfaces or the exact faces; scored as ``surface``.
 FACE_EFFECTS = ("surface", "dielectric_faces")
+#: Structure effects that are an engine's own structure: no false claim on its leaves.
+ENGINE_STRUCTURES = {"prospect-d": ("plate_stack",), "prospect-5": ("plate_stack",)}
+#: Structures that hold faces of their own: they answer an index step at the faces too.
+STRUCTURES_WITH_FACES = ("plate_stack",)
 #: Sampling steps (nm) and bandpass FWHMs (nm, sampled at 5 nm) of the stability check.
 STABILITY_STEPS_NM = (1.0, 2.0, 5.0, 10.0)
 STABILITY_FWHM_NM = (2.0, 6.0, 10.0)
@@ -61,6 +67,20 @@ def expected_effects(case) -> tuple[str, ...]:
     if {"bandpass", "offset"} & set(case.effects):
         out.append("bandpass")
     return tuple(out)
+
+
+def claims(added) -> tuple[str, ...]:
+    """What the effects ``added`` claim: the face effects as ``surface``, a structure with
+    faces as ``surface`` and itself, the rest as themselves (in order, once each)."""
+    out = []
+    for effect in added:
+        if effect in FACE_EFFECTS:
+            out.append("surface")
+        elif effect in STRUCTURES_WITH_FACES:
+            out += ["surface", effect]
+        else:
+            out.append(effect)
+    return tuple(dict.fromkeys(out))
 
 
 def case_input(case) -> LeafInput:
@@ -102,7 +122,8 @@ class CaseOutcome:
 def score_case(case, result: LeafLoop) -> CaseOutcome:
     """Score the loop's outcome ``result`` on ``case`` against :func:`expected_effects`."""
     expected = expected_effects(case)
-    added = tuple(dict.fromkeys("surface" if e in FACE_EFFECTS else e for e in result.loop.added))
+    added = claims(result.loop.added)
+    allowed = expected + ENGINE_STRUCTURES.get(case.engine, ())
     leaf = result.loop.final.leaf
     anchor = {q: float("nan") for q in QUANTITIES}
     if result.anchor is not None:
@@ -110,7 +131,7 @@ def score_case(case, result: LeafLoop) -> CaseOutcome:
     v = result.loop.verdict
     return CaseOutcome(
         case.name, case.engine, tuple(case.effects), bool(case.in_library), expected, added,
-        tuple(e for e in added if e not in expected), tuple(e for e in expected if e not in added),
+        tuple(e for e in added if e not in allowed), tuple(e for e in expected if e not in added),
         v.label, float(v.ratio), v.where, float(case.truth.get("g", float("nan"))), float(leaf.g),
         dict(result.leaf.truth), {q: float(getattr(leaf, f)) for q, f in _TRUTH_FIELDS.items()}, anchor,
         float(result.seconds))

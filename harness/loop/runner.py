@@ -65,9 +65,12 @@ MODELS = ("fixed-g", "free-g")
 
 def default_candidates(model: str, engine: str) -> tuple[str, ...]:
     """Effects the loop may add by default: PROSPECT's plate interfaces, the instrument's bandpass
-    and two layers; the free-g model with the adding-doubling engine also the exact faces
+    and two layers; the free-g model also the pile of plates (``plate_stack``, the structure
+    with no volume scattering), and with the adding-doubling engine the exact faces
     (``dielectric_faces``, which the POV-Ray tables do not hold)."""
     out = ("surface", "bandpass", "two_layer")
+    if model == "free-g":
+        out = ("plate_stack",) + out
     if model == "free-g" and engine == "adding-doubling":
         out = ("dielectric_faces",) + out
     return out

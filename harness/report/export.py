@@ -16,13 +16,13 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from harness.loop.runner import LeafLoop
-from harness.loop.scene_render import export_leaf
+from harness.loop.scene_render import export_leaf, plan_bands
 from harness.model.biochemistry import LeafBiochemistry
 from harness.model.params import LeafParams
 from harness.render.forward import ForwardResult
 from harness.report.manifest import build_manifest, write_manifest
 from harness.scene.batch import MediaQuality
-from harness.scene.export import read_leaf_folder
+from harness.scene.export import ExportError, read_leaf_folder
 
 __all__ = ["EXPORT_WAVELENGTHS_NM", "export_loop_leaves", "exported_leaves", "write_export"]
 
@@ -83,6 +83,11 @@ def export_loop_leaves(run_folder, results: Sequence[LeafLoop], argv: Sequence[s
         fit = r.loop.final
         wl = np.asarray(wavelength_nm, dtype=float)
         wl = wl[(wl >= fit.wavelength_nm.min()) & (wl <= fit.wavelength_nm.max())]
+        try:
+            plan_bands(fit.leaf, wl, fit.effects, fit.effect_params)
+        except ExportError as err:  # e.g. a pile of plates or exact faces: no media slab to draw
+            lines.append(f"* {r.leaf.sample_id}: {'+'.join(fit.effects)}; not exported: {err}")
+            continue
         folder = Path(run_folder) / "exports" / r.leaf.sample_id
         folder.mkdir(parents=True, exist_ok=True)
         write_export(folder, r.leaf.sample_id, fit.leaf, fit.effects, fit.effect_params, wl, argv=argv,

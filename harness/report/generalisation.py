@@ -119,16 +119,17 @@ def markdown(outcomes, stability, tabs, *, config: LoopConfig, command: str, see
         "0.005-0.02, a reflectance gain 0.93-0.97).  Right answers (`harness.loop.generalisation`): `surface` "
         "where the leaf has an index step at its faces, `bandpass` where the case has a bandpass or offset, "
         "`two_layer` never; out-of-library effects should end as 'unexplained residual'.  PROSPECT's leaves "
-        "are stacks of plates that scatter at their faces, which the slab library does not hold, so a two_layer "
-        "there is a stand-in for missing structure (a false claim in false_claim_*, not an instrument claim).",
+        "are piles of plates that scatter at their faces: `plate_stack` (offered to the free-g model) is that "
+        "structure, faces included, and counts as the surface answer on PROSPECT leaves and as a false claim on "
+        "iadpython slabs; a two_layer is a false claim everywhere (not an instrument claim).",
         "",
         f"Loop settings: {config.step_nm:g} nm grid as sampled, engine {config.engine}, candidates "
         f"{'; '.join(f'{m}: ' + ', '.join(default_candidates(m, config.engine)) for m in outcomes)}, BIC "
         f"threshold {config.bic_threshold:g}, CV gain > {config.cv_min_gain:.0%}, {config.cv_blocks} CV folds.  "
         "Models: `fixed-g` (g 0.5, PROSPECT-D's index, lag-1 effective n) and `free-g` (g fitted, and the faces' "
         "index: the plate interfaces' scale, or the exact faces' shift and dispersion; one effective point per "
-        "10 nm).  `dielectric_faces` (exact Fresnel faces) and `surface` (PROSPECT's plate interfaces) both "
-        "count as the surface answer.",
+        "10 nm).  `dielectric_faces` (exact Fresnel faces), `surface` (PROSPECT's plate interfaces) and "
+        "`plate_stack` (a pile of plates with their faces) all count as the surface answer.",
         "",
         f"Rerun: `{command}`  ({wall_seconds:.0f} s wall, {workers} worker process{'es' if workers > 1 else ''}).",
         "",

@@ -635,7 +635,7 @@ def write_loop_report(folder, results: Sequence[LeafLoop], config: LoopConfig, *
     outputs = write_tables(folder, tabs)
     outputs += save_figures(folder, figures(results, tabs["residual_quantiles.csv"]))
     exports = export_loop_leaves(folder, results, argv) if export else []
-    outputs += (["exports"] if exports else []) + ["report.md", "manifest.json"]
+    outputs += (["exports"] if (Path(folder) / "exports").is_dir() else []) + ["report.md", "manifest.json"]
     command = "python -m harness " + " ".join(argv)
     (folder / "report.md").write_text(markdown(results, config, tabs, source=source, command=command,
                                                outputs=outputs, wall_seconds=wall_seconds, workers=workers)

@@ -63,6 +63,7 @@ __all__ = [
     "FitResult",
     "LoopResult",
     "LoopStep",
+    "STOP_RATIO",
     "Verification",
     "blocked_cv_rmse",
     "closed_loop",
@@ -79,6 +80,11 @@ __all__ = [
 
 #: What the adaptive model fits: the biochemistry, g, and the surface's refractive-index scale.
 ADAPTIVE_FREE = FREE_G + ("surface.n_scale",)
+#: Noise ratio at which the adaptive model stops looking for effects (unitless).  A fit by the
+#: right model leaves white noise: ratio sqrt(1 - p / n), 0.97-1.02 on the free-g model's 12
+#: independent-engine nulls (results/loop-generalisation-free-g, 5 nm, 822 points), whose
+#: standard deviation is about 1 / sqrt(2 n) = 0.025; 1.1 is four of those above 1.
+STOP_RATIO = 1.1
 #: Effects the loop may add, in the order they are tried.
 CANDIDATE_EFFECTS = ("multiple_scattering", "sphere_detection", "surface", "bandpass", "two_layer",
                      "dielectric_faces", "plate_stack")
@@ -542,6 +548,7 @@ def closed_loop(
     engine=None,
     noise: NoiseEstimate | None = None,
     verdict_ratio: float = VERDICT_RATIO,
+    stop_ratio: float | None = None,
     correlation_length_nm: float | None = None,
     cv_all: bool = True,
 ) -> LoopResult:
@@ -557,9 +564,12 @@ def closed_loop(
     cross-validate every candidate that passes the BIC test (the step tables then
     hold each one's CV gain), or, False, only in BIC order until one passes.
 
-    The loop stops as soon as the current fit is explained within the noise
-    (:func:`harness.loop.verdict.judge` with ``verdict_ratio``): an effect cannot
-    be needed where nothing is left to explain.  Otherwise a candidate is accepted
+    The loop stops as soon as the current fit's noise ratio is at most ``stop_ratio``
+    (default ``verdict_ratio``; :func:`harness.loop.verdict.judge`): an effect cannot
+    be needed where nothing is left to explain.  A ``stop_ratio`` below ``verdict_ratio``
+    (e.g. :data:`STOP_RATIO`) lets the tests below look for an effect in a residual that
+    is still read as noise but is larger than noise (an instrument's bandpass on a smooth
+    spectrum leaves 1.4 x the noise).  Otherwise a candidate is accepted
     when ``delta_bic < -bic_threshold`` and (with ``cv_blocks`` > 0)
     ``cv_gain > cv_min_gain``; among those the lowest BIC wins.
     """
@@ -585,7 +595,7 @@ def closed_loop(
     steps, added = [], []
     for _ in range(max_steps):
         remaining = [e for e in candidates if e not in current.effects and compatible(current.effects + (e,))]
-        if not remaining or judged(current).explained:
+        if not remaining or judged(current).ratio <= (verdict_ratio if stop_ratio is None else stop_ratio):
             break
         diagnosis = diagnose(current, remaining)
         # the cross-validation (cv_blocks refits) only where the BIC test passes: it cannot change the

@@ -31,8 +31,8 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from harness.loop.closed_loop import ADAPTIVE_FREE, CANDIDATE_EFFECTS, CORRELATION_LENGTH_NM, FitResult, LoopResult, \
-    closed_loop, effective_points, fit_leaf
+from harness.loop.closed_loop import ADAPTIVE_FREE, CANDIDATE_EFFECTS, CORRELATION_LENGTH_NM, STOP_RATIO, FitResult, \
+    LoopResult, closed_loop, effective_points, fit_leaf
 from harness.loop.noise import NOISE_FLOOR, NoiseEstimate, estimate_noise
 from harness.model.biochemistry import DEFAULT_FREE, FREE_G
 from harness.progress import NO_PROGRESS, Progress
@@ -59,7 +59,8 @@ ENGINES = ("povray", "adding-doubling")
 #: the BIC's effective points from the lag-1 autocorrelation (the committed results).
 #: "free-g": g and the surface's index scale fitted per leaf, one effective point per
 #: :data:`harness.loop.closed_loop.CORRELATION_LENGTH_NM` (the same at any sampling step), candidates
-#: cross-validated in BIC order until one passes.
+#: cross-validated in BIC order until one passes, and the search goes on down to
+#: :data:`harness.loop.closed_loop.STOP_RATIO` x the noise.
 MODELS = ("fixed-g", "free-g")
 
 
@@ -214,7 +215,8 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
     loop = closed_loop(wl, r, t, base_effects=BASE_EFFECTS, candidates=config.candidates,
                        bic_threshold=config.bic_threshold, cv_blocks=config.cv_blocks,
                        cv_min_gain=config.cv_min_gain, max_steps=config.max_steps, engine=engine,
-                       free=free, noise=noise, correlation_length_nm=length, cv_all=not adaptive)
+                       free=free, noise=noise, correlation_length_nm=length, cv_all=not adaptive,
+                       stop_ratio=STOP_RATIO if adaptive else None)
     anchor, note = None, "not run"
     if config.anchor:
         if np.all(np.abs(wl - np.rint(wl)) < 1e-9):

@@ -30,6 +30,8 @@ import pytest
 from scipy.integrate import quad
 
 from harness.physics.adding_doubling import (
+    index_matched_fluxes,
+    stacked_slabs_fluxes,
     MAX_QUAD_PTS,
     AddingDoublingResult,
     _openblas_thread_controls,
@@ -352,3 +354,23 @@ def test_index_matched_fluxes_agree_with_the_oracle():
     np.testing.assert_allclose(fluxes[:, 1], oracle.transmittance + np.exp(-tau), atol=1e-4)
     assert np.all((fluxes[:, 2:] > 0) & (fluxes[:, 2:] < 1))
     assert index_matched_fluxes(0.5, [0.0], [0.5]).tolist() == [[0.0, 1.0, 0.0, 1.0]]
+
+
+@pytest.mark.parametrize("g, tau, albedo", [(0.3, 2.0, 0.9), (0.85, 3.0, 0.99), (-0.4, 0.5, 0.5)])
+def test_a_slab_cut_into_layers_is_the_slab(g, tau, albedo):
+    # the matrix adding of the layers is exact: two or three cuts of one slab give its fluxes, to
+    # the doubling's starting-layer error (3e-8 at 32 points, module docstring; 3.9e-9 seen here)
+    whole = index_matched_fluxes(g, [tau], [albedo])[0, :2]
+    halves = stacked_slabs_fluxes(g, [[tau / 2, tau / 2]], [[albedo, albedo]])[0]
+    thirds = stacked_slabs_fluxes(g, [[tau / 3, tau / 6, tau / 2]], [[albedo] * 3])[0]
+    np.testing.assert_allclose(halves, whole, rtol=0, atol=3e-8)
+    np.testing.assert_allclose(thirds, whole, rtol=0, atol=3e-8)
+
+
+def test_stacked_slabs_conserve_energy_and_depend_on_the_order():
+    conservative = stacked_slabs_fluxes(0.7, [[0.8, 4.0]], [[1.0, 1.0]])[0]
+    assert conservative.sum() == pytest.approx(1.0, abs=1e-6)
+    thin_on_top, thick_on_top = stacked_slabs_fluxes(0.5, [[0.5, 3.0], [3.0, 0.5]], [[0.2, 0.99], [0.99, 0.2]])
+    assert thick_on_top[0] > 2 * thin_on_top[0]  # the bright layer on the lit side reflects more
+    with pytest.raises(ValueError, match="tau > 0"):
+        stacked_slabs_fluxes(0.5, [[0.0, 1.0]], [[0.5, 0.5]])

@@ -116,3 +116,20 @@ def test_prospect_d_null_gets_its_own_structure_and_nothing_else():
     outcome = score_case(case, analyse_leaf(case_input(case), config))
     assert outcome.added == ("surface", "plate_stack")
     assert outcome.false_claims == () and outcome.verdict == "explained within noise", outcome
+
+
+@pytest.mark.slow
+def test_bandpass_on_an_iadpython_leaf_is_found_below_the_verdict_ratio():
+    # a 14.6 nm FWHM slit on an adding-doubling leaf with n = 1.45 faces: with the faces alone the
+    # fit is at 1.4 x the noise, already "explained"; the free-g loop searches on to STOP_RATIO
+    from harness.loop.generalisation import case_input, score_case
+    from harness.loop.runner import LoopConfig, analyse_leaf
+    from harness.validate.synthetic_leaves import suite
+
+    case = suite(seed=0, n_null=1, n_in_library=1, n_out_of_library=0, engines=("iadpython",))[1]
+    assert case.effects == ("bandpass",)
+    result = analyse_leaf(case_input(case), LoopConfig(model="free-g", engine="adding-doubling", anchor=False))
+    outcome = score_case(case, result)
+    assert outcome.added == ("surface", "bandpass") and outcome.false_claims == ()
+    assert outcome.verdict == "explained within noise" and outcome.ratio < 1.1
+    assert abs(result.loop.final.effect_params["bandpass.fwhm_nm"] - case.instrument.fwhm_nm) < 2.0

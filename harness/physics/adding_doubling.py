@@ -129,6 +129,7 @@ __all__ = [
     "single_threaded_blas",
     "slab_adding_doubling",
     "slab_nadir_adding_doubling",
+    "stacked_slabs_fluxes",
     "truncated_first_order_nadir",
 ]
 
@@ -407,6 +408,58 @@ def slab_adding_doubling(
         unscattered_transmittance=np.exp(-params.optical_thickness),
         quad_pts=int(quad_pts),
     )
+
+
+def stacked_slabs_fluxes(g: float, tau, albedo, quad_pts: int = DEFAULT_QUAD_PTS) -> np.ndarray:
+    """Exact hemispherical fluxes of a stack of index-matched slabs for a normal beam.
+
+    Each layer's reflection and transmission matrices (the corrected slab of this
+    module) are combined by iadpython's matrix adding (``iadpython.add_layers``,
+    the adding equations of van de Hulst 1980 over the quadrature directions), so the
+    light between the layers keeps its angular distribution: the reference for the
+    loop's ``two_layer`` effect, which treats that light as diffuse
+    (:func:`harness.physics.plate.add_layers`).
+
+    Parameters
+    ----------
+    g : float
+        Henyey-Greenstein asymmetry of every layer, unitless.
+    tau, albedo : array_like, shape (N, L)
+        Optical thickness (> 0) and single-scattering albedo of each of L layers, top
+        first, for N stacks; unitless.
+    quad_pts : int
+        Radau points per hemisphere (2 to 64).
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        Reflectance and total transmittance (diffuse + unscattered beam), unitless.
+
+    References
+    ----------
+    van de Hulst (1980); Prahl, van Gemert and Welch (1993) (module docstring).
+    """
+    tau = np.atleast_2d(np.asarray(tau, dtype=float))
+    albedo = np.atleast_2d(np.asarray(albedo, dtype=float))
+    if tau.shape != albedo.shape:
+        raise ValueError(f"tau {tau.shape} and albedo {albedo.shape} differ in shape")
+    if not np.all(tau > 0) or not np.all((albedo >= 0) & (albedo <= 1)):
+        raise ValueError("layers need tau > 0 and albedo in [0, 1]")
+    slab = _IndexMatchedSlab(_check_quad_pts(quad_pts))
+    out = np.zeros((tau.shape[0], 2))
+    with single_threaded_blas():
+        for i in range(tau.shape[0]):
+            slab.set_optics(albedo[i, 0], tau[i, 0], g)
+            r, _, t, _ = slab.rt_matrices()
+            # a homogeneous layer looks the same from either side (R01 = R10, T01 = T10); the
+            # stack above does not, so both of its sides are carried
+            r_down, r_up, t_down, t_up = r, r, t, t
+            for k in range(1, tau.shape[1]):
+                slab.set_optics(albedo[i, k], tau[i, k], g)
+                r2, _, t2, _ = slab.rt_matrices()
+                r_down, r_up, t_down, t_up = iadpython.add_layers(slab, r_down, r_up, t_down, t_up, r2, r2, t2, t2)
+            out[i] = [slab.twonuw @ r_down[:, -1], slab.twonuw @ t_down[:, -1]]
+    return out
 
 
 def truncated_first_order_nadir(params: LeafParams, n_terms: int) -> ReflectanceTransmittance:

@@ -113,9 +113,13 @@ def test_prospect_d_null_gets_its_own_structure_and_nothing_else():
 
     case = next(c for c in suite(seed=0, n_null=3, n_in_library=0, n_out_of_library=0) if c.engine == "prospect-d")
     config = LoopConfig(model="free-g", engine="adding-doubling", anchor=False)
-    outcome = score_case(case, analyse_leaf(case_input(case), config))
+    result = analyse_leaf(case_input(case), config)
+    outcome = score_case(case, result)
     assert outcome.added == ("surface", "plate_stack")
     assert outcome.false_claims == () and outcome.verdict == "explained within noise", outcome
+    # the slab's own selection was made first and lost on BIC: both branches are on record
+    (slab, slab_bic), (plates, plates_bic) = result.loop.branches
+    assert "plate_stack" not in slab and plates[-1] == "plate_stack" and plates_bic < slab_bic
 
 
 @pytest.mark.slow

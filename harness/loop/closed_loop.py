@@ -56,6 +56,7 @@ from harness.loop.verdict import VERDICT_RATIO, Verdict, judge
 
 __all__ = [
     "ADAPTIVE_FREE",
+    "ALTERNATIVE_STRUCTURES",
     "CANDIDATE_EFFECTS",
     "CORRELATION_LENGTH_NM",
     "CandidateScore",
@@ -85,6 +86,9 @@ ADAPTIVE_FREE = FREE_G + ("surface.n_scale",)
 #: independent-engine nulls (results/loop-generalisation-free-g, 5 nm, 822 points), whose
 #: standard deviation is about 1 / sqrt(2 n) = 0.025; 1.1 is four of those above 1.
 STOP_RATIO = 1.1
+#: Candidates that replace the slab's structure (they exclude its surface and layers): each is
+#: given a selection of its own beside the slab's (:func:`closed_loop`).
+ALTERNATIVE_STRUCTURES = ("plate_stack",)
 #: Effects the loop may add, in the order they are tried.
 CANDIDATE_EFFECTS = ("multiple_scattering", "sphere_detection", "surface", "bandpass", "two_layer",
                      "dielectric_faces", "plate_stack")
@@ -525,6 +529,9 @@ class LoopResult:
     seconds: float
     initial: FitResult | None = None
     verdict: Verdict | None = None  # the final fit against the noise
+    #: (effects, BIC) of each branch's final fit where alternative structures were tried
+    #: (:func:`closed_loop`), the outcome's among them; empty otherwise.
+    branches: tuple[tuple[tuple[str, ...], float], ...] = ()
 
     @property
     def effects(self) -> tuple[str, ...]:
@@ -572,66 +579,98 @@ def closed_loop(
     spectrum leaves 1.4 x the noise).  Otherwise a candidate is accepted
     when ``delta_bic < -bic_threshold`` and (with ``cv_blocks`` > 0)
     ``cv_gain > cv_min_gain``; among those the lowest BIC wins.
+
+    Alternative structures (:data:`ALTERNATIVE_STRUCTURES` among ``candidates``, e.g. the
+    pile of plates, which excludes the slab's own surface and layers) are not raced
+    greedily against the slab's effects: one step cannot see that the slab with two
+    effects beats the alternative with none.  The slab's effects are selected first;
+    if that does not reach ``stop_ratio``, each alternative gets a selection of its own
+    (it, then the candidates compatible with it), and the final fit with the lowest BIC
+    (one count of effective points, the slab branch's) is the loop's outcome; the others
+    are kept in :attr:`LoopResult.branches`.
     """
     t0 = time.perf_counter()
     if noise is None:
         noise = estimate_noise(wavelength_nm, reflectance, transmittance)
+    stop = verdict_ratio if stop_ratio is None else stop_ratio
 
     def judged(fit: FitResult) -> Verdict:
         return judge(fit.wavelength_nm, fit.residual_r, fit.residual_t, noise, threshold=verdict_ratio)
 
-    current = fit_leaf(wavelength_nm, reflectance, transmittance, base_effects, free=free,
+    initial = fit_leaf(wavelength_nm, reflectance, transmittance, base_effects, free=free,
                        start=start, mask=mask, engine=engine)
-    initial = current
     cv_of: dict[tuple[str, ...], float] = {}  # blocked-CV RMSE by effect set, computed when first needed
 
-    def current_cv() -> float:
-        if current.effects not in cv_of:
-            cv_of[current.effects] = blocked_cv_rmse(
-                wavelength_nm, reflectance, transmittance, current.effects, blocks=cv_blocks,
-                start=current.leaf, effect_start=current.effect_params, free=free, mask=mask, engine=engine)
-        return cv_of[current.effects]
+    def select(current: FitResult, pool: Sequence[str], required: str | None = None):
+        """Greedy selection from ``current`` over ``pool``; ``required``: the branch's structure,
+        which must be its first effect (the branch ends if it is not accepted)."""
+        steps, added = [], []
 
-    steps, added = [], []
-    for _ in range(max_steps):
-        remaining = [e for e in candidates if e not in current.effects and compatible(current.effects + (e,))]
-        if not remaining or judged(current).ratio <= (verdict_ratio if stop_ratio is None else stop_ratio):
-            break
-        diagnosis = diagnose(current, remaining)
-        # the cross-validation (cv_blocks refits) only where the BIC test passes: it cannot change the
-        # outcome elsewhere; with cv_all False, only in BIC order until one candidate passes it (the
-        # same choice with fewer refits)
-        scores = [
-            score_candidate(current, e, wavelength_nm, reflectance, transmittance, current_cv=current_cv,
-                            cv_blocks=cv_blocks if cv_all else 0, mask=mask, cv_if_bic_below=-bic_threshold,
-                            correlation_length_nm=correlation_length_nm)
-            for e in remaining
-        ]
-        if cv_blocks and not cv_all:
-            for k in sorted(range(len(scores)), key=lambda i: scores[i].delta_bic):
-                if not scores[k].delta_bic < -bic_threshold:
+        def current_cv() -> float:
+            if current.effects not in cv_of:
+                cv_of[current.effects] = blocked_cv_rmse(
+                    wavelength_nm, reflectance, transmittance, current.effects, blocks=cv_blocks,
+                    start=current.leaf, effect_start=current.effect_params, free=free, mask=mask, engine=engine)
+            return cv_of[current.effects]
+
+        for _ in range(max_steps):
+            if required is not None and not added:
+                remaining = [required]  # the branch's structure first (its base is not explained)
+            else:
+                remaining = [e for e in pool if e not in current.effects and compatible(current.effects + (e,))]
+                if not remaining or judged(current).ratio <= stop:
                     break
-                scores[k] = with_cv(scores[k], wavelength_nm, reflectance, transmittance, current_cv,
-                                    blocks=cv_blocks, mask=mask)
-                if scores[k].cv_gain > cv_min_gain:
-                    break
-        if cv_blocks and not steps:  # ... and, at the first step, for the lowest BIC: the report's
-            # evidence on leaves where the loop adds nothing
-            k = min(range(len(scores)), key=lambda i: scores[i].delta_bic)
-            if not np.isfinite(scores[k].cv_rmse):
-                scores[k] = with_cv(scores[k], wavelength_nm, reflectance, transmittance, current_cv,
-                                    blocks=cv_blocks, mask=mask)
-        scores = tuple(scores)
-        ok = [s for s in scores if s.delta_bic < -bic_threshold and (not cv_blocks or s.cv_gain > cv_min_gain)]
-        best = min(ok, key=lambda s: s.delta_bic) if ok else None
-        steps.append(LoopStep(current.effects, diagnosis, scores, best.effects[-1] if best else None))
-        if best is None:
-            break
-        added.append(best.effects[-1])
-        current = best.fit
-        cv_of[current.effects] = best.cv_rmse
-    return LoopResult(tuple(base_effects), tuple(added), current, tuple(steps), time.perf_counter() - t0,
-                      initial, judged(current))
+            diagnosis = diagnose(current, remaining)
+            # the cross-validation (cv_blocks refits) only where the BIC test passes: it cannot change the
+            # outcome elsewhere; with cv_all False, only in BIC order until one candidate passes it (the
+            # same choice with fewer refits)
+            scores = [
+                score_candidate(current, e, wavelength_nm, reflectance, transmittance, current_cv=current_cv,
+                                cv_blocks=cv_blocks if cv_all else 0, mask=mask, cv_if_bic_below=-bic_threshold,
+                                correlation_length_nm=correlation_length_nm)
+                for e in remaining
+            ]
+            if cv_blocks and not cv_all:
+                for k in sorted(range(len(scores)), key=lambda i: scores[i].delta_bic):
+                    if not scores[k].delta_bic < -bic_threshold:
+                        break
+                    scores[k] = with_cv(scores[k], wavelength_nm, reflectance, transmittance, current_cv,
+                                        blocks=cv_blocks, mask=mask)
+                    if scores[k].cv_gain > cv_min_gain:
+                        break
+            if cv_blocks and not steps and required is None:  # ... and, at the first step, for the lowest
+                # BIC: the report's evidence on leaves where the loop adds nothing
+                k = min(range(len(scores)), key=lambda i: scores[i].delta_bic)
+                if not np.isfinite(scores[k].cv_rmse):
+                    scores[k] = with_cv(scores[k], wavelength_nm, reflectance, transmittance, current_cv,
+                                        blocks=cv_blocks, mask=mask)
+            scores = tuple(scores)
+            ok = [s for s in scores if s.delta_bic < -bic_threshold and (not cv_blocks or s.cv_gain > cv_min_gain)]
+            best = min(ok, key=lambda s: s.delta_bic) if ok else None
+            steps.append(LoopStep(current.effects, diagnosis, scores, best.effects[-1] if best else None))
+            if best is None:
+                break
+            added.append(best.effects[-1])
+            current = best.fit
+            cv_of[current.effects] = best.cv_rmse
+        return tuple(added), current, tuple(steps)
+
+    structures = [e for e in candidates if e in ALTERNATIVE_STRUCTURES]
+    added, final, steps = select(initial, [e for e in candidates if e not in structures])
+    branches = []
+    if structures and judged(final).ratio > stop:
+        n_eff = effective_points(final, correlation_length_nm)
+        outcomes = [(added, final, steps)]
+        for structure in structures:
+            pool = [e for e in candidates if e not in structures]
+            outcome = select(initial, pool, required=structure)
+            if outcome[0]:
+                outcomes.append(outcome)
+        best = min(outcomes, key=lambda o: o[1].bic(n_eff))
+        branches = [(o[1].effects, float(o[1].bic(n_eff))) for o in outcomes]
+        added, final, steps = best
+    return LoopResult(tuple(base_effects), tuple(added), final, tuple(steps), time.perf_counter() - t0,
+                      initial, judged(final), tuple(branches))
 
 
 def retrieval_summary(estimated: Sequence[float], measured: Sequence[float]) -> dict[str, float]:

@@ -75,7 +75,6 @@ def build_manifest(
         "harness_version": __version__,
         "command": command,
         "python": sys.version.split()[0],
-        "platform": platform.platform(),
         "povray_version": povray.povray_version(),
         "packages": versions,
         "scene_files_sha256": scene_files_digest(SCENE_DIR),
@@ -115,8 +114,10 @@ def _listed_parameters(params: LeafParams) -> dict | None:
 
 
 def run_record(result: ForwardResult) -> dict:
-    """What changes from one run of a command to the next: each render's :data:`RUN_SPECIFIC` fields."""
-    return {"renders": [{k: asdict(record)[k] for k in ("cache_key", *RUN_SPECIFIC)} for record in result.renders]}
+    """What changes from one run of a command to the next: each render's :data:`RUN_SPECIFIC` fields,
+    and the machine (its kernel's release string differs between machines of one kind)."""
+    return {"platform": platform.platform(),
+            "renders": [{k: asdict(record)[k] for k in ("cache_key", *RUN_SPECIFIC)} for record in result.renders]}
 
 
 def write_manifest(path: Path, manifest: dict, run: dict | None = None) -> None:

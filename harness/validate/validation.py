@@ -9,15 +9,20 @@ import numpy as np
 from harness.model.params import LeafParams
 from harness.model.result import ReflectanceTransmittance
 
-__all__ = ["ABS_TOL", "Comparison", "REL_TOL", "validation_grid"]
+__all__ = ["ABS_TOL", "Comparison", "OPTICAL_THICKNESS", "REL_TOL", "validation_grid"]
 
 #: Acceptance: |rendered - exact| <= max(ABS_TOL, REL_TOL * exact), for R and T apart.
 ABS_TOL = 5e-4
 REL_TOL = 5e-3
 
 
+#: tau 0.05-10, evenly spaced in log, rounded to 12 digits: numpy's SIMD log and exp differ in the
+#: last bit between CPUs, and the grid's numbers name its renders (cache key, manifest hash).
+OPTICAL_THICKNESS = tuple(float(f"{t:.12g}") for t in np.geomspace(0.05, 10.0, 8))
+
+
 def validation_grid(
-    optical_thickness=np.geomspace(0.05, 10.0, 8),
+    optical_thickness=OPTICAL_THICKNESS,
     albedo=(0.01, 0.25, 0.5, 0.75, 0.99),
     asymmetry=(-0.9, -0.5, 0.0, 0.5, 0.9),
     thickness: float = 1.0,
@@ -26,7 +31,8 @@ def validation_grid(
 
     The default is 8 x 5 x 5 = 200 slabs spanning tau 0.05-10 and g -0.9 to 0.9.
     """
-    tau, omega, g = (a.ravel() for a in np.meshgrid(optical_thickness, albedo, asymmetry, indexing="ij"))
+    tau, omega, g = (a.ravel() for a in np.meshgrid(np.asarray(optical_thickness, dtype=float), albedo, asymmetry,
+                                                    indexing="ij"))
     sigma_t = tau / thickness
     return LeafParams(sigma_t * (1.0 - omega), sigma_t * omega, g, thickness)
 

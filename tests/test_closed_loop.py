@@ -282,3 +282,15 @@ def test_fit_with_the_plate_stack_recovers_a_prospect_d_leaf():
     assert fit.effect_params["plate_stack.plates"] == pytest.approx(2.1, rel=1e-3)
     assert fit.leaf.chlorophyll == pytest.approx(38.0, rel=1e-3)
     assert fit.leaf.water == pytest.approx(0.013, rel=1e-3)
+
+
+def test_a_structure_the_base_cannot_carry_gets_no_branch():
+    # the pile of plates needs the sphere: without it the loop must not try it (simulate would refuse)
+    from harness.loop.noise import NoiseEstimate
+
+    wl = np.arange(400.0, 2451.0, 25.0)
+    sim = simulate(LeafBiochemistry(), wl, ("multiple_scattering", "sphere_detection"))
+    tiny = NoiseEstimate(np.full(wl.size, 1e-6), np.full(wl.size, 1e-6), "test")
+    result = closed_loop(wl, sim.reflectance, sim.transmittance, base_effects=("multiple_scattering",),
+                         candidates=("plate_stack",), noise=tiny, cv_blocks=0)
+    assert result.added == () and result.branches == ()

@@ -655,15 +655,16 @@ def closed_loop(
             cv_of[current.effects] = best.cv_rmse
         return tuple(added), current, tuple(steps)
 
-    structures = [e for e in candidates if e in ALTERNATIVE_STRUCTURES]
-    added, final, steps = select(initial, [e for e in candidates if e not in structures])
+    slab_pool = [e for e in candidates if e not in ALTERNATIVE_STRUCTURES]
+    # only structures the base can carry (the pile of plates needs the sphere)
+    structures = [e for e in candidates if e in ALTERNATIVE_STRUCTURES and compatible(tuple(base_effects) + (e,))]
+    added, final, steps = select(initial, slab_pool)
     branches = []
     if structures and judged(final).ratio > stop:
         n_eff = effective_points(final, correlation_length_nm)
         outcomes = [(added, final, steps)]
         for structure in structures:
-            pool = [e for e in candidates if e not in structures]
-            outcome = select(initial, pool, required=structure)
+            outcome = select(initial, slab_pool, required=structure)
             if outcome[0]:
                 outcomes.append(outcome)
         best = min(outcomes, key=lambda o: o[1].bic(n_eff))

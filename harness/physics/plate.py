@@ -34,7 +34,8 @@ import numpy as np
 
 from harness.model.result import SlabOptics
 
-__all__ = ["Body", "add_interfaces", "add_layers", "average_transmissivity", "normal_fresnel_reflectance"]
+__all__ = ["Body", "add_interfaces", "add_layers", "average_transmissivity", "diffuse_face_transmissivities",
+           "normal_fresnel_reflectance"]
 
 
 @dataclass(frozen=True)
@@ -146,6 +147,19 @@ def average_transmissivity(alpha_deg: float, n) -> np.ndarray:
     return calctav(float(alpha_deg), np.asarray(n, dtype=float))
 
 
+def diffuse_face_transmissivities(n) -> tuple[np.ndarray, np.ndarray]:
+    """Transmissivities of a face of index ``n`` for isotropic light: air -> n, and n -> air
+    (``t_av(90, n) / n**2``, by reciprocity), unitless.
+
+    References
+    ----------
+    Stern (1964); Allen et al. (1969).
+    """
+    n = np.asarray(n, dtype=float)
+    inward = average_transmissivity(90.0, n)
+    return inward, inward / n**2
+
+
 def add_interfaces(body: Body, n, alpha_deg: float = 40.0):
     """``body`` between two dielectric faces of index n: the leaf's R and T.
 
@@ -181,7 +195,7 @@ def add_interfaces(body: Body, n, alpha_deg: float = 40.0):
     """
     n = np.asarray(n, dtype=float)
     t_alpha = average_transmissivity(alpha_deg, n)
-    t21 = average_transmissivity(90.0, n) / n**2
+    _, t21 = diffuse_face_transmissivities(n)
     r21 = 1.0 - t21
     r0 = normal_fresnel_reflectance(n)
     kb = 1.0 / (1.0 - body.rd_bottom * r21)

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import exp1
 
-from harness.physics.plate import average_transmissivity
+from harness.physics.plate import average_transmissivity, diffuse_face_transmissivities
 
 __all__ = ["PlateStack", "diffuse_plate_transmissivity", "plate_stack"]
 
@@ -107,8 +107,7 @@ def plate_stack(tau_a, n, plates: float, alpha_deg: float = 40.0) -> PlateStack:
     n = np.asarray(n, dtype=float)
     trans = diffuse_plate_transmissivity(np.asarray(tau_a, dtype=float) / plates)
     t_alpha = average_transmissivity(alpha_deg, n)
-    t12 = average_transmissivity(90.0, n)  # air -> plate, isotropic light
-    t21 = t12 / n**2  # plate -> air (reciprocity)
+    t12, t21 = diffuse_face_transmissivities(n)  # isotropic light into and out of a plate
     r12, r21 = 1.0 - t12, 1.0 - t21
     interreflection = 1.0 / (1.0 - r21**2 * trans**2)
     # the top plate for the beam, and one plate for isotropic light from either side

@@ -44,3 +44,22 @@ def test_interpolated_fluxes_match_adding_doubling_between_nodes():
         np.testing.assert_allclose(got.unscattered_transmittance, np.exp(-tau), rtol=1e-12)
     # measured on these slabs: 1.6e-4 (the docstring's figure); the budget adds 25% for the rounding of another BLAS
     assert worst < 2e-4
+
+
+def test_grid_read_is_the_weighted_sum_of_the_node_engines():
+    # the fast path (one grid position, a bilinear read per node) against each node's own lookup
+    from harness.physics.slab_table import AddingDoublingTable
+
+    table = AddingDoublingTable(n_tau=12, n_albedo=12, quad_pts=8)
+    engine = AsymmetryInterpolated({g: table for g in G_NODES})
+    rng = np.random.default_rng(3)
+    tau = np.exp(rng.uniform(np.log(0.02), np.log(19.0), 50))
+    omega = rng.uniform(0.0, 0.999, 50)
+    for g in (0.13, 0.5, 0.88):
+        params = LeafParams((1 - omega) * tau, omega * tau, g, 1.0)
+        fast = engine(params)
+        idx, weights = lagrange_weights(g, G_NODES)
+        for name in ("reflectance", "transmittance", "diffuse_reflectance", "diffuse_transmittance"):
+            slow = sum(w * getattr(table(LeafParams((1 - omega) * tau, omega * tau, G_NODES[j], 1.0)), name)
+                       for j, w in zip(idx, weights))
+            np.testing.assert_allclose(getattr(fast, name), slow, rtol=0, atol=1e-14)

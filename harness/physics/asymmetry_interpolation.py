@@ -24,6 +24,7 @@ import numpy as np
 
 from harness.model.params import LeafParams
 from harness.model.result import SlabOptics
+from harness.physics.slab_table import weighted_lookup
 
 __all__ = ["G_NODES", "G_MAX", "lagrange_weights", "AsymmetryInterpolated"]
 
@@ -90,6 +91,8 @@ class AsymmetryInterpolated:
         lagrange_weights(self.nodes[0], self.nodes)  # checks the nodes
 
     def __call__(self, params: LeafParams) -> SlabOptics:
+        if all(hasattr(e, "fine_of") for e in self.engines.values()):
+            return self._from_grids(params)
         out = {name: np.zeros(len(params)) for name in _FIELDS}
         for g in np.unique(params.g):
             sel = np.flatnonzero(params.g == g)
@@ -101,6 +104,14 @@ class AsymmetryInterpolated:
                 for name in _FIELDS:
                     out[name][sel] += w * getattr(optics, name)
         return SlabOptics(**out)
+
+    def _from_grids(self, params: LeafParams) -> SlabOptics:
+        """Tables read on fine grids (``engine.fine_of``): one bilinear read per node, the
+        slab's grid position computed once (the same sum as calling each node's engine)."""
+        def grids_of(g):
+            idx, weights = lagrange_weights(g, self.nodes)
+            return [(w, self.engines[self.nodes[j]].fine_of(self.nodes[j])) for j, w in zip(idx, weights)]
+        return weighted_lookup(grids_of, params)
 
     def __repr__(self) -> str:
         return f"AsymmetryInterpolated(g nodes {self.nodes}, {type(next(iter(self.engines.values()))).__name__})"

@@ -41,6 +41,9 @@ transfer equation in a plane-parallel slab; the exponential integrals E_n).
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.special import expn
 
@@ -77,6 +80,35 @@ def slab_single_scattering(params: LeafParams) -> ReflectanceTransmittance:
     return ReflectanceTransmittance(
         reflectance=backward * reflect_path, transmittance=forward * transmit_path
     )
+
+
+@dataclass(frozen=True)
+class _QuadratureWeights:
+    mu: np.ndarray  # Gauss cosines on (0, 1)
+    weight: np.ndarray  # their weights, summing to 1
+    matrix: np.ndarray  # (n_mu, n_mu + 1): the factor of exp(-tau / mu_i) in the flux at column j
+    total: np.ndarray  # (n_mu + 1,): the constant term of column j
+
+
+@functools.lru_cache(maxsize=16)
+def _first_order_weights(g: float, n_mu: int):
+    """The tau-free factors of the first-order integrals of :func:`single_scattering_optics`.
+
+    Columns j run over the Gauss cosines and then mu0 = 1.  R(mu0_j) = total_j -
+    exp(-tau/mu0_j) (exp(-tau/mu) @ matrix)_j; T(mu0_j) = (exp(-tau/mu) @ matrix)_j -
+    exp(-tau/mu0_j) total_j + tau exp(-tau/mu0_j) close_j, where close_j is the
+    mu = mu0 term (the limit tau exp(-tau/mu0) / mu0**2 of the integrand).
+    """
+    mu, weight, same, opposite = azimuth_averaged_henyey_greenstein(g, n_mu)
+    mu0 = np.append(mu, 1.0)
+    m, m0 = mu[:, None], mu0[None, :]
+    reflect = 2 * np.pi * weight[:, None] * opposite * m / (m + m0)
+    diff = m - m0
+    close = np.abs(diff) < 1e-9
+    transmit = np.where(close, 0.0, 2 * np.pi * weight[:, None] * same * m / np.where(close, 1.0, diff))
+    transmit_close = (2 * np.pi * weight[:, None] * same * m / m0**2 * close).sum(axis=0)
+    return (_QuadratureWeights(mu, weight, reflect, reflect.sum(axis=0)),
+            _QuadratureWeights(mu, weight, transmit, transmit.sum(axis=0)), transmit_close)
 
 
 def _one_minus_exp_over_x(x):
@@ -119,24 +151,18 @@ def single_scattering_optics(params: LeafParams, n_mu: int = 32) -> SlabOptics:
     out = np.zeros((4, tau.size))
     for g in np.unique(params.g):
         sel = np.flatnonzero(params.g == g)
-        mu, weight, same, opposite = azimuth_averaged_henyey_greenstein(round(float(g), 6), n_mu)
-        mu0 = np.append(mu, 1.0)
-        t = tau[sel][:, None, None]
-        m = mu[None, :, None]
-        m0 = mu0[None, None, :]
-        reflect = m / (m + m0) * -np.expm1(-t * (1.0 / m0 + 1.0 / m))
-        diff = m - m0
-        close = np.abs(diff) < 1e-9
-        e_mu, e_mu0 = np.exp(-t / m), np.exp(-t / m0)
-        safe = np.where(close, 1.0, diff)
-        trans = m * np.where(close, t * e_mu0 / m0**2, (e_mu - e_mu0) / safe)
-        r_mu0 = 2 * np.pi * np.einsum("i,kij,ij->kj", weight, reflect, opposite)
-        t_mu0 = 2 * np.pi * np.einsum("i,kij,ij->kj", weight, trans, same)
+        reflect_weights, transmit_weights, transmit_close = _first_order_weights(round(float(g), 6), n_mu)
+        mu = reflect_weights.mu
+        t = tau[sel][:, None]
+        e_mu, e_mu0 = np.exp(-t / mu), np.exp(-t / np.append(mu, 1.0))
+        # exp(-tau (1/mu0 + 1/mu)) = exp(-tau/mu0) exp(-tau/mu): the mu-integrals become matrix products
+        r_mu0 = reflect_weights.total - e_mu0 * (e_mu @ reflect_weights.matrix)
+        t_mu0 = e_mu @ transmit_weights.matrix - e_mu0 * transmit_weights.total + t * e_mu0 * transmit_close
         om = omega[sel]
         out[0, sel] = om * r_mu0[:, -1]
         out[1, sel] = om * t_mu0[:, -1]
-        out[2, sel] = om * 2.0 * (r_mu0[:, :-1] @ (weight * mu))
-        out[3, sel] = om * 2.0 * (t_mu0[:, :-1] @ (weight * mu))
+        out[2, sel] = om * 2.0 * (r_mu0[:, :-1] @ (reflect_weights.weight * mu))
+        out[3, sel] = om * 2.0 * (t_mu0[:, :-1] @ (reflect_weights.weight * mu))
     direct = np.exp(-tau)
     diffuse_direct = 2.0 * expn(3, tau)  # unscattered part of diffuse incidence
     return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3] + diffuse_direct)

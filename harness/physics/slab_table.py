@@ -26,7 +26,7 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 from scipy.interpolate import RectBivariateSpline
@@ -40,6 +40,7 @@ __all__ = [
     "TABLE_TAU_MIN",
     "AddingDoublingTable",
     "adding_doubling_optics",
+    "weighted_lookup",
     "lookup",
     "sample_fine",
     "table_nodes",
@@ -82,14 +83,16 @@ def sample_fine(log_tau: np.ndarray, u: np.ndarray, values: np.ndarray) -> np.nd
 
     Returns
     -------
-    ndarray, shape (4, FINE_NODES, FINE_NODES)
-        The splines on an even grid over the same ranges of ln(tau) and u.
-        Reading it bilinearly adds at most 7e-6 to the splines' error and is 5x
-        faster in a fit than evaluating the splines.
+    ndarray, shape (FINE_NODES, FINE_NODES, 4)
+        The splines on an even grid over the same ranges of ln(tau) and u, the
+        four fluxes of a grid point side by side (one cache line per bilinear
+        corner).  Reading it bilinearly adds at most 7e-6 to the splines' error
+        and is 5x faster in a fit than evaluating the splines.
     """
     fine_x = np.linspace(log_tau[0], log_tau[-1], FINE_NODES)
     fine_u = np.linspace(0.0, 1.0, FINE_NODES)
-    return np.stack([RectBivariateSpline(log_tau, u, values[..., k])(fine_x, fine_u) for k in range(4)])
+    return np.ascontiguousarray(
+        np.stack([RectBivariateSpline(log_tau, u, values[..., k])(fine_x, fine_u) for k in range(4)], axis=-1))
 
 
 def lookup(fine_of: Callable[[float], np.ndarray], params: LeafParams) -> SlabOptics:
@@ -109,28 +112,59 @@ def lookup(fine_of: Callable[[float], np.ndarray], params: LeafParams) -> SlabOp
         Unitless, shape (N,); the unscattered beam ``exp(-tau)`` is added to the
         tabulated diffuse part of the collimated T exactly.
     """
+    return weighted_lookup(lambda g: ((1.0, fine_of(g)),), params)
+
+
+def weighted_lookup(grids_of: Callable[[float], Sequence[tuple[float, np.ndarray]]],
+                    params: LeafParams) -> SlabOptics:
+    """Slab fluxes as weighted sums of bilinear reads from several fine grids.
+
+    Parameters
+    ----------
+    grids_of : callable
+        ``grids_of(g)`` gives ``(weight, fine grid)`` pairs whose weights sum to 1
+        (the interpolation in g of :mod:`harness.physics.asymmetry_interpolation`;
+        one pair of weight 1 for a table at g itself).
+    params : LeafParams
+        As :func:`lookup`.
+
+    Returns
+    -------
+    SlabOptics
+        As :func:`lookup`; each grid's read is clipped to [0, 1] before it is
+        weighted, so the sum equals the weighted sum of :func:`lookup` on each grid.
+    """
     tau, albedo = params.optical_thickness, params.albedo
     x0, x1 = np.log(TABLE_TAU_MIN), np.log(MAX_OPTICAL_THICKNESS)
     fx = (np.log(np.clip(tau, TABLE_TAU_MIN, MAX_OPTICAL_THICKNESS)) - x0) * ((FINE_NODES - 1) / (x1 - x0))
     fu = np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0)) * (FINE_NODES - 1)
-    out = np.empty((4, tau.size))
+    direct = np.exp(-tau)
+    empty = tau <= 0
+    out = np.zeros((4, tau.size))
     for g in np.unique(params.g):
         sel = params.g == g
-        out[:, sel] = _bilinear(fine_of(float(g)), fx[sel], fu[sel])
-    direct = np.exp(-tau)
-    out[:, tau <= 0] = np.array([[0.0], [0.0], [0.0], [1.0]])
-    out = np.clip(out, 0.0, 1.0)
+        corners = _corners(fx[sel], fu[sel])
+        for weight, fine in grids_of(float(g)):
+            values = _bilinear(fine, *corners)
+            values[:, empty[sel]] = np.array([[0.0], [0.0], [0.0], [1.0]])
+            out[:, sel] += weight * np.clip(values, 0.0, 1.0)
     return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3])
 
 
-def _bilinear(fine: np.ndarray, fx: np.ndarray, fu: np.ndarray) -> np.ndarray:
-    """(4, N) values of ``fine`` (4, F, F) at fractional grid indices ``fx``, ``fu`` in [0, F - 1]."""
-    last = fine.shape[1] - 2
+def _corners(fx: np.ndarray, fu: np.ndarray):
+    """Flat index of the lower corner in a (F, F) grid and the fractions along each axis."""
+    last = FINE_NODES - 2
     i = np.minimum(fx.astype(np.intp), last)
     j = np.minimum(fu.astype(np.intp), last)
-    a, b = fx - i, fu - j
-    return ((1 - a) * ((1 - b) * fine[:, i, j] + b * fine[:, i, j + 1])
-            + a * ((1 - b) * fine[:, i + 1, j] + b * fine[:, i + 1, j + 1]))
+    return i * FINE_NODES + j, (fx - i)[:, None], (fu - j)[:, None]
+
+
+def _bilinear(fine: np.ndarray, flat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(4, N) values of ``fine`` (F, F, 4) at the corners of :func:`_corners`."""
+    grid = fine.reshape(-1, 4)
+    step = fine.shape[1]
+    return ((1 - a) * ((1 - b) * grid[flat] + b * grid[flat + 1])
+            + a * ((1 - b) * grid[flat + step] + b * grid[flat + step + 1])).T
 
 
 @functools.lru_cache(maxsize=16)  # every g node of harness.physics.asymmetry_interpolation
@@ -169,8 +203,12 @@ class AddingDoublingTable:
         """Wall time (s) of the solver calls that built the table of ``g``."""
         return _table(round(float(g), 6), self.n_tau, self.n_albedo, self.quad_pts)[1]
 
+    def fine_of(self, g: float) -> np.ndarray:
+        """The fine grid (:func:`sample_fine`) of asymmetry ``g``, built on first use."""
+        return _table(round(float(g), 6), self.n_tau, self.n_albedo, self.quad_pts)[0]
+
     def __call__(self, params: LeafParams) -> SlabOptics:
-        return lookup(lambda g: _table(round(g, 6), self.n_tau, self.n_albedo, self.quad_pts)[0], params)
+        return lookup(self.fine_of, params)
 
 
 def adding_doubling_optics(params: LeafParams, quad_pts: int = 32) -> SlabOptics:

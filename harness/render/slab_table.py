@@ -138,11 +138,17 @@ class RenderedSlabTable:
         nodes = np.stack([rendered[:, 0], rendered[:, 1], diffuse[:, 2], diffuse[:, 3]], axis=-1)
         return cls(orders.g, nodes.reshape(n_tau, n_albedo, 4), orders.seconds)
 
+    def fine_of(self, g: float) -> np.ndarray:
+        """The fine grid (:func:`harness.physics.slab_table.sample_fine`) of the rendered nodes;
+        ``g`` must be the table's own."""
+        if g != self.g:
+            raise ValueError(f"this rendered table is for g = {self.g:g}; got g = {g:g}")
+        return _rendered_fine(self.nodes.shape[:2], self.nodes.tobytes())
+
     def __call__(self, params: LeafParams) -> SlabOptics:
         if np.any(params.g != self.g):
             raise ValueError(f"this rendered table is for g = {self.g:g}; got g in {np.unique(params.g)}")
-        fine = _rendered_fine(self.nodes.shape[:2], self.nodes.tobytes())
-        return lookup(lambda g: fine, params)
+        return lookup(self.fine_of, params)
 
     def __repr__(self) -> str:
         return f"RenderedSlabTable(g={self.g:g}, nodes={self.nodes.shape[0]}x{self.nodes.shape[1]})"

@@ -294,3 +294,15 @@ def test_a_structure_the_base_cannot_carry_gets_no_branch():
     result = closed_loop(wl, sim.reflectance, sim.transmittance, base_effects=("multiple_scattering",),
                          candidates=("plate_stack",), noise=tiny, cv_blocks=0)
     assert result.added == () and result.branches == ()
+    assert result.branch_summary() == "-"
+
+
+def test_branch_summary_names_what_each_branch_added_and_its_bic():
+    from dataclasses import replace
+
+    wl = np.arange(400.0, 2451.0, 50.0)
+    sim = simulate(LeafBiochemistry(), wl, ("multiple_scattering", "sphere_detection"))
+    result = closed_loop(wl, sim.reflectance, sim.transmittance, candidates=(), cv_blocks=0)
+    base = result.base_effects
+    two = replace(result, branches=((base, -10.04), (base + ("surface", "two_layer"), -12.36)))
+    assert two.branch_summary() == "slab -10.0; surface+two_layer -12.4"

@@ -85,7 +85,8 @@ def _scored(engine, added, n=1.45):
     case = SimpleNamespace(name="c", engine=engine, effects=(), in_library=True, truth={"n": n, "g": 0.6})
     leaf = LeafBiochemistry()
     verdict = SimpleNamespace(label="explained within noise", ratio=1.0, where="-")
-    result = SimpleNamespace(loop=SimpleNamespace(added=added, final=SimpleNamespace(leaf=leaf), verdict=verdict),
+    result = SimpleNamespace(loop=SimpleNamespace(added=added, final=SimpleNamespace(leaf=leaf), verdict=verdict,
+                                                  branch_summary=lambda: "-"),
                              anchor=None, leaf=SimpleNamespace(truth={}), seconds=1.0)
     return score_case(case, result)
 
@@ -120,6 +121,7 @@ def test_prospect_d_null_gets_its_own_structure_and_nothing_else():
     # the slab's own selection was made first and lost on BIC: both branches are on record
     (slab, slab_bic), (plates, plates_bic) = result.loop.branches
     assert "plate_stack" not in slab and plates[-1] == "plate_stack" and plates_bic < slab_bic
+    assert outcome.branches == result.loop.branch_summary() and "plate_stack" in outcome.branches
 
 
 @pytest.mark.slow

@@ -537,6 +537,14 @@ class LoopResult:
     def effects(self) -> tuple[str, ...]:
         return self.final.effects
 
+    def branch_summary(self) -> str:
+        """The branches as one table cell: ``effects BIC`` of each, ``; `` between them (``-``: none).
+        The effects are those beyond the base; ``slab`` where a branch added none."""
+        if not self.branches:
+            return "-"
+        return "; ".join(f"{'+'.join(e for e in effects if e not in self.base_effects) or 'slab'} {bic:.1f}"
+                         for effects, bic in self.branches)
+
 
 def closed_loop(
     wavelength_nm,

@@ -113,6 +113,7 @@ class CaseOutcome:
     retrieved: Mapping[str, float]
     anchor: Mapping[str, float]
     seconds: float
+    branches: str = "-"  # LoopResult.branch_summary: each structure's final effects and BIC
 
     @property
     def null(self) -> bool:
@@ -134,7 +135,7 @@ def score_case(case, result: LeafLoop) -> CaseOutcome:
         tuple(e for e in added if e not in allowed), tuple(e for e in expected if e not in added),
         v.label, float(v.ratio), v.where, float(case.truth.get("g", float("nan"))), float(leaf.g),
         dict(result.leaf.truth), {q: float(getattr(leaf, f)) for q, f in _TRUTH_FIELDS.items()}, anchor,
-        float(result.seconds))
+        float(result.seconds), result.loop.branch_summary())
 
 
 def rates(outcomes: Sequence[CaseOutcome]) -> dict[str, float]:

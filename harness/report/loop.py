@@ -220,7 +220,7 @@ def leaf_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
     for q in QUANTITIES:
         header += [f"{q}_baseline", f"{q}_final", f"{q}_anchor"]
     header += ["base_lag1", "base_n_effective", "n_effective_floor", "verdict", "noise_ratio", "noise_rms",
-               "noise_source", "residual_where", "final_params", "seconds"]
+               "noise_source", "residual_where", "final_params", "branches", "seconds"]
     rows = []
     for r in results:
         a = r.anchor
@@ -236,7 +236,7 @@ def leaf_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
         v = r.loop.verdict
         row += [lag1_autocorrelation(r.base), effective_points(r.base, r.correlation_length_nm),
                 float(r.base.n_params + 2), v.label, v.ratio, v.noise_rms, v.noise_source, v.where or "-",
-                " ".join(f"{k}={v:g}" for k, v in params.items()), r.seconds]
+                " ".join(f"{k}={v:g}" for k, v in params.items()), r.loop.branch_summary(), r.seconds]
         rows.append(row)
     return header, rows
 

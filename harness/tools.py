@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
-__all__ = ["cache_dir", "rmse"]
+__all__ = ["cache_dir", "rmse", "stored_array"]
 
 
 def cache_dir() -> Path:
@@ -16,6 +18,43 @@ def cache_dir() -> Path:
         return Path(os.environ["POVLEAF_CACHE"])
     base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
     return base / "povleaf"
+
+
+def stored_array(folder: str, name: str, shape: tuple[int, ...], compute: Callable[[], np.ndarray]) -> np.ndarray:
+    """An array kept in ``<cache_dir()>/<folder>/<name>``: read if an earlier process stored it, else computed.
+
+    Parameters
+    ----------
+    folder, name : str
+        Where in the cache folder; the name must hold everything the values depend on.
+    shape : tuple of int
+        The array's shape; a stored file of another shape or with non-finite values
+        is computed again (and replaced).
+    compute : callable
+        ``compute()`` returns the array (float).
+
+    Returns
+    -------
+    numpy.ndarray
+        The values.  A new file is written to a temporary name and renamed, so that
+        concurrent workers see a whole file or none; an unwritable cache is skipped.
+    """
+    path = cache_dir() / folder / name
+    try:
+        values = np.load(path, allow_pickle=False)
+        if values.shape == tuple(shape) and np.isfinite(values).all():
+            return values
+    except (OSError, ValueError):
+        pass
+    values = np.asarray(compute(), dtype=float)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{name}.", suffix=".tmp", delete=False) as f:
+            np.save(f, values, allow_pickle=False)
+        os.replace(f.name, path)
+    except OSError:
+        pass
+    return values
 
 
 def rmse(x, axis: int | None = None):

@@ -176,3 +176,18 @@ def test_plate_stack_excludes_the_slab_structures_and_needs_the_sphere():
     free = ("chlorophyll", "water", "scattering", "scattering_exponent", "g")
     assert fitted_fields(free, base + ("plate_stack",)) == ("chlorophyll", "water")
     assert fitted_fields(free, base + ("surface",)) == free
+
+
+def test_adding_doubling_table_nodes_are_stored_and_give_the_same_table(tmp_path, monkeypatch):
+    from harness.physics import slab_table
+
+    monkeypatch.setenv("POVLEAF_CACHE", str(tmp_path))
+    table = AddingDoublingTable(n_tau=6, n_albedo=5, quad_pts=8)
+    slab_table._table.cache_clear()
+    solved = table(RANDOM)
+    (stored,) = (tmp_path / "adding-doubling").glob("g0.500000_6x5_q8_iad*.npy")
+    slab_table._table.cache_clear()  # a new process: the node values come from the file
+    read = table(RANDOM)
+    slab_table._table.cache_clear()
+    for name in ("reflectance", "transmittance", "diffuse_reflectance", "diffuse_transmittance"):
+        np.testing.assert_array_equal(getattr(read, name), getattr(solved, name))

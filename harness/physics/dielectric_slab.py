@@ -31,8 +31,6 @@ All fluxes are unitless fractions of the incident flux.
 from __future__ import annotations
 
 import functools
-import os
-import tempfile
 import time
 from dataclasses import dataclass
 
@@ -45,7 +43,7 @@ from harness.physics.adding_doubling import single_threaded_blas
 from harness.physics.asymmetry_interpolation import G_MAX, G_NODES, lagrange_weights
 from harness.physics.plate import normal_fresnel_reflectance
 from harness.physics.slab_table import TABLE_TAU_MIN, table_nodes
-from harness.tools import cache_dir
+from harness.tools import stored_array
 
 __all__ = [
     "INDEX_NODES",
@@ -143,31 +141,13 @@ def _solve_nodes(g: float, n_tau: int, n_albedo: int, quad_pts: int) -> np.ndarr
 
 
 def _stored_nodes(g: float, n_tau: int, n_albedo: int, quad_pts: int) -> np.ndarray:
-    """The node values, from ``<cache>/dielectric/`` where an earlier process stored them.
-
-    The file name holds everything the values depend on (g, grid, quadrature, index
-    nodes, iadpython's version); it is written to a temporary name and renamed, so
-    concurrent workers see a whole file or none.  An unwritable cache is skipped.
-    """
+    """The node values, from ``<cache>/dielectric/`` where an earlier process stored them
+    (:func:`harness.tools.stored_array`; the file name holds g, the grid, the quadrature,
+    the index nodes and iadpython's version)."""
     nodes = "-".join(f"{n:g}" for n in INDEX_NODES)
     name = f"g{g:.6f}_{n_tau}x{n_albedo}_q{quad_pts}_n{nodes}_iad{iadpython.__version__}.npy"
-    path = cache_dir() / "dielectric" / name
-    shape = (2, n_tau, n_albedo, len(INDEX_NODES))
-    try:
-        values = np.load(path, allow_pickle=False)
-        if values.shape == shape and np.isfinite(values).all():
-            return values
-    except (OSError, ValueError):
-        pass
-    values = _solve_nodes(g, n_tau, n_albedo, quad_pts)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{name}.", suffix=".tmp", delete=False) as f:
-            np.save(f, values, allow_pickle=False)
-        os.replace(f.name, path)
-    except OSError:
-        pass
-    return values
+    return stored_array("dielectric", name, (2, n_tau, n_albedo, len(INDEX_NODES)),
+                        lambda: _solve_nodes(g, n_tau, n_albedo, quad_pts))
 
 
 @functools.lru_cache(maxsize=len(G_NODES))
@@ -208,7 +188,7 @@ class DielectricSlabTable:
     Call it with per-slab arrays; tau is clipped to [TABLE_TAU_MIN,
     MAX_OPTICAL_THICKNESS] and n to :data:`INDEX_RANGE`.  A g node's table
     takes about 18 s to build (26,752 iadpython solutions on one core); it is kept
-    per process and its node values in the cache folder (:func:`harness.tools.cache_dir`).
+    per process and its node values in the cache folder (:func:`harness.tools.stored_array`).
 
     Parameters
     ----------

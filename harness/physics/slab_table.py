@@ -28,12 +28,14 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
+import iadpython
 import numpy as np
 from scipy.interpolate import RectBivariateSpline
 
 from harness.model.params import MAX_OPTICAL_THICKNESS, LeafParams
 from harness.model.result import SlabOptics
 from harness.physics.adding_doubling import index_matched_fluxes
+from harness.tools import stored_array
 
 __all__ = [
     "FINE_NODES",
@@ -173,7 +175,9 @@ def _table(g: float, n_tau: int, n_albedo: int, quad_pts: int):
     log_tau, u = table_nodes(n_tau, n_albedo)
     tt, uu = np.meshgrid(np.exp(log_tau), u, indexing="ij")
     start = time.perf_counter()
-    values = index_matched_fluxes(g, tt.ravel(), 1.0 - uu.ravel() ** 2, quad_pts).reshape(n_tau, n_albedo, 4)
+    name = f"g{g:.6f}_{n_tau}x{n_albedo}_q{quad_pts}_iad{iadpython.__version__}.npy"
+    values = stored_array("adding-doubling", name, (n_tau, n_albedo, 4), lambda: index_matched_fluxes(
+        g, tt.ravel(), 1.0 - uu.ravel() ** 2, quad_pts).reshape(n_tau, n_albedo, 4))
     seconds = time.perf_counter() - start
     values[..., 1] -= np.exp(-tt)  # tabulate the diffuse part; the beam is added exactly
     return sample_fine(log_tau, u, values), seconds
@@ -186,6 +190,8 @@ class AddingDoublingTable:
     Call it with a :class:`LeafParams` for its :class:`SlabOptics`.  Slabs
     thinner than tau = TABLE_TAU_MIN are evaluated there with their albedo (not
     reached by the leaf models here, whose scattering depth is >= 0.05).
+    A g's node values (a few seconds of iadpython) are kept in the cache folder
+    (:func:`harness.tools.stored_array`), its fine grid per process.
 
     Parameters
     ----------

@@ -79,3 +79,17 @@ def test_two_layers_conserve_energy_and_equal_halves_are_close_to_one_slab():
     low = LeafParams(sigma_a=[0.1], sigma_s=[1.5], g=0.5)
     asym = add_layers(Body.from_slab(tab(top)), Body.from_slab(tab(low)))
     assert asym.rd_top[0] < asym.rd_bottom[0]
+
+
+def test_repeated_transmissivities_are_prosails_and_cannot_be_changed_by_a_caller():
+    from prosail.prospect_d import calctav
+
+    from harness.physics.plate import average_transmissivity
+
+    n = np.linspace(1.3, 1.6, 41).reshape(41, 1)
+    first = average_transmissivity(40.0, n)
+    again = average_transmissivity(40.0, n.copy())  # the same indices: read from the memo
+    assert first.shape == (41, 1) and np.array_equal(again, calctav(40.0, n))
+    with pytest.raises(ValueError):
+        again += 1.0  # shared between callers, so read-only
+    assert np.asarray(average_transmissivity(90.0, 1.45)).shape == ()

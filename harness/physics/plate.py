@@ -28,6 +28,7 @@ spectra", Remote Sens. Environ. 34, 75-91.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -141,10 +142,20 @@ def average_transmissivity(alpha_deg: float, n) -> np.ndarray:
     """
     if not 0.0 < alpha_deg <= 90.0:
         raise ValueError(f"alpha_deg must lie in (0, 90], got {alpha_deg!r}")
+    n = np.asarray(n, dtype=float)
+    return _transmissivity(float(alpha_deg), np.ascontiguousarray(n).tobytes()).reshape(n.shape)
+
+
+@functools.lru_cache(maxsize=64)
+def _transmissivity(alpha_deg: float, n_bytes: bytes) -> np.ndarray:
+    """:func:`average_transmissivity` of the float64 indices in ``n_bytes`` (read-only): a fit's
+    Jacobian perturbs one parameter at a time, so most calls repeat the indices of the last."""
     # imported here: the prosail package imports its SAIL model (and numba) with it, 0.5 s
     from prosail.prospect_d import calctav
 
-    return calctav(float(alpha_deg), np.asarray(n, dtype=float))
+    out = np.array(calctav(alpha_deg, np.frombuffer(n_bytes)), dtype=float)
+    out.flags.writeable = False
+    return out
 
 
 def diffuse_face_transmissivities(n) -> tuple[np.ndarray, np.ndarray]:

@@ -276,11 +276,18 @@ def test_toml_non_finite(tmp_path, value):
         read_spectra(path)
 
 
+def test_small_negative_readings_are_noise_and_kept(tmp_path):
+    path = tmp_path / "x.csv"
+    path.write_text(GOOD_CSV + "402,0.1,-0.0004\n403,-0.005,0.2\n")
+    spectra = read_spectra(path)
+    assert spectra.transmittance[-2] == -0.0004 and spectra.reflectance[-1] == -0.005
+
+
 @pytest.mark.parametrize(
     ("row", "problem"),
     [
         ("402,-0.01,0.1", "negative reflectance -0.01 at 402 nm"),
-        ("402,0.1,-0.0001", "negative transmittance -0.0001 at 402 nm"),
+        ("402,0.1,-0.006", "negative transmittance -0.006 at 402 nm (below -0.005: more than noise)"),
         ("402,1.2,0", "reflectance 1.2 above 1 at 402 nm"),
         ("402,0,1.0001", "transmittance 1.0001 above 1 at 402 nm"),
         ("402,0.6,0.42", "R + T = 1.02 above 1 + 0.01 at 402 nm"),

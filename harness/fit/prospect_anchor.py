@@ -61,13 +61,21 @@ class ProspectFit:
 
 
 def prospect_rt(values: dict, wavelength_nm) -> tuple[np.ndarray, np.ndarray]:
-    """PROSPECT-D R and T at ``wavelength_nm`` (integer nm in 400-2500) for ``values``."""
+    """PROSPECT-D R and T at ``wavelength_nm`` (400-2500 nm) for ``values``.
+
+    prosail computes them at every whole nm; whole-nm wavelengths read those values, others
+    interpolate linearly between the two neighbours (PROSPECT's coefficients are tabulated
+    at 1 nm, so the spectrum has no finer structure to lose)."""
     import prosail
 
-    _, r, t = prosail.run_prospect(values["n"], values["cab"], values["car"], values["cbrown"],
-                                   values["cw"], values["cm"], ant=values["ant"], prospect_version="D")
-    index = np.rint(np.asarray(wavelength_nm) - 400.0).astype(int)
-    return r[index], t[index]
+    grid, r, t = prosail.run_prospect(values["n"], values["cab"], values["car"], values["cbrown"],
+                                      values["cw"], values["cm"], ant=values["ant"], prospect_version="D")
+    wl = np.asarray(wavelength_nm, dtype=float)
+    if np.all(np.abs(wl - np.rint(wl)) <= 1e-9):
+        index = np.rint(wl - 400.0).astype(int)
+        return r[index], t[index]
+    grid = np.asarray(grid, dtype=float)
+    return np.interp(wl, grid, r), np.interp(wl, grid, t)
 
 
 def invert_prospect(wavelength_nm, reflectance, transmittance, sample_id: str = "", mask=None,
@@ -75,8 +83,8 @@ def invert_prospect(wavelength_nm, reflectance, transmittance, sample_id: str = 
     """Least-squares PROSPECT-D inversion of one leaf (module docstring)."""
     t0 = time.perf_counter()
     wl = np.asarray(wavelength_nm, dtype=float)
-    if np.any(np.abs(wl - np.rint(wl)) > 1e-9) or wl.min() < 400 or wl.max() > 2500:
-        raise ValueError("PROSPECT-D runs at integer wavelengths 400-2500 nm")
+    if not np.isfinite(wl).all() or wl.min() < 400 or wl.max() > 2500:
+        raise ValueError("PROSPECT-D runs at 400-2500 nm")
     r = np.asarray(reflectance, dtype=float)
     t = np.asarray(transmittance, dtype=float)
     use = np.isfinite(r) & np.isfinite(t)

@@ -71,6 +71,7 @@ import yaml
 __all__ = [
     "COLUMN_ALIASES",
     "MAX_FILE_BYTES",
+    "NEGATIVE_TOLERANCE",
     "R_PLUS_T_TOLERANCE",
     "Spectra",
     "SpectraError",
@@ -91,6 +92,11 @@ MAX_FILE_BYTES = 8 * 1024 * 1024
 #: exceeds 1; 0.01 leaves room for the ~1 % calibration uncertainty of a
 #: reflectance standard without admitting physically impossible spectra.
 R_PLUS_T_TOLERANCE = 0.01
+#: Largest allowed shortfall of R or T below 0 (fraction): near zero (T at 400 nm, the
+#: water bands) a spectrometer's noise and dark-current subtraction leave small negative
+#: readings, which are data and are kept as read; a value below -0.005 (five times a
+#: typical 0.001 noise) is not noise and is refused.
+NEGATIVE_TOLERANCE = 0.005
 
 #: Value that marks a missing number in ANGERS metadata.csvy.
 ANGERS_MISSING = -999.0
@@ -702,7 +708,8 @@ def _spectra(path, wavelength, reflectance, transmittance, rows, sample_id: str,
     replicates = (("reflectance", reflectance, names[0] if names else None),
                   ("transmittance", transmittance, names[1] if names else None))
     for bad, problem in (
-        (lambda v: v < 0, lambda q, v, i: f"negative {q} {v[i]:g} at {wavelength[i]:g} nm"),
+        (lambda v: v < -NEGATIVE_TOLERANCE, lambda q, v, i: f"negative {q} {v[i]:g} at {wavelength[i]:g} nm "
+                                                          f"(below -{NEGATIVE_TOLERANCE:g}: more than noise)"),
         (lambda v: v > 1, lambda q, v, i: f"{q} {v[i]:g} above 1 at {wavelength[i]:g} nm{_percent_hint(v)}"),
     ):
         for quantity, values, columns in replicates:

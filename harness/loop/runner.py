@@ -146,11 +146,33 @@ class LeafInput:
         return estimate_noise(self.wavelength_nm, self.reflectance, self.transmittance)
 
 
-def select_wavelengths(wavelength_nm, config: LoopConfig) -> np.ndarray:
-    """Boolean mask: wavelengths on the grid wl_min + k step within [wl_min, wl_max]."""
+def select_wavelengths(wavelength_nm, config: LoopConfig, valid=None) -> np.ndarray:
+    """Boolean mask of the points fitted: for each node wl_min + k step in [wl_min, wl_max],
+    the measured wavelength nearest to it within half a step (the lower of two at equal
+    distance).
+
+    A spectrum on the grid (1, 5, 10 nm, ...) gives its points on the nodes; one sampled
+    at another step (2 or 3 nm) or irregularly (a grating spectrometer's pixels) gives
+    about one point per step, at its own wavelengths (the model is evaluated there).
+    ``valid``: points that may be chosen (default all; e.g. those with finite R and T).
+    """
     wl = np.asarray(wavelength_nm, dtype=float)
-    k = (wl - config.wl_min) / config.step_nm
-    return (wl >= config.wl_min - 1e-9) & (wl <= config.wl_max + 1e-9) & (np.abs(k - np.rint(k)) < 1e-6)
+    ok = np.isfinite(wl) if valid is None else np.asarray(valid, dtype=bool) & np.isfinite(wl)
+    chosen = np.zeros(wl.shape, dtype=bool)
+    candidates = np.flatnonzero(ok)
+    if candidates.size == 0:
+        return chosen
+    candidates = candidates[np.argsort(wl[candidates], kind="stable")]
+    at = wl[candidates]
+    count = int(np.floor((config.wl_max - config.wl_min) / config.step_nm + 1e-9)) + 1
+    nodes = config.wl_min + config.step_nm * np.arange(count)
+    right = np.clip(np.searchsorted(at, nodes), 1, at.size - 1) if at.size > 1 else np.zeros(count, dtype=int)
+    left = np.maximum(right - 1, 0)
+    nearest = np.where(np.abs(at[right] - nodes) < np.abs(at[left] - nodes), right, left)
+    close = np.abs(at[nearest] - nodes) <= config.step_nm / 2 + 1e-9
+    inside = (at[nearest] >= config.wl_min - 1e-9) & (at[nearest] <= config.wl_max + 1e-9)
+    chosen[candidates[nearest[close & inside]]] = True
+    return chosen
 
 
 def every_kth(ids: Sequence[str], n: int) -> list[str]:
@@ -200,10 +222,10 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
     multiple-scattering slab engine (default None: adding-doubling tables interpolated
     in g, see :func:`loop_engine`)."""
     t0 = time.perf_counter()
-    use = select_wavelengths(leaf.wavelength_nm, config) & np.isfinite(leaf.reflectance) & np.isfinite(
-        leaf.transmittance)
+    use = select_wavelengths(leaf.wavelength_nm, config,
+                             valid=np.isfinite(leaf.reflectance) & np.isfinite(leaf.transmittance))
     if use.sum() < 20:
-        raise ValueError(f"{leaf.sample_id}: only {int(use.sum())} finite points on the {config.step_nm:g} nm grid "
+        raise ValueError(f"{leaf.sample_id}: only {int(use.sum())} finite points near the {config.step_nm:g} nm grid "
                          f"{config.wl_min:g}-{config.wl_max:g} nm (need >= 20)")
     wl, r, t = leaf.wavelength_nm[use], leaf.reflectance[use], leaf.transmittance[use]
     full_noise = leaf.noise()
@@ -219,12 +241,9 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
                        stop_ratio=STOP_RATIO if adaptive else None)
     anchor, note = None, "not run"
     if config.anchor:
-        if np.all(np.abs(wl - np.rint(wl)) < 1e-9):
-            from harness.fit.prospect_anchor import invert_prospect
+        from harness.fit.prospect_anchor import invert_prospect
 
-            anchor, note = invert_prospect(wl, r, t, leaf.sample_id), "ok"
-        else:
-            note = "wavelengths are not whole nm: PROSPECT-D not run"
+        anchor, note = invert_prospect(wl, r, t, leaf.sample_id), "ok"
     return LeafLoop(leaf, wl, r, t, baseline, loop, anchor, note, time.perf_counter() - t0, length)
 
 

@@ -256,7 +256,7 @@ def _comparison_sentences(results: Sequence[LeafLoop]) -> list[str]:
     """Where the final slab model does not match or beat the anchor, from the numbers."""
     anchored = [r for r in results if r.anchor is not None]
     if not anchored:
-        return ["PROSPECT-D was not run (wavelengths not whole nm, or --no-anchor): no comparison."]
+        return ["PROSPECT-D was not run (--no-anchor): no comparison."]
     worse = []
     final = [region_rmse(r.wavelength_nm, *_residuals_of(r, r.loop.final)) for r in anchored]
     anchor = [region_rmse(r.wavelength_nm, *_residuals_of(r, r.anchor)) for r in anchored]

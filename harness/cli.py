@@ -281,7 +281,8 @@ def _loop(args, argv) -> int:
             spectra = read_angers(args.angers, ids, wavelength_range_nm=(400.0, 2500.0))
             source = f"ANGERS ({args.angers.name}/, every {max(1, len(list((args.angers / 'spectra').glob('*.csvy'))) // args.leaves)}-th leaf by id)"
         elif args.spectra:
-            spectra = [read_spectra(p, wavelength_range_nm=(400.0, 2500.0), columns=args.columns, scale=args.scale)
+            # no range: an instrument's 350-400 nm or 2450-2500 nm are read and left out of the fit
+            spectra = [read_spectra(p, columns=args.columns, scale=args.scale)
                        for p in args.spectra]
             source = ", ".join(p.name for p in args.spectra)
         else:

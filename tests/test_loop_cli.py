@@ -79,3 +79,20 @@ def test_leaves_fitted_as_dask_tasks_give_the_same_tables(tmp_path):
         assert main(argv) == 0
         tables[jobs] = {name: (results / "r" / name).read_text() for name in ("steps.csv", "before_after.csv")}
     assert tables["1"] == tables["2"]
+
+
+def test_an_instruments_wavelengths_outside_the_model_are_read_and_left_out(tmp_path):
+    # an ASD-like file: 350-2500 nm; the loop fits 400-2450 nm of it
+    leaf = _leaf_csv(tmp_path / "leaf.csv")
+    lines = leaf.read_text().splitlines()
+    first = lines[1].split(",")
+    extra = [f"{w:g},{first[1]},{first[2]}" for w in range(350, 400, 20)]
+    last = lines[-1].split(",")
+    tail = [f"{w:g},{last[1]},{last[2]}" for w in range(2460, 2501, 20)]
+    (tmp_path / "asd.csv").write_text("\n".join([lines[0], *extra, *lines[1:], *tail]) + "\n")
+    results = tmp_path / "results"
+    argv = ["loop", str(tmp_path / "asd.csv"), "--step", "20", "--cv-blocks", "0", "--candidates", "surface",
+            "--engine", "adding-doubling", "--no-anchor", "--results", str(results)]
+    assert main(argv) == 0
+    row = (results / "loop-asd" / "leaves.csv").read_text().splitlines()[1].split(",")
+    assert row[1] == str(len(lines) - 1)  # the points of 400-2440 nm, none of 350-380 or 2460-2500

@@ -74,3 +74,10 @@ def test_prospect_between_whole_nanometres_is_interpolated():
     half_r, half_t = prospect_rt(START, whole[:-1] + 0.5)
     np.testing.assert_allclose(half_r, (r[:-1] + r[1:]) / 2, rtol=1e-12)
     np.testing.assert_allclose(half_t, (t[:-1] + t[1:]) / 2, rtol=1e-12)
+
+
+def test_a_leaf_in_micrometres_is_refused_with_the_hint():
+    wl = np.arange(0.4, 2.45, 0.005)
+    leaf = LeafInput("um", wl, np.full(wl.size, 0.3), np.full(wl.size, 0.3))
+    with pytest.raises(ValueError, match="if the file is in micrometres"):
+        analyse_leaf(leaf, FIVE)

@@ -276,6 +276,18 @@ def test_toml_non_finite(tmp_path, value):
         read_spectra(path)
 
 
+def test_a_file_in_micrometres_or_percent_is_refused_with_the_hint(tmp_path):
+    um = tmp_path / "um.csv"
+    um.write_text("wavelength,R,T\n0.4,0.05,0.01\n0.401,0.06,0.02\n")
+    with raises_at(um, 2, "if the file is in micrometres, multiply them by 1000"):
+        read_spectra(um, wavelength_range_nm=(400.0, 2500.0))
+    assert read_spectra(um).wavelength_nm[0] == 0.4  # a reader with no range reads any positive wavelength
+    percent = tmp_path / "percent.csv"  # in percent, with noise below zero near 400 nm
+    percent.write_text("wavelength,R,T\n400,5.1,-0.09\n401,5.2,0.1\n")
+    with raises_at(percent, 2, "if the file is in percent (largest value 5.2)"):
+        read_spectra(percent)
+
+
 def test_small_negative_readings_are_noise_and_kept(tmp_path):
     path = tmp_path / "x.csv"
     path.write_text(GOOD_CSV + "402,0.1,-0.0004\n403,-0.005,0.2\n")

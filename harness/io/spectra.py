@@ -71,6 +71,8 @@ import yaml
 __all__ = [
     "COLUMN_ALIASES",
     "MAX_FILE_BYTES",
+    "MICROMETRE_LIMIT_NM",
+    "micrometre_hint",
     "NEGATIVE_TOLERANCE",
     "R_PLUS_T_TOLERANCE",
     "Spectra",
@@ -97,6 +99,9 @@ R_PLUS_T_TOLERANCE = 0.01
 #: readings, which are data and are kept as read; a value below -0.005 (five times a
 #: typical 0.001 noise) is not noise and is refused.
 NEGATIVE_TOLERANCE = 0.005
+#: Wavelengths that all lie below this (nm) look like micrometres: messages about them say so
+#: (no leaf spectrometer measures below 100 nm).
+MICROMETRE_LIMIT_NM = 100.0
 
 #: Value that marks a missing number in ANGERS metadata.csvy.
 ANGERS_MISSING = -999.0
@@ -704,13 +709,13 @@ def _spectra(path, wavelength, reflectance, transmittance, rows, sample_id: str,
     _refuse_first(path, lines, step < 0, lambda i: f"wavelength {wavelength[i]:g} nm follows "
                   f"{wavelength[i - 1]:g} nm: not increasing")
     _refuse_first(path, lines, (wavelength < low) | (wavelength > high), lambda i: f"wavelength {wavelength[i]:g} "
-                  f"nm is outside the coefficient table's {low:g}-{high:g} nm")
+                  f"nm is outside the coefficient table's {low:g}-{high:g} nm{micrometre_hint(wavelength)}")
     replicates = (("reflectance", reflectance, names[0] if names else None),
                   ("transmittance", transmittance, names[1] if names else None))
-    for bad, problem in (
+    for bad, problem in (  # above 1 first: a file in percent gets the percent hint, not its noise
+        (lambda v: v > 1, lambda q, v, i: f"{q} {v[i]:g} above 1 at {wavelength[i]:g} nm{_percent_hint(v)}"),
         (lambda v: v < -NEGATIVE_TOLERANCE, lambda q, v, i: f"negative {q} {v[i]:g} at {wavelength[i]:g} nm "
                                                           f"(below -{NEGATIVE_TOLERANCE:g}: more than noise)"),
-        (lambda v: v > 1, lambda q, v, i: f"{q} {v[i]:g} above 1 at {wavelength[i]:g} nm{_percent_hint(v)}"),
     ):
         for quantity, values, columns in replicates:
             for j in range(values.shape[1]):
@@ -740,6 +745,15 @@ def _refuse_first(path, lines, bad: np.ndarray, problem) -> None:
     if bad.any():
         i = int(np.argmax(bad))
         raise _error(path, problem(i), lines[i])
+
+
+def micrometre_hint(wavelength) -> str:
+    """Message tail for wavelengths that all lie below :data:`MICROMETRE_LIMIT_NM` ("" otherwise)."""
+    wavelength = np.asarray(wavelength, dtype=float)
+    if wavelength.size and np.nanmax(wavelength) < MICROMETRE_LIMIT_NM:
+        return (f"; every wavelength is below {MICROMETRE_LIMIT_NM:g} nm: if the file is in micrometres, "
+                "multiply them by 1000 (the readers take nm)")
+    return ""
 
 
 def _percent_hint(values: np.ndarray) -> str:

@@ -33,6 +33,7 @@ import numpy as np
 
 from harness.loop.closed_loop import ADAPTIVE_FREE, CANDIDATE_EFFECTS, CORRELATION_LENGTH_NM, STOP_RATIO, FitResult, \
     LoopResult, closed_loop, effective_points, fit_leaf
+from harness.io.spectra import micrometre_hint
 from harness.loop.noise import NOISE_FLOOR, NoiseEstimate, estimate_noise
 from harness.model.biochemistry import DEFAULT_FREE, FREE_G
 from harness.progress import NO_PROGRESS, Progress
@@ -226,7 +227,7 @@ def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
                              valid=np.isfinite(leaf.reflectance) & np.isfinite(leaf.transmittance))
     if use.sum() < 20:
         raise ValueError(f"{leaf.sample_id}: only {int(use.sum())} finite points near the {config.step_nm:g} nm grid "
-                         f"{config.wl_min:g}-{config.wl_max:g} nm (need >= 20)")
+                         f"{config.wl_min:g}-{config.wl_max:g} nm (need >= 20){micrometre_hint(leaf.wavelength_nm)}")
     wl, r, t = leaf.wavelength_nm[use], leaf.reflectance[use], leaf.transmittance[use]
     full_noise = leaf.noise()
     noise = NoiseEstimate(full_noise.sigma_r[use], full_noise.sigma_t[use], full_noise.source)

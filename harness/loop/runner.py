@@ -36,6 +36,7 @@ from harness.loop.closed_loop import ADAPTIVE_FREE, CANDIDATE_EFFECTS, CORRELATI
 from harness.io.spectra import micrometre_hint
 from harness.loop.noise import NOISE_FLOOR, NoiseEstimate, estimate_noise
 from harness.model.biochemistry import DEFAULT_FREE, FREE_G
+from harness.physics.adding_doubling import single_threaded_blas
 from harness.progress import NO_PROGRESS, Progress
 
 _log = logging.getLogger(__name__)
@@ -221,7 +222,13 @@ class LeafLoop:
 def analyse_leaf(leaf: LeafInput, config: LoopConfig, engine=None) -> LeafLoop:
     """Baseline, loop and anchor of one leaf (module docstring); ``engine``: the
     multiple-scattering slab engine (default None: adding-doubling tables interpolated
-    in g, see :func:`loop_engine`)."""
+    in g, see :func:`loop_engine`).  BLAS runs on one thread (a fit's matrices are
+    small: its threads only contend), as in a Dask worker."""
+    with single_threaded_blas():
+        return _analyse_leaf(leaf, config, engine)
+
+
+def _analyse_leaf(leaf: LeafInput, config: LoopConfig, engine) -> LeafLoop:
     t0 = time.perf_counter()
     use = select_wavelengths(leaf.wavelength_nm, config,
                              valid=np.isfinite(leaf.reflectance) & np.isfinite(leaf.transmittance))

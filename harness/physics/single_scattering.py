@@ -155,14 +155,18 @@ def single_scattering_optics(params: LeafParams, n_mu: int = 32) -> SlabOptics:
         mu = reflect_weights.mu
         t = tau[sel][:, None]
         e_mu, e_mu0 = np.exp(-t / mu), np.exp(-t / np.append(mu, 1.0))
-        # exp(-tau (1/mu0 + 1/mu)) = exp(-tau/mu0) exp(-tau/mu): the mu-integrals become matrix products
-        r_mu0 = reflect_weights.total - e_mu0 * (e_mu @ reflect_weights.matrix)
-        t_mu0 = e_mu @ transmit_weights.matrix - e_mu0 * transmit_weights.total + t * e_mu0 * transmit_close
+        # exp(-tau (1/mu0 + 1/mu)) = exp(-tau/mu0) exp(-tau/mu): the mu-integrals become matrix
+        # products, by einsum (BLAS threads on these small matrices only contend: a busy 2-core
+        # machine made one product 30x slower)
+        r_mu0 = reflect_weights.total - e_mu0 * np.einsum("ki,ij->kj", e_mu, reflect_weights.matrix)
+        t_mu0 = np.einsum("ki,ij->kj", e_mu, transmit_weights.matrix) - e_mu0 * transmit_weights.total \
+            + t * e_mu0 * transmit_close
+        cosine_weights = reflect_weights.weight * mu
         om = omega[sel]
         out[0, sel] = om * r_mu0[:, -1]
         out[1, sel] = om * t_mu0[:, -1]
-        out[2, sel] = om * 2.0 * (r_mu0[:, :-1] @ (reflect_weights.weight * mu))
-        out[3, sel] = om * 2.0 * (t_mu0[:, :-1] @ (reflect_weights.weight * mu))
+        out[2, sel] = om * 2.0 * np.einsum("kj,j->k", r_mu0[:, :-1], cosine_weights)
+        out[3, sel] = om * 2.0 * np.einsum("kj,j->k", t_mu0[:, :-1], cosine_weights)
     direct = np.exp(-tau)
     diffuse_direct = 2.0 * expn(3, tau)  # unscattered part of diffuse incidence
     return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3] + diffuse_direct)

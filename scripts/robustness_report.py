@@ -190,6 +190,48 @@ def spectra_files(r: Report, tmp: Path) -> None:
            f"{time.perf_counter() - start:.1f} s.")
 
 
+def instrument_files(r: Report, tmp: Path) -> None:
+    """Valid files as other instruments write them: what is read, and what the loop would fit."""
+    from harness.loop.runner import LoopConfig, select_wavelengths
+
+    r.text("## Files from other instruments",
+           "Valid spectra as other instruments and pipelines write them, read by `read_spectra` with no "
+           "wavelength range (as `python -m harness loop FILE` reads them), and the points the loop fits at "
+           "its default 5 nm step in 400-2450 nm (`harness.loop.runner.select_wavelengths`; "
+           "`tests/test_runner.py` and `tests/test_loop_cli.py` put such leaves through the loop).")
+    wl1 = np.arange(400.0, 2501.0)
+    shape = 0.05 + 0.4 / (1 + np.exp(-(wl1 - 720.0) / 15.0))
+    cases = {
+        "ASD-like, 350-2500 nm at 1 nm": np.arange(350.0, 2501.0),
+        "every 2 nm": np.arange(400.0, 2501.0, 2.0),
+        "every 3 nm": np.arange(400.0, 2501.0, 3.0),
+        "every 10 nm": np.arange(400.0, 2501.0, 10.0),
+        "irregular pixels, 1.37 nm from 400.3 nm": 400.3 + 1.37 * np.arange(1533),
+        "in micrometres": wl1 / 1000.0,
+    }
+    rows = []
+    for case, wl in cases.items():
+        values = np.interp(wl, wl1, shape)
+        path = tmp / "instruments" / f"{slug(case)}.csv"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("wavelength,R,T\n" + "".join(f"{w:.6g},{v:.5f},{v / 2:.5f}\n" for w, v in zip(wl, values)))
+        try:
+            leaf = read_spectra(path)
+        except SpectraError as e:
+            rows.append([case, wl.size, first_line(str(e)).replace(str(tmp), "<tmp>"), "-"])
+            continue
+        fitted = int(select_wavelengths(leaf.wavelength_nm, LoopConfig()).sum())
+        rows.append([case, wl.size, "read", fitted if fitted >= 20 else
+                     f"{fitted}: the loop refuses the leaf{spectra.micrometre_hint(leaf.wavelength_nm)}"])
+    noisy = tmp / "instruments" / "negative.csv"
+    noisy.write_text("wavelength,R,T\n400,0.05,-0.0004\n401,0.05,0.0003\n402,0.05,-0.0061\n")
+    rows.append(["T -0.0004 (noise) and -0.0061", 3, refusal(lambda: read_spectra(noisy), SpectraError), "-"])
+    percent = tmp / "instruments" / "percent.csv"
+    percent.write_text("wavelength,R,T\n400,5.1,-0.09\n401,5.2,0.1\n")
+    rows.append(["in percent, noise below 0 at 400 nm", 2, refusal(lambda: read_spectra(percent), SpectraError), "-"])
+    r.table(["file", "rows", "read_spectra", "points the loop fits"], rows)
+
+
 def parameter_values(r: Report, tmp: Path) -> None:
     r.text("## Parameter values that are not numbers or out of bounds",
            "`LeafParams(sigma_a=VALUE, sigma_s=0.2)` for the values of "
@@ -403,7 +445,7 @@ def main_report() -> None:
             f"Linux {platform.release()} (Landlock ABI {povray.landlock_abi()}), Python {platform.python_version()}, "
             f"numpy {np.__version__}, {os.cpu_count()} CPUs.",
         )
-        for section in (parameter_files, parameter_values, spectra_files, render_faults, cache_damage,
+        for section in (parameter_files, parameter_values, spectra_files, instrument_files, render_faults, cache_damage,
                         interruptions_and_concurrency, file_access, reproducibility):
             section(r, tmp)
         r.text(f"Report written in {time.perf_counter() - start:.0f} s.")

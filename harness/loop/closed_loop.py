@@ -82,8 +82,8 @@ __all__ = [
 #: What the adaptive model fits: the biochemistry, g, and the surface's refractive-index scale.
 ADAPTIVE_FREE = FREE_G + ("surface.n_scale",)
 #: Noise ratio at which the adaptive model stops looking for effects (unitless).  A fit by the
-#: right model leaves white noise: ratio sqrt(1 - p / n), 0.97-1.02 on the free-g model's 12
-#: independent-engine nulls (results/loop-generalisation-free-g, 5 nm, 822 points), whose
+#: right model leaves white noise: ratio sqrt(1 - p / n), 0.96-1.03 on the free-g model's 14
+#: iadpython nulls (results/loop-generalisation, 5 nm, 822 points), whose
 #: standard deviation is about 1 / sqrt(2 n) = 0.025; 1.1 is four of those above 1.
 STOP_RATIO = 1.1
 #: Candidates that replace the slab's structure (they exclude its surface and layers): each is

@@ -176,7 +176,10 @@ def _parser() -> argparse.ArgumentParser:
                       "adding-doubling = iadpython's exact solution (default povray)")
     loop.add_argument("--model", choices=("fixed-g", "free-g"), default="fixed-g",
                       help="leaf model: fixed-g = g 0.5 and PROSPECT-D's refractive index (default); free-g = g "
-                      "and the index scale fitted per leaf, a BIC that does not change with the sampling step")
+                      "and the index scale fitted per leaf, a BIC that does not change with the sampling step, "
+                      "the exact faces (with --engine adding-doubling) and a pile of plates as candidates: on "
+                      "leaves from other engines and instruments it holds where fixed-g does not "
+                      "(results/loop-generalisation), at about 4x the time a leaf")
     loop.add_argument("--cache", type=Path, default=None, help="render cache folder (default: $POVLEAF_CACHE "
                       "or ~/.cache/povleaf)")
     loop.add_argument("--jobs", type=_positive, default=1, help="leaves at once: Dask worker processes on this machine "

@@ -329,12 +329,10 @@ def _positive(text: str) -> int:
 def _generalise(args, argv) -> int:
     """``generalise``: synthetic suites and the sampling/smoothing check through the loop, one report."""
     from harness.io.spectra import read_angers
-    from harness.loop.generalisation import case_input, score_case, stability_variants
+    from harness.loop.generalisation import case_input, score_case, stability_variants, synthetic_stability_leaves
     from harness.loop.runner import LeafInput, LoopConfig, every_kth, loop_engine, run_leaves
     from harness.report.generalisation import write_generalisation
-    from harness.validate.synthetic_leaves import Instrument, make_case, draw_leaf, suite
-
-    import numpy as np
+    from harness.validate.synthetic_leaves import suite
 
     _refuse_foreign_files(args.results, args.run_id, args.force)  # before the fits, not after
     start = time.perf_counter()
@@ -346,10 +344,7 @@ def _generalise(args, argv) -> int:
         base_leaves = [LeafInput.from_spectra(s) for s in spectra if s.sample_id in ids]
         source = f"{len(base_leaves)} ANGERS leaves ({', '.join(ids)})"
     else:
-        rng = np.random.default_rng(args.seed + 1)
-        base_leaves = [case_input(make_case(f"iadpython-1nm-{k}", "iadpython", draw_leaf("iadpython", rng),
-                                            Instrument(step_nm=1.0), args.seed + k, f"iadpython-1nm-{k}"))
-                       for k in range(args.stability_leaves)]
+        base_leaves = synthetic_stability_leaves(args.stability_leaves, args.seed)
         source = f"{len(base_leaves)} synthetic iadpython leaves at 1 nm (noise 0.001)"
     variants = [(label, leaf) for leaf in base_leaves for label, leaf in stability_variants(leaf)]
     config_of = {m: LoopConfig(step_nm=5.0, engine=args.engine, model=m) for m in args.models}

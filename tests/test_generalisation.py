@@ -145,13 +145,10 @@ def test_bandpass_on_an_iadpython_leaf_is_found_below_the_verdict_ratio():
 def test_sampling_step_and_smoothing_do_not_change_the_effects_or_the_verdict():
     # one iadpython leaf (n = 1.45 faces, noise 0.001) as `generalise` makes it at 1 nm, then at
     # 2, 5 and 10 nm and after 2, 6 and 10 nm bandpasses: the free-g loop on each variant's own grid
-    from harness.loop.generalisation import case_input
+    from harness.loop.generalisation import synthetic_stability_leaves
     from harness.loop.runner import LoopConfig, run_leaves
-    from harness.validate.synthetic_leaves import Instrument, draw_leaf, make_case
 
-    rng = np.random.default_rng(1)
-    leaf = case_input(make_case("iadpython-1nm-0", "iadpython", draw_leaf("iadpython", rng),
-                                Instrument(step_nm=1.0), 0, "iadpython-1nm-0"))
+    (leaf,) = synthetic_stability_leaves(1, seed=0)
     variants = stability_variants(leaf)
     config = LoopConfig(step_nm=1.0, engine="adding-doubling", model="free-g", anchor=False)
     results = run_leaves([v for _, v in variants], config)

@@ -41,6 +41,7 @@ from harness.loop.effects import bandpass
 from harness.loop.runner import QUANTITIES, LeafInput, LeafLoop
 
 __all__ = ["CaseOutcome", "expected_effects", "case_input", "score_case", "rates", "stability_variants",
+           "synthetic_stability_leaves",
            "STABILITY_STEPS_NM", "STABILITY_FWHM_NM", "PHYSICAL_EFFECTS", "FACE_EFFECTS", "ENGINE_STRUCTURES",
            "STRUCTURES_WITH_FACES", "claims"]
 
@@ -89,6 +90,18 @@ def case_input(case) -> LeafInput:
     sigma = np.asarray(case.noise_sigma, dtype=float)
     return LeafInput(case.name, np.asarray(case.wavelength_nm, float), np.asarray(case.reflectance, float),
                      np.asarray(case.transmittance, float), truth, sigma, sigma)
+
+
+def synthetic_stability_leaves(count: int, seed: int = 0) -> list[LeafInput]:
+    """``count`` iadpython leaves at 1 nm (noise 0.001) for :func:`stability_variants` where no
+    measured leaves are given: leaf k is drawn from ``default_rng(seed + 1)`` and its noise seeded
+    ``seed + k``, so each leaf is the same whatever ``count`` is."""
+    from harness.validate.synthetic_leaves import Instrument, draw_leaf, make_case
+
+    rng = np.random.default_rng(seed + 1)
+    return [case_input(make_case(f"iadpython-1nm-{k}", "iadpython", draw_leaf("iadpython", rng),
+                                 Instrument(step_nm=1.0), seed + k, f"iadpython-1nm-{k}"))
+            for k in range(count)]
 
 
 @dataclass(frozen=True)

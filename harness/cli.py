@@ -610,7 +610,8 @@ def _calibrate_command(sub) -> None:
                      "(default all; a smaller set does not write the package's table unless --table is given)")
     cal.add_argument("--jobs", type=_positive, default=1, help="leaves at once: Dask worker processes (default 1)")
     cal.add_argument("--table", type=Path, default=None, help="where to write the all-leaves coefficient table "
-                     "(default: the package's harness/data/slab_coefficients_v1.txt when every leaf is used)")
+                     "(default: the package's current table, harness.model.prospect_coefficients.SLAB_TABLE, "
+                     "when every leaf is used)")
     cal.add_argument("--results", type=Path, default=Path("results"), help="results folder (default: results)")
     cal.add_argument("--run-id", default="retrieval-species-cv", help="sub-folder of --results")
     cal.add_argument("--force", action="store_true", help=FORCE_HELP)

@@ -11,13 +11,13 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from harness.loop.calibration import (CALIBRATED, STRUCTURE_EFFECTS, TrainingLeaf, calibrate, coefficients_from_matrix,
+from harness.loop.calibration import (CALIBRATED, MEASURED, STRUCTURE_EFFECTS, TrainingLeaf, calibrate, coefficients_from_matrix,
                                       fit_coefficients, invert_absorption, support)
 from harness.loop.closed_loop import fit_leaf
 from harness.loop.effects import simulate
 from harness.model.biochemistry import LeafBiochemistry
 from harness.model.prospect_coefficients import (CONSTITUENTS, format_table, parse_table, read_prospect_d,
-                                                 read_slab_coefficients)
+                                                 read_slab_coefficients, SLAB_TABLE_VERSION)
 from harness.validate.species_cv import species_folds
 
 # --------------------------------------------------------------------------- folds
@@ -93,10 +93,10 @@ def test_support_of_prospect_d():
     table = read_prospect_d()
     mask = support(table)
     wl = table.wavelength_nm
-    assert wl[mask[:, CALIBRATED.index("chlorophyll")]].max() == 766
-    assert wl[mask[:, CALIBRATED.index("carotenoids")]].max() == 558
-    assert wl[mask[:, CALIBRATED.index("water")]].min() == 932
-    assert mask[:, CALIBRATED.index("dry_matter")].all()
+    assert wl[mask[:, MEASURED.index("chlorophyll")]].max() == 766
+    assert wl[mask[:, MEASURED.index("carotenoids")]].max() == 558
+    assert wl[mask[:, MEASURED.index("water")]].min() == 932
+    assert mask[:, MEASURED.index("dry_matter")].all()
 
 
 def test_table_text_round_trips():
@@ -108,12 +108,24 @@ def test_table_text_round_trips():
     np.testing.assert_allclose(back.refractive_index, base.refractive_index, atol=1e-6)
 
 
+def test_earlier_slab_table_stays_readable_and_bad_versions_are_refused():
+    v1, current = read_slab_coefficients(1), read_slab_coefficients()
+    assert current.source == read_slab_coefficients(SLAB_TABLE_VERSION).source
+    np.testing.assert_array_equal(v1.wavelength_nm, current.wavelength_nm)
+    # version 1 calibrated chlorophyll too (it fell to 0 below 430 nm); the current one keeps PROSPECT-D's
+    assert not np.allclose(v1.specific["chlorophyll"], current.specific["chlorophyll"])
+    with pytest.raises(ValueError, match="no slab coefficient table version 99"):
+        read_slab_coefficients(99)
+    with pytest.raises(TypeError, match="version must be an int"):
+        read_slab_coefficients("1")
+
+
 def test_shipped_slab_table():
     slab = read_slab_coefficients()
     base = read_prospect_d().at(slab.wavelength_nm)
     assert slab.wavelength_nm[0] == 400 and 2400 <= slab.wavelength_nm[-1] <= 2450  # the calibration grid
     np.testing.assert_allclose(slab.refractive_index, base.refractive_index, atol=1e-6)
-    for name in ("anthocyanins", "brown"):  # not measured in ANGERS: PROSPECT-D's
+    for name in ("anthocyanins", "brown", "chlorophyll", "carotenoids"):  # not calibrated: PROSPECT-D's
         np.testing.assert_allclose(slab.specific[name], base.specific[name], rtol=1e-6, atol=1e-12)
     assert all((slab.specific[c] >= 0).all() for c in CONSTITUENTS)
     assert any(not np.allclose(slab.specific[c], base.specific[c], rtol=1e-3) for c in CALIBRATED)
@@ -173,10 +185,12 @@ def _synthetic_leaves(table, n=16, seed=7, noise=0.001):
                                  brown=0, water=rng.uniform(0.006, 0.025), dry_matter=rng.uniform(0.002, 0.012),
                                  scattering=rng.uniform(1.5, 5.0), scattering_exponent=rng.uniform(-0.3, 0.5),
                                  g=rng.uniform(0.4, 0.8))
-        sim = simulate(truth, wl, STRUCTURE_EFFECTS, {"surface.alpha_deg": rng.uniform(30, 70)}, coefficients=table)
+        layers = {"two_layer.absorption_share": rng.uniform(0.3, 0.8), "two_layer.scattering_share": rng.uniform(0.1, 0.6)}
+        sim = simulate(truth, wl, STRUCTURE_EFFECTS, {"surface.alpha_deg": rng.uniform(30, 70), **layers},
+                       coefficients=table)
         r = sim.reflectance + rng.normal(0, noise, wl.size)
         t = sim.transmittance + rng.normal(0, noise, wl.size)
-        leaves.append(TrainingLeaf(f"syn{k}", wl, r, t, {c: getattr(truth, c) for c in CALIBRATED}))
+        leaves.append(TrainingLeaf(f"syn{k}", wl, r, t, {c: getattr(truth, c) for c in MEASURED}))
     return leaves
 
 
@@ -203,9 +217,9 @@ def test_calibration_recovers_a_known_water_scaling():
         return np.median(cal.coefficients.specific[name][band] / base.specific[name][band])
 
     assert ratio("water", 1100, 2400) == pytest.approx(1.3, rel=0.02)  # measured 0.5%
-    assert ratio("chlorophyll", 560, 700) == pytest.approx(1.0, rel=0.02)  # measured 0.4%
-    assert ratio("carotenoids", 440, 520) == pytest.approx(1.0, rel=0.03)  # measured 0.6%
     assert ratio("dry_matter", 1100, 2400) == pytest.approx(1.0, rel=0.05)  # measured 1.9%
+    for pigment in ("chlorophyll", "carotenoids"):  # not calibrated: their share is taken out at PROSPECT-D's K
+        np.testing.assert_array_equal(cal.coefficients.specific[pigment], base.specific[pigment])
     first, second = cal.iterations
     assert second.structure_rmse < 0.0015 < first.structure_rmse  # measured 0.00104 and 0.0184
 

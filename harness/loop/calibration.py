@@ -9,21 +9,25 @@ coefficients were calibrated (Féret et al. 2008, 2017):
 
 (a) *structure per leaf*: the concentrations are held at their measured values
     (anthocyanins and brown pigments, which ANGERS does not measure, at 0) and the
-    structure is fitted: the scattering depth, its power-law exponent, g, and the
-    surface's cone half-angle, with the effects :data:`STRUCTURE_EFFECTS` (multiple
-    scattering, integrating sphere, PROSPECT's plate interfaces with PROSPECT-D's
-    refractive index).  The fit's residual at each wavelength is the part of
+    structure is fitted: the scattering depth, its power-law exponent, g, the
+    surface's cone half-angle and the two layers' shares of absorption and scattering,
+    with the effects :data:`STRUCTURE_EFFECTS` (multiple scattering, integrating
+    sphere, PROSPECT's plate interfaces with PROSPECT-D's refractive index, two
+    layers).  The fit's residual at each wavelength is the part of
     (R - R_m, T - T_m) that no change of tau_a there can remove, to first order about
     tau_a = sum C K (:func:`projected_structure`, variable projection): the structure
     is set by how light splits between R and T, so an error of the K going in does not
     leak into it (a plain fit at tau_a = sum C K lets it; measured on synthetic leaves in
     tests/test_calibration_species.py).
-    Why this model: it is the smallest one of the effect library with a surface
-    (every ANGERS leaf needs one, ``results/loop-angers/``), g free because the
-    R/T split of a thin leaf in the near infrared depends on it, and the index
-    held at PROSPECT-D's so that the calibrated table keeps PROSPECT-D's
-    refractive index.  Two layers and the bandpass are left out: they add
-    parameters that trade with absorption.
+    Why this model: every ANGERS leaf needs a surface (``results/loop-angers/``),
+    g is free because the R/T split of a thin leaf in the near infrared depends on it,
+    and the index is held at PROSPECT-D's so that the calibrated table keeps
+    PROSPECT-D's refractive index.  The two layers are what the closed loop adds to
+    220 of the 226 ANGERS leaves; without them the best any K can reach (the median
+    RMSE of R and T with tau_a free per wavelength, 10 nm steps) is 0.0112, with
+    them 0.0045, and the carotenoids of held-out leaves are overestimated by
+    2.7 ug/cm2 on average (slope 1.5 against the measured; ``results/retrieval-species-cv/``
+    before the layers).  The bandpass is left out: the leaves are from one instrument.
 (b) *absorption per leaf and wavelength*: with that structure, the absorption
     depth tau_a,j(lambda) that best matches the measured R and T (least squares
     of the two) is found at every wavelength at once (:func:`invert_absorption`):
@@ -33,9 +37,17 @@ coefficients were calibrated (Féret et al. 2008, 2017):
     of (dR/dtau_a, dT/dtau_a): where the leaf is opaque (tau_a barely changes R
     or T) it counts for little, as it would in a fit of R and T.
 (c) *coefficients per wavelength*: the weighted non-negative least squares
-    ``tau_a,j = sum_i C_ij K_i`` over the training leaves for the four measured
-    constituents (chlorophyll a+b, carotenoids, water, dry matter;
-    :data:`CALIBRATED`).  Anthocyanins and brown pigments keep PROSPECT-D's K.
+    ``tau_a,j = sum_i C_ij K_i`` over the training leaves, for water and dry matter
+    (:data:`CALIBRATED`), with the share of the measured pigments (chlorophyll a+b,
+    carotenoids: :data:`MEASURED`) taken out at PROSPECT-D's K.  The pigments keep
+    PROSPECT-D's K, and so do anthocyanins and brown pigments, which ANGERS does not
+    measure.  Why not the pigments: chlorophyll and carotenoids covary with r = 0.95
+    across the ANGERS leaves, so per wavelength the least squares cannot tell their K
+    apart.  Calibrated with the other two, chlorophyll's K fell to 0 at 400-410 nm and to
+    a third of PROSPECT-D's up to 480 nm, and the
+    carotenoids of held-out species came out 2.8 ug/cm2 high (slope 0.98, RMSE 4.9
+    against 2.2 with PROSPECT-D's pigment K; the two-layer slab, every second leaf
+    of the five folds of :mod:`harness.loop.species_cv`).
 
 (a)-(c) are iterated: the next structure fit uses the new K.  The refractive
 index and the wavelength grid are those of the leaves (PROSPECT-D's index).
@@ -73,6 +85,7 @@ from harness.tools import rmse
 
 __all__ = [
     "CALIBRATED",
+    "MEASURED",
     "Calibration",
     "CalibrationIteration",
     "LeafAbsorption",
@@ -90,12 +103,14 @@ __all__ = [
 ]
 
 #: The slab model of the calibration (and of the retrieval that uses its coefficients).
-STRUCTURE_EFFECTS = ("multiple_scattering", "sphere_detection", "surface")
-#: Structure fitted per training leaf; the surface's cone half-angle is fitted as well
-#: (an effect parameter), its index scale held at 1.
+STRUCTURE_EFFECTS = ("multiple_scattering", "sphere_detection", "surface", "two_layer")
+#: Structure fitted per training leaf; the effects' parameters are fitted as well (the surface's
+#: cone half-angle, the layers' shares), the surface's index scale held at 1.
 STRUCTURE_FREE = ("scattering", "scattering_exponent", "g")
-#: Constituents whose K is calibrated (ANGERS measures them); the others keep PROSPECT-D's.
-CALIBRATED = ("chlorophyll", "carotenoids", "water", "dry_matter")
+#: Constituents whose concentrations a training leaf gives (ANGERS measures them).
+MEASURED = ("chlorophyll", "carotenoids", "water", "dry_matter")
+#: Constituents whose K is calibrated (module docstring, step (c)); the others keep PROSPECT-D's.
+CALIBRATED = ("water", "dry_matter")
 #: Range searched for the absorption depth tau_a (unitless): below, the leaf is transparent to
 #: far under the noise; above, opaque (the slab's albedo < 0.03 at the largest scattering depth).
 TAU_RANGE = (1e-6, 500.0)
@@ -111,7 +126,7 @@ _DERIVATIVE_STEP = 1e-3  # relative step of tau_a for the weights
 class TrainingLeaf:
     """A leaf with measured R, T (unitless, at ``wavelength_nm`` [nm]) and concentrations.
 
-    ``concentrations``: the :data:`CALIBRATED` constituents in
+    ``concentrations``: the :data:`MEASURED` constituents in
     :data:`harness.model.prospect_coefficients.CONCENTRATION_UNITS`.
     """
 
@@ -122,13 +137,13 @@ class TrainingLeaf:
     concentrations: Mapping[str, float]
 
     def __post_init__(self):
-        missing = [c for c in CALIBRATED if self.concentrations.get(c) is None]
+        missing = [c for c in MEASURED if self.concentrations.get(c) is None]
         if missing:
             raise ValueError(f"{self.sample_id}: no measured {', '.join(missing)}")
         n = np.asarray(self.wavelength_nm).size
         if np.asarray(self.reflectance).size != n or np.asarray(self.transmittance).size != n:
             raise ValueError(f"{self.sample_id}: R, T and wavelengths differ in length")
-        object.__setattr__(self, "concentrations", {c: float(self.concentrations[c]) for c in CALIBRATED})
+        object.__setattr__(self, "concentrations", {c: float(self.concentrations[c]) for c in MEASURED})
 
     def vector(self) -> np.ndarray:
         """The six concentrations in CONSTITUENTS order, anthocyanins and brown pigments 0."""
@@ -260,7 +275,8 @@ def invert_absorption(wavelength_nm, reflectance, transmittance, structure: Leaf
 
 
 def projected_structure(leaf: TrainingLeaf, table: ProspectCoefficients, start: LeafBiochemistry | None = None,
-                        start_effects: Mapping[str, float] | None = None, max_nfev: int = 200):
+                        start_effects: Mapping[str, float] | None = None, max_nfev: int = 200,
+                        effects: Sequence[str] = STRUCTURE_EFFECTS):
     """Step (a) with the absorption projected out: the structure that explains R and T up to a
     change of tau_a at each wavelength.
 
@@ -277,13 +293,14 @@ def projected_structure(leaf: TrainingLeaf, table: ProspectCoefficients, start: 
     structure : LeafBiochemistry
         ``leaf``'s concentrations with the fitted scattering, exponent and g.
     effect_params : dict
-        The surface (``surface.alpha_deg`` fitted, ``surface.n_scale`` 1).
+        The parameters of ``effects``, fitted except :data:`harness.loop.effects.HELD_PARAMETERS`
+        (``surface.n_scale`` 1: PROSPECT-D's index).
     rmse : float
         RMSE of R and T (pooled) of that structure with tau_a = sum C K (unprojected).
     """
     from scipy.optimize import least_squares
 
-    from harness.loop.effects import EFFECTS
+    from harness.loop.effects import EFFECTS, HELD_PARAMETERS, effect_parameters
     from harness.model.biochemistry import BOUNDS
 
     wl = np.asarray(leaf.wavelength_nm, dtype=float)
@@ -295,26 +312,28 @@ def projected_structure(leaf: TrainingLeaf, table: ProspectCoefficients, start: 
     tau0 = sub.matrix() @ base.concentrations()
     step = _DERIVATIVE_STEP * np.maximum(tau0, TAU_RANGE[0])
     shifted = _absorber(sub, tau0 + step)
-    surface = EFFECTS["surface"]
-    lo = np.array([BOUNDS[n] for n in STRUCTURE_FREE] + [surface.bounds["alpha_deg"]], dtype=float)
-    scale = np.array([SCALES[n] for n in STRUCTURE_FREE] + [surface.scales["alpha_deg"]])
-    params0 = {"surface.alpha_deg": surface.defaults["alpha_deg"], "surface.n_scale": 1.0, **(start_effects or {})}
-    x0 = np.array([getattr(base, n) for n in STRUCTURE_FREE] + [params0["surface.alpha_deg"]]) / scale
+    params0 = {**effect_parameters(effects), **(start_effects or {})}
+    names = [n for n in effect_parameters(effects) if n not in HELD_PARAMETERS]
+    spec = [(EFFECTS[n.split(".")[0]], n.split(".")[1]) for n in names]
+    lo = np.array([BOUNDS[n] for n in STRUCTURE_FREE] + [e.bounds[q] for e, q in spec], dtype=float)
+    scale = np.array([SCALES[n] for n in STRUCTURE_FREE] + [e.scales[q] for e, q in spec])
+    x0 = np.array([getattr(base, n) for n in STRUCTURE_FREE] + [params0[n] for n in names]) / scale
     lower, upper = lo[:, 0] / scale, lo[:, 1] / scale
+    n_leaf = len(STRUCTURE_FREE)
 
     def unpack(x):
         v = np.clip(x, lower, upper) * scale
-        return base.replace(**dict(zip(STRUCTURE_FREE, map(float, v[:-1])))), {**params0,
-                                                                                 "surface.alpha_deg": float(v[-1])}
+        return (base.replace(**dict(zip(STRUCTURE_FREE, map(float, v[:n_leaf])))),
+                {**params0, **dict(zip(names, map(float, v[n_leaf:])))})
 
     def plain(x):
         structure, ep = unpack(x)
-        sim = simulate(structure, wl_u, STRUCTURE_EFFECTS, ep, coefficients=sub)
+        sim = simulate(structure, wl_u, effects, ep, coefficients=sub)
         return structure, ep, sim.reflectance - r_u, sim.transmittance - t_u
 
     def residuals(x):
         structure, ep, er, et = plain(x)
-        up = simulate(_absorber_leaf(structure), wl_u, STRUCTURE_EFFECTS, ep, coefficients=shifted)
+        up = simulate(_absorber_leaf(structure), wl_u, effects, ep, coefficients=shifted)
         dr, dt = up.reflectance - (er + r_u), up.transmittance - (et + t_u)
         norm = dr**2 + dt**2
         shift = -np.divide(er * dr + et * dt, norm, out=np.zeros_like(norm), where=norm > 1e-20)
@@ -328,7 +347,7 @@ def projected_structure(leaf: TrainingLeaf, table: ProspectCoefficients, start: 
 
 def leaf_absorption(leaf: TrainingLeaf, refractive_index, matrix, start: LeafBiochemistry | None = None,
                     start_effects: Mapping[str, float] | None = None, max_nfev: int = 200,
-                    projected: bool = True) -> LeafAbsorption:
+                    projected: bool = True, effects: Sequence[str] = STRUCTURE_EFFECTS) -> LeafAbsorption:
     """Steps (a) and (b) for one leaf, with the coefficients ``matrix`` ((n, 6), CONSTITUENTS order,
     at the leaf's wavelengths) and ``refractive_index``; ``start``: the structure to start from.
     ``projected``: step (a) by :func:`projected_structure` (default), else a plain
@@ -337,13 +356,14 @@ def leaf_absorption(leaf: TrainingLeaf, refractive_index, matrix, start: LeafBio
     wl = np.asarray(leaf.wavelength_nm, dtype=float)
     table = coefficients_from_matrix(wl, refractive_index, matrix, "calibration")
     if projected:
-        structure, effect_params, structure_rmse = projected_structure(leaf, table, start, start_effects, max_nfev)
+        structure, effect_params, structure_rmse = projected_structure(leaf, table, start, start_effects, max_nfev,
+                                                                       effects)
     else:
-        fit = fit_leaf(wl, leaf.reflectance, leaf.transmittance, STRUCTURE_EFFECTS, free=STRUCTURE_FREE,
+        fit = fit_leaf(wl, leaf.reflectance, leaf.transmittance, effects, free=STRUCTURE_FREE,
                        start=leaf.leaf(start), effect_start=start_effects, coefficients=table, max_nfev=max_nfev)
         structure, effect_params, structure_rmse = fit.leaf, dict(fit.effect_params), rmse(fit.residuals)
     tau, weight, mr, mt = invert_absorption(wl, leaf.reflectance, leaf.transmittance, structure, effect_params,
-                                            table)
+                                            table, effects)
     with np.errstate(invalid="ignore"):
         bound = (tau <= TAU_RANGE[0] * (1 + 1e-6)) | (tau >= TAU_RANGE[1] * (1 - 1e-6))
     inverted = rmse(np.concatenate([mr - leaf.reflectance, mt - leaf.transmittance]))
@@ -351,7 +371,7 @@ def leaf_absorption(leaf: TrainingLeaf, refractive_index, matrix, start: LeafBio
                           inverted, bound, time.perf_counter() - t0)
 
 
-def support(table: ProspectCoefficients, names: Sequence[str] = CALIBRATED,
+def support(table: ProspectCoefficients, names: Sequence[str] = MEASURED,
             fraction: float = SUPPORT_FRACTION) -> np.ndarray:
     """(wavelengths, len(names)) mask: where each constituent's K in ``table`` exceeds ``fraction``
     of its largest value (chlorophyll to 766 nm, carotenoids to 558 nm, water from 932 nm and
@@ -360,7 +380,7 @@ def support(table: ProspectCoefficients, names: Sequence[str] = CALIBRATED,
 
 
 def fit_coefficients(concentrations: np.ndarray, tau_a: np.ndarray, weight: np.ndarray,
-                     names: Sequence[str] = CALIBRATED, mask: np.ndarray | None = None,
+                     names: Sequence[str] = MEASURED, mask: np.ndarray | None = None,
                      fixed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Step (c): per wavelength, weighted NNLS of ``tau_a[j] = sum_i C[j, i] K_i``.
 
@@ -488,10 +508,11 @@ def calibrate(leaves: Sequence[TrainingLeaf], *, iterations: int = 2, base: Pros
     wl = _common_grid(leaves)
     table = (base or read_prospect_d()).at(wl)
     matrix = table.matrix().copy()
-    cols = [CONSTITUENTS.index(c) for c in CALIBRATED]
-    conc = np.array([[leaf.concentrations[c] for c in CALIBRATED] for leaf in leaves])
+    cols = [CONSTITUENTS.index(c) for c in MEASURED]
+    conc = np.array([[leaf.concentrations[c] for c in MEASURED] for leaf in leaves])
     fitted = support(base or read_prospect_d()).astype(float)
     fitted = np.column_stack([np.interp(wl, (base or read_prospect_d()).wavelength_nm, m) > 0.5 for m in fitted.T])
+    fitted &= np.isin(MEASURED, CALIBRATED)  # the pigments' K stay the starting table's (step (c))
     held = table.matrix()[:, cols]
     records, absorption, misfit = [], [], np.zeros(wl.size)
     previous: dict[str, LeafAbsorption] = {}

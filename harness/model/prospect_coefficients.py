@@ -47,6 +47,7 @@ __all__ = [
     "ProspectCoefficients",
     "REFERENCE",
     "SLAB_TABLE",
+    "SLAB_TABLE_VERSION",
     "TABLE_NAME",
     "format_table",
     "parse_table",
@@ -170,9 +171,13 @@ def read_prospect_d() -> ProspectCoefficients:
     return parse_table(resource.read_text(encoding="latin-1"), source=table_path())
 
 
+#: Version of the slab model's own coefficients that :func:`read_slab_coefficients` reads by default.
+#: 1: calibrated for the one-layer slab with a surface, all four measured constituents (2026-12-15);
+#: 2: for the two-layer slab with a surface, water and dry matter only (2026-12-20; README).
+SLAB_TABLE_VERSION = 2
 #: The slab model's own coefficients, calibrated on ANGERS (``python -m harness calibrate``),
 #: shipped as package data of ``harness`` (pyproject.toml, ``[tool.setuptools.package-data]``).
-SLAB_TABLE = "data/slab_coefficients_v1.txt"
+SLAB_TABLE = f"data/slab_coefficients_v{SLAB_TABLE_VERSION}.txt"
 
 
 def format_table(coefficients: ProspectCoefficients, comments=()) -> str:
@@ -189,13 +194,23 @@ def format_table(coefficients: ProspectCoefficients, comments=()) -> str:
     return "\n".join(lines) + "\n"
 
 
-@functools.lru_cache(maxsize=1)
-def read_slab_coefficients() -> ProspectCoefficients:
+@functools.lru_cache(maxsize=4)
+def read_slab_coefficients(version: int = SLAB_TABLE_VERSION) -> ProspectCoefficients:
     """The slab model's calibrated coefficients (:data:`SLAB_TABLE`; read once, cached).
 
     Same columns and units as PROSPECT-D's table, on the calibration's wavelengths
     (its header says which leaves, model and command made it).  Anthocyanins and
     brown pigments are PROSPECT-D's (ANGERS has no measured values for them).
+
+    Parameters
+    ----------
+    version : int
+        Which table (:data:`SLAB_TABLE_VERSION`): earlier versions stay readable, for what was
+        made with them.
     """
-    resource = importlib.resources.files("harness").joinpath(SLAB_TABLE)
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise TypeError(f"version must be an int, got {version!r}")
+    resource = importlib.resources.files("harness").joinpath(f"data/slab_coefficients_v{version}.txt")
+    if not resource.is_file():
+        raise ValueError(f"no slab coefficient table version {version}; the latest is {SLAB_TABLE_VERSION}")
     return parse_table(resource.read_text(encoding="utf-8"), source=str(resource))

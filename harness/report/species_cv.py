@@ -19,7 +19,8 @@ import numpy as np
 from harness.loop.calibration import CALIBRATED, STRUCTURE_EFFECTS, STRUCTURE_FREE, SUPPORT_FRACTION, Calibration
 from harness.loop.closed_loop import retrieval_summary
 from harness.loop.species_cv import MODELS, QUANTITIES, RETRIEVAL_FREE, SpeciesCV
-from harness.model.prospect_coefficients import COEFFICIENT_UNITS, format_table, read_prospect_d
+from harness.model.prospect_coefficients import (COEFFICIENT_UNITS, SLAB_TABLE, SLAB_TABLE_VERSION, format_table,
+                                                 read_prospect_d)
 from harness.render.forward import ForwardResult
 from harness.report.figures import pyplot, save_figures
 from harness.report.html import write_index_html
@@ -107,16 +108,18 @@ def coefficient_table_text(cal: Calibration, *, command: str, training: str, dat
     date = date or datetime.date.today().isoformat()
     units = ", ".join(f"{c} {COEFFICIENT_UNITS[c]}" for c in COEFFICIENT_UNITS)
     comments = [
-        "Specific absorption coefficients of the povleaf-harness slab model, version 1.",
+        f"Specific absorption coefficients of the povleaf-harness slab model, version {SLAB_TABLE_VERSION}.",
         f"Made {date} by: {command}",
         f"Training set: {training}.",
         f"Model: effects {' + '.join(STRUCTURE_EFFECTS)} (harness.loop.effects), adding-doubling slab tables",
-        f"interpolated in g; per leaf the structure ({', '.join(STRUCTURE_FREE)}, surface.alpha_deg) fitted at",
+        f"interpolated in g; per leaf the structure ({', '.join(STRUCTURE_FREE)}, surface.alpha_deg, the",
+        "two layers' shares of absorption and scattering) fitted at",
         "the measured concentrations with the absorption projected out per wavelength, then tau_a per",
         "wavelength, then weighted NNLS per wavelength (harness.loop.calibration,",
         f"{len(cal.iterations)} pass(es)). Calibrated: {', '.join(CALIBRATED)}, where",
-        f"PROSPECT-D's K exceeds {SUPPORT_FRACTION:g} of its maximum; elsewhere, and for anthocyanins and",
-        "brown pigments (not measured in ANGERS; held at 0 in the calibration), PROSPECT-D's K.",
+        f"PROSPECT-D's K exceeds {SUPPORT_FRACTION:g} of its maximum; elsewhere, for chlorophyll and",
+        "carotenoids (they covary across the training leaves, so their K cannot be told apart), and for",
+        "anthocyanins and brown pigments (not measured in ANGERS; held at 0 in the calibration), PROSPECT-D's K.",
         "Refractive index: PROSPECT-D's. Starting table: PROSPECT-D (Feret et al. 2017, Remote Sens.",
         "Environ. 193, 204-215, dataSpec_PDB.m as shipped in prosail). Data: ANGERS 2003 (Feret et al. 2008,",
         "Remote Sens. Environ. 112, 3030-3043).",
@@ -154,10 +157,11 @@ def _retrieval_figure(cv: SpeciesCV):
 
 
 def _coefficient_figure(cal: Calibration):
-    """The all-leaves K beside PROSPECT-D's: pigments on a linear axis over 400-800 nm, water and dry
-    matter on a log axis over the whole range."""
+    """The all-leaves K of the calibrated constituents beside PROSPECT-D's, on a log axis over the whole
+    range (pigments would be on a linear axis over 400-800 nm)."""
     plt = pyplot()
-    fig, axes = plt.subplots(1, 4, figsize=(16, 4.0))
+    fig, axes = plt.subplots(1, len(CALIBRATED), figsize=(4 * len(CALIBRATED), 4.0), squeeze=False)
+    axes = axes[0]
     wl = cal.coefficients.wavelength_nm
     base = read_prospect_d().at(wl)
     for ax, c in zip(axes, CALIBRATED):
@@ -199,20 +203,23 @@ def markdown(cv: SpeciesCV, *, command: str, step_nm: float, n_leaves: int) -> s
     met = [q for q, ok in verdicts if ok]
     missed = [q for q, ok in verdicts if not ok]
     folds_md = "\n".join(f"- `{o.fold.name}` ({len(o.fold)} leaves): {', '.join(o.fold.species)}" for o in cv.folds)
+    pigment_r = float(np.corrcoef([leaf.measured["Cab"] for leaf in cv.leaves],
+                                  [leaf.measured["Car"] for leaf in cv.leaves])[0, 1])
     return f"""# Leave-species-out retrieval with coefficients recalibrated for the slab
 
 {n_leaves} ANGERS leaves, {step_nm:g} nm steps in 400-2450 nm. Folds: *Acer pseudoplatanus* on its own,
 the other species dealt to {len(cv.folds) - 1} folds by species (`harness.validate.species_cv`; no
-species in two folds). Per fold the specific absorption coefficients of chlorophyll, carotenoids,
-water and dry matter are recalibrated for the slab model on the other folds' leaves
-(`harness.loop.calibration`, {cv.iterations} passes), then the held-out leaves are fitted with them.
+species in two folds). Per fold the specific absorption coefficients of {' and '.join(c.replace('_', ' ') for c in CALIBRATED)}
+are recalibrated for the slab model on the other folds' leaves (`harness.loop.calibration`,
+{cv.iterations} pass{'' if cv.iterations == 1 else 'es'}; the pigments keep PROSPECT-D's: chlorophyll and carotenoids covary across
+these leaves, r = {pigment_r:.2f}, and their K cannot be told apart), then the held-out leaves are fitted with them.
 
 Rerun: `{command}`
 
 ## Pooled over every held-out leaf: RMSE (R^2)
 
-Models: **slab-calibrated** = the slab ({' + '.join(STRUCTURE_EFFECTS)}; fitted: {', '.join(RETRIEVAL_FREE)} and
-the surface's half-angle) with the fold's recalibrated coefficients; **slab-prospect-d** = the same fit
+Models: **slab-calibrated** = the slab ({' + '.join(STRUCTURE_EFFECTS)}; fitted: {', '.join(RETRIEVAL_FREE)},
+the surface's half-angle and the layers' shares) with the fold's recalibrated coefficients; **slab-prospect-d** = the same fit
 with PROSPECT-D's coefficients; **prospect-d** = a PROSPECT-D inversion (prosail) on the same points.
 Goal: slab-calibrated no worse (RMSE) than PROSPECT-D.
 
@@ -242,7 +249,7 @@ k_change: median relative change of the calibrated K.
 Files: `retrieval.csv` (per held-out leaf: measured and retrieved quantities, fit RMSEs),
 `folds.csv` (scores per fold and pooled), `calibration.csv` (the passes), `coefficients.csv` (the
 all-leaves table beside PROSPECT-D's), `retrieval.png`, `coefficients.png`. The all-leaves table
-ships as `harness/data/slab_coefficients_v1.txt`
+ships as `harness/{SLAB_TABLE}`
 (`harness.model.prospect_coefficients.read_slab_coefficients`). Wall time and workers: `run.json`.
 """
 

@@ -199,13 +199,13 @@ def test_calibration_recovers_a_known_water_scaling():
     """Leaves made with PROSPECT-D's K but water x 1.3, through the calibration's own slab model,
     with white noise 0.001; the calibration starts from PROSPECT-D's K.
 
-    Measured (seed 8, 16 leaves, 20 nm, 2 passes, structure by variable projection): median
-    ratio to PROSPECT-D's K 1.306 for water (1100-2400 nm), 0.981 for dry matter (same band),
-    1.004 for chlorophyll (560-700 nm), 0.994 for carotenoids (440-520 nm); median structure
-    RMSE 0.0184 with PROSPECT-D's K, 0.00104 with the calibrated K (the noise: 0.001).  With the
-    structure fitted plainly at tau_a = sum C K instead (``projected=False``) the same leaves give
-    water 1.223 after 2 passes and 1.262 after 5, carotenoids 0.82 after 5: the structure absorbs
-    part of the K error.
+    Measured (seed 8, 16 two-layer leaves, 20 nm, 2 passes, structure by variable projection):
+    median ratio to PROSPECT-D's K 1.3075 for water (1100-2400 nm), 0.989 for dry matter (same
+    band); median structure RMSE 0.0190 with PROSPECT-D's K, 0.00111 with the calibrated K (the
+    noise: 0.001).  With the one-layer slab and all four K calibrated (2026-12-15) it was 1.306 and
+    0.981, chlorophyll 1.004 and carotenoids 0.994; with the structure fitted plainly at
+    tau_a = sum C K instead (``projected=False``) water 1.223 after 2 passes and 1.262 after 5,
+    carotenoids 0.82 after 5: the structure absorbs part of the K error.
     """
     wl = np.arange(400.0, 2451.0, 20.0)
     truth = _scaled(wl, {"water": 1.3})
@@ -216,12 +216,12 @@ def test_calibration_recovers_a_known_water_scaling():
         band = (wl >= lo) & (wl <= hi)
         return np.median(cal.coefficients.specific[name][band] / base.specific[name][band])
 
-    assert ratio("water", 1100, 2400) == pytest.approx(1.3, rel=0.02)  # measured 0.5%
-    assert ratio("dry_matter", 1100, 2400) == pytest.approx(1.0, rel=0.05)  # measured 1.9%
+    assert ratio("water", 1100, 2400) == pytest.approx(1.3, rel=0.02)  # measured 0.6%
+    assert ratio("dry_matter", 1100, 2400) == pytest.approx(1.0, rel=0.05)  # measured 1.1%
     for pigment in ("chlorophyll", "carotenoids"):  # not calibrated: their share is taken out at PROSPECT-D's K
         np.testing.assert_array_equal(cal.coefficients.specific[pigment], base.specific[pigment])
     first, second = cal.iterations
-    assert second.structure_rmse < 0.0015 < first.structure_rmse  # measured 0.00104 and 0.0184
+    assert second.structure_rmse < 0.0015 < first.structure_rmse  # measured 0.00111 and 0.0190
 
 
 @pytest.mark.slow

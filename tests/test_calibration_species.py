@@ -246,3 +246,39 @@ def test_calibration_on_a_few_angers_leaves(angers_dir):
     # plain structure fit: median RMSE of R and T 0.018 -> 0.014 on 8 leaves, 0.0186 -> 0.0175 on 35)
     assert cal.iterations[1].structure_rmse < cal.iterations[0].structure_rmse
     assert cal.iterations[1].inverted_rmse <= cal.iterations[1].structure_rmse
+
+
+# --------------------------------------------------------------------------- leave-species-out, end to end
+
+
+@pytest.mark.slow
+def test_species_cv_retrieves_water_better_with_the_folds_calibration_and_reports_it(tmp_path):
+    """Twelve leaves made with water K x 1.3 in four "species": every fold's calibration, on the
+    other species only, learns the water K, so the held-out water comes out closer than with
+    PROSPECT-D's K (which needs 1.3 x the water for the same absorption); the report says so."""
+    from harness.loop.species_cv import species_cv
+    from harness.report.species_cv import coefficient_table_text, write_species_cv
+
+    wl = np.arange(400.0, 2451.0, 25.0)
+    leaves = _synthetic_leaves(_scaled(wl, {"water": 1.3}), n=12, seed=3)
+    species = ["a"] * 5 + ["b"] * 3 + ["c"] * 2 + ["d"] * 2
+    cv = species_cv(leaves, species, iterations=1, n_other=2)
+    assert [o.fold.name for o in cv.folds] == ["a", "other-1", "other-2"]
+    assert sorted(r.sample_id for r in cv.leaves) == sorted(leaf.sample_id for leaf in leaves)
+    for outcome in cv.folds:  # calibrated without the fold's own leaves
+        assert not set(outcome.calibration.training) & {leaves[i].sample_id for i in outcome.fold.indices}
+
+    def water_rmse(model):
+        return float(np.sqrt(np.mean([(r.estimated[model]["EWT"] - r.measured["EWT"]) ** 2 for r in cv.leaves])))
+
+    # measured (seed 3, 25 nm): 0.00022 against 0.0057 g/cm2
+    assert water_rmse("slab-calibrated") < 0.2 * water_rmse("slab-prospect-d")
+    written = write_species_cv(tmp_path, cv, argv=["calibrate", "--test"], step_nm=25.0, source="synthetic",
+                               wall_seconds=1.0, workers=1)
+    assert {"report.md", "retrieval.csv", "coefficients.csv", "manifest.json", "index.html"} <= set(written)
+    report = (tmp_path / "report.md").read_text()
+    r = np.corrcoef([x.measured["Cab"] for x in cv.leaves], [x.measured["Car"] for x in cv.leaves])[0, 1]
+    assert f"r = {r:.2f}" in report and "Goal met for" in report
+    text = coefficient_table_text(cv.full, command="python -m harness calibrate --test", training="12 leaves")
+    assert f"version {SLAB_TABLE_VERSION}." in text.splitlines()[0]
+    np.testing.assert_allclose(parse_table(text).matrix(), cv.full.coefficients.matrix(), rtol=1e-6, atol=1e-12)

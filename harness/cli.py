@@ -171,6 +171,11 @@ def _parser() -> argparse.ArgumentParser:
     loop.add_argument("--candidates", nargs="+", default=None, help="effects the loop may add "
                       "(default surface bandpass two_layer)")
     loop.add_argument("--no-anchor", action="store_true", help="skip the PROSPECT-D inversion")
+    loop.add_argument("--calibrated-retrieval", action="store_true",
+                      help="also retrieve Cab, Car, EWT and LMA with the two-layer slab and the package's calibrated "
+                      "coefficients (python -m harness calibrate; better than PROSPECT-D on Cab, Car and EWT of "
+                      "held-out ANGERS species): one more fit per leaf, a row of the retrieval table and columns "
+                      "<quantity>_calibrated in leaves.csv")
     loop.add_argument("--engine", choices=("povray", "adding-doubling"), default="povray",
                       help="multiple-scattering slab engine: povray = a table of POV-Ray renders (cached), "
                       "adding-doubling = iadpython's exact solution (default povray)")
@@ -274,6 +279,7 @@ def _loop(args, argv) -> int:
     try:
         config = LoopConfig(step_nm=args.step, wl_min=args.wl_min, wl_max=args.wl_max, cv_blocks=args.cv_blocks,
                             anchor=not args.no_anchor, engine=args.engine, model=args.model,
+                            calibrated_retrieval=args.calibrated_retrieval,
                             **({"candidates": tuple(args.candidates)} if args.candidates else {}))
         if args.angers is not None and args.spectra:
             raise InputError("give spectra files or --angers DIR, not both")

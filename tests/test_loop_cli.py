@@ -96,3 +96,55 @@ def test_an_instruments_wavelengths_outside_the_model_are_read_and_left_out(tmp_
     assert main(argv) == 0
     row = (results / "loop-asd" / "leaves.csv").read_text().splitlines()[1].split(",")
     assert row[1] == str(len(lines) - 1)  # the points of 400-2440 nm, none of 350-380 or 2460-2500
+
+
+def test_calibrated_retrieval_adds_its_columns_and_uses_the_calibrated_fit(tmp_path):
+    import csv
+
+    from harness.io.spectra import read_spectra
+    from harness.loop.calibration import fit_calibrated
+
+    spectra = _leaf_csv(tmp_path / "leaf.csv")
+    results = tmp_path / "results"
+    argv = ["loop", str(spectra), "--step", "20", "--cv-blocks", "3", "--candidates", "surface",
+            "--engine", "adding-doubling", "--no-anchor", "--calibrated-retrieval", "--results", str(results)]
+    assert main(argv) == 0
+    rows = list(csv.DictReader((results / "loop-leaf" / "leaves.csv").open()))
+    assert all(f"{q}_calibrated" in rows[0] for q in ("Cab", "Car", "EWT", "LMA"))
+    leaf = read_spectra(spectra)
+    direct = fit_calibrated(leaf.wavelength_nm, leaf.reflectance, leaf.transmittance)
+    assert float(rows[0]["EWT_calibrated"]) == pytest.approx(direct.leaf.water, rel=1e-6)
+    assert float(rows[0]["Cab_calibrated"]) == pytest.approx(direct.leaf.chlorophyll, rel=1e-6)
+    # without the option the columns are not there
+    assert main(argv[:-3] + ["--results", str(tmp_path / "plain")]) == 0
+    plain = list(csv.DictReader((tmp_path / "plain" / "loop-leaf" / "leaves.csv").open()))
+    assert not any(k.endswith("_calibrated") for k in plain[0])
+
+
+def test_calibrated_retrieval_recovers_a_leaf_of_its_own_model_and_is_scored():
+    """A leaf made by the two-layer slab with the package's calibrated K (its own model: this checks
+    that the loop's extra fit uses that model and table, not that the table is right; that is the
+    leave-species-out check, results/retrieval-species-cv/)."""
+    from harness.loop.calibration import STRUCTURE_EFFECTS
+    from harness.loop.runner import LeafInput, LoopConfig, analyse_leaf
+    from harness.model.prospect_coefficients import read_slab_coefficients
+    from harness.report.loop import CALIBRATED_MODEL, retrieval_rows
+
+    wl = np.arange(400.0, 2441.0, 10.0)
+    truth = LeafBiochemistry(chlorophyll=38, carotenoids=8, anthocyanins=0.3, water=0.011, dry_matter=0.0045,
+                             scattering=2.5, scattering_exponent=0.2, g=0.6)
+    sim = simulate(truth, wl, STRUCTURE_EFFECTS, {"surface.alpha_deg": 50.0, "two_layer.absorption_share": 0.6,
+                                                  "two_layer.scattering_share": 0.2},
+                   coefficients=read_slab_coefficients())
+    leaf = LeafInput("own", wl, sim.reflectance, sim.transmittance,
+                     {"Cab": 38.0, "Car": 8.0, "EWT": 0.011, "LMA": 0.0045})
+    config = LoopConfig(step_nm=10.0, candidates=("surface",), cv_blocks=0, anchor=False, engine="adding-doubling",
+                        calibrated_retrieval=True)
+    result = analyse_leaf(leaf, config)
+    fitted = result.calibrated.leaf
+    # noise-free, its own model: measured RMSE 6e-8, concentrations within 5e-6 relative
+    assert result.calibrated.rmse_r < 1e-5 and result.calibrated.rmse_t < 1e-5
+    for field, value in (("water", 0.011), ("dry_matter", 0.0045), ("chlorophyll", 38.0), ("carotenoids", 8.0)):
+        assert getattr(fitted, field) == pytest.approx(value, rel=1e-4)
+    header, rows = retrieval_rows([result])
+    assert {row[0] for row in rows if row[2] == CALIBRATED_MODEL} == {"Cab", "Car", "EWT", "LMA"}

@@ -77,7 +77,7 @@ from scipy.optimize import nnls
 
 from harness.loop.closed_loop import fit_leaf
 from harness.loop.effects import simulate
-from harness.model.biochemistry import SCALES, LeafBiochemistry
+from harness.model.biochemistry import FREE_G, SCALES, LeafBiochemistry
 from harness.model.prospect_coefficients import CONSTITUENTS, ProspectCoefficients, read_prospect_d
 from harness.progress import NO_PROGRESS, Progress
 from harness.render.backend import InProcessBackend
@@ -86,6 +86,7 @@ from harness.tools import rmse
 __all__ = [
     "CALIBRATED",
     "MEASURED",
+    "RETRIEVAL_FREE",
     "Calibration",
     "CalibrationIteration",
     "LeafAbsorption",
@@ -95,6 +96,7 @@ __all__ = [
     "TrainingLeaf",
     "calibrate",
     "coefficients_from_matrix",
+    "fit_calibrated",
     "fit_coefficients",
     "invert_absorption",
     "leaf_absorption",
@@ -107,6 +109,10 @@ STRUCTURE_EFFECTS = ("multiple_scattering", "sphere_detection", "surface", "two_
 #: Structure fitted per training leaf; the effects' parameters are fitted as well (the surface's
 #: cone half-angle, the layers' shares), the surface's index scale held at 1.
 STRUCTURE_FREE = ("scattering", "scattering_exponent", "g")
+#: Fitted in a retrieval with the calibrated coefficients (:func:`fit_calibrated`): every
+#: concentration (anthocyanins and brown pigments too, as a PROSPECT-D inversion does),
+#: scattering, exponent and g; the effects' parameters as well.
+RETRIEVAL_FREE = FREE_G
 #: Constituents whose concentrations a training leaf gives (ANGERS measures them).
 MEASURED = ("chlorophyll", "carotenoids", "water", "dry_matter")
 #: Constituents whose K is calibrated (module docstring, step (c)); the others keep PROSPECT-D's.
@@ -369,6 +375,31 @@ def leaf_absorption(leaf: TrainingLeaf, refractive_index, matrix, start: LeafBio
     inverted = rmse(np.concatenate([mr - leaf.reflectance, mt - leaf.transmittance]))
     return LeafAbsorption(leaf.sample_id, structure, dict(effect_params), structure_rmse, tau, weight,
                           inverted, bound, time.perf_counter() - t0)
+
+
+def fit_calibrated(wavelength_nm, reflectance, transmittance, coefficients: ProspectCoefficients | None = None,
+                   max_nfev: int = 400):
+    """Retrieve a leaf with the slab the coefficients are calibrated for.
+
+    :func:`harness.loop.closed_loop.fit_leaf` of :data:`STRUCTURE_EFFECTS` with every
+    concentration, the structure, g and the effects' parameters free (:data:`RETRIEVAL_FREE`).
+
+    Parameters
+    ----------
+    wavelength_nm, reflectance, transmittance : array_like
+        The leaf (nm; unitless).
+    coefficients : ProspectCoefficients, optional
+        Default: the package's calibrated table
+        (:func:`harness.model.prospect_coefficients.read_slab_coefficients`).
+
+    Returns
+    -------
+    harness.loop.closed_loop.FitResult
+    """
+    from harness.model.prospect_coefficients import read_slab_coefficients
+
+    return fit_leaf(wavelength_nm, reflectance, transmittance, STRUCTURE_EFFECTS, free=RETRIEVAL_FREE,
+                    coefficients=coefficients or read_slab_coefficients(), max_nfev=max_nfev)
 
 
 def support(table: ProspectCoefficients, names: Sequence[str] = MEASURED,

@@ -34,6 +34,7 @@ import numpy as np
 from harness.loop.closed_loop import ADAPTIVE_FREE, CANDIDATE_EFFECTS, CORRELATION_LENGTH_NM, STOP_RATIO, FitResult, \
     LoopResult, closed_loop, effective_points, fit_leaf
 from harness.io.spectra import micrometre_hint
+from harness.loop.calibration import fit_calibrated
 from harness.loop.noise import NOISE_FLOOR, NoiseEstimate, estimate_noise
 from harness.model.biochemistry import DEFAULT_FREE, FREE_G
 from harness.physics.adding_doubling import single_threaded_blas
@@ -94,6 +95,8 @@ class LoopConfig:
     anchor: bool = True
     engine: str = "povray"  # multiple-scattering slab engine: "povray" (rendered table) or "adding-doubling"
     model: str = "fixed-g"  # leaf model, one of MODELS
+    # also retrieve each leaf with the calibrated two-layer slab (harness.loop.calibration.fit_calibrated)
+    calibrated_retrieval: bool = False
 
     def __post_init__(self):
         if self.model not in MODELS:
@@ -200,6 +203,7 @@ class LeafLoop:
     anchor_note: str
     seconds: float
     correlation_length_nm: float | None = None  # how the BIC counted points (None: lag-1)
+    calibrated: FitResult | None = None  # the calibrated two-layer slab's retrieval, where asked for
 
     @property
     def base(self) -> FitResult:
@@ -252,7 +256,8 @@ def _analyse_leaf(leaf: LeafInput, config: LoopConfig, engine) -> LeafLoop:
         from harness.fit.prospect_anchor import invert_prospect
 
         anchor, note = invert_prospect(wl, r, t, leaf.sample_id), "ok"
-    return LeafLoop(leaf, wl, r, t, baseline, loop, anchor, note, time.perf_counter() - t0, length)
+    calibrated = fit_calibrated(wl, r, t) if config.calibrated_retrieval else None
+    return LeafLoop(leaf, wl, r, t, baseline, loop, anchor, note, time.perf_counter() - t0, length, calibrated)
 
 
 def loop_engine(name: str, model: str = "fixed-g", **forward_kwargs):

@@ -6,7 +6,7 @@ model on the leaves of the other folds (:func:`harness.loop.calibration.calibrat
 and the held-out leaves' Cab, Car, EWT and LMA are retrieved three ways on the same
 points:
 
-``slab-calibrated``  :func:`harness.loop.closed_loop.fit_leaf` with the fold's calibrated
+``slab-calibrated``  :func:`harness.loop.calibration.fit_calibrated` with the fold's calibrated
     coefficients (model :data:`harness.loop.calibration.STRUCTURE_EFFECTS`, all six
     concentrations, the structure and g free: :data:`RETRIEVAL_FREE`);
 ``slab-prospect-d``  the same fit with PROSPECT-D's coefficients;
@@ -36,10 +36,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from harness.fit.prospect_anchor import invert_prospect
-from harness.loop.calibration import (STRUCTURE_EFFECTS, Calibration, TrainingLeaf, calibrate,
-                                      coefficients_from_matrix, leaf_absorption)
-from harness.loop.closed_loop import fit_leaf
-from harness.model.biochemistry import FREE_G
+from harness.loop.calibration import (RETRIEVAL_FREE, Calibration, TrainingLeaf, calibrate,
+                                      coefficients_from_matrix, fit_calibrated, leaf_absorption)
 from harness.model.prospect_coefficients import read_prospect_d
 from harness.progress import NO_PROGRESS, Progress
 from harness.render.backend import InProcessBackend
@@ -57,9 +55,6 @@ QUANTITIES = {
     "EWT": ("water", "cw", "g/cm2"),
     "LMA": ("dry_matter", "cm", "g/cm2"),
 }
-#: Fitted in a retrieval: every concentration (anthocyanins and brown pigments too, as the
-#: PROSPECT-D inversion does), scattering, exponent and g; the surface's half-angle as well.
-RETRIEVAL_FREE = FREE_G
 
 
 @dataclass(frozen=True)
@@ -104,7 +99,7 @@ def retrieve_leaf(leaf: TrainingLeaf, calibrated_matrix, refractive_index, *, sp
               "slab-prospect-d": read_prospect_d().at(wl)}
     estimated, fit_rmse = {}, {}
     for model, table in tables.items():
-        fit = fit_leaf(wl, r, t, STRUCTURE_EFFECTS, free=RETRIEVAL_FREE, coefficients=table)
+        fit = fit_calibrated(wl, r, t, coefficients=table)
         estimated[model] = {q: float(getattr(fit.leaf, field)) for q, (field, _, _) in QUANTITIES.items()}
         fit_rmse[model] = (fit.rmse_r, fit.rmse_t)
     anchor = invert_prospect(wl, r, t, leaf.sample_id)

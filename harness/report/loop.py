@@ -72,6 +72,16 @@ def _anchor_values(result: LeafLoop) -> dict[str, float]:
     return {q: float(result.anchor.values[p]) for q, (_, p, _, _) in QUANTITIES.items()}
 
 
+#: The retrieval row and column label of :attr:`LeafLoop.calibrated` (``loop --calibrated-retrieval``).
+CALIBRATED_MODEL = "calibrated two-layer slab"
+
+
+def _calibrated_values(result: LeafLoop) -> dict[str, float]:
+    if result.calibrated is None:
+        return {q: float("nan") for q in QUANTITIES}
+    return _slab_values(result.calibrated)
+
+
 def _slab_values(fit: FitResult) -> dict[str, float]:
     return {q: float(getattr(fit.leaf, f)) for q, (f, _, _, _) in QUANTITIES.items()}
 
@@ -194,6 +204,8 @@ def retrieval_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
                   "declared base (multiple scattering)": [_slab_values(r.base)[q] for r in results],
                   "final (loop)": [_slab_values(r.loop.final)[q] for r in results],
                   "PROSPECT-D anchor": [_anchor_values(r)[q] for r in results]}
+        if any(r.calibrated is not None for r in results):
+            models[CALIBRATED_MODEL] = [_calibrated_values(r)[q] for r in results]
         grown = np.array([bool(r.loop.added) for r in results])
         if grown.any() and not grown.all():
             final = np.array(models["final (loop)"], dtype=float)
@@ -217,8 +229,9 @@ def leaf_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
     the project does not copy data it reads from ../shared."""
     header = ["leaf", "points", "added", "rmse_R_baseline", "rmse_T_baseline", "rmse_R_base", "rmse_T_base",
               "rmse_R_final", "rmse_T_final", "rmse_R_anchor", "rmse_T_anchor"]
+    calibrated = any(r.calibrated is not None for r in results)
     for q in QUANTITIES:
-        header += [f"{q}_baseline", f"{q}_final", f"{q}_anchor"]
+        header += [f"{q}_baseline", f"{q}_final", f"{q}_anchor"] + ([f"{q}_calibrated"] if calibrated else [])
     header += ["base_lag1", "base_n_effective", "n_effective_floor", "verdict", "noise_ratio", "noise_rms",
                "noise_source", "residual_where", "final_params", "branches", "seconds"]
     rows = []
@@ -229,8 +242,9 @@ def leaf_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
                r.loop.final.rmse_r, r.loop.final.rmse_t,
                a.rmse_r if a else float("nan"), a.rmse_t if a else float("nan")]
         b, f, an = _slab_values(r.baseline), _slab_values(r.loop.final), _anchor_values(r)
+        c = _calibrated_values(r)
         for q in QUANTITIES:
-            row += [b[q], f[q], an[q]]
+            row += [b[q], f[q], an[q]] + ([c[q]] if calibrated else [])
         params = {**{k: round(v, 6) for k, v in r.loop.final.leaf.as_dict().items()},
                   **{k: round(v, 4) for k, v in r.loop.final.effect_params.items()}}
         v = r.loop.verdict
@@ -391,6 +405,12 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
             "Cab = leaf_chltot_per_area, Car = leaf_cartot_per_area (ug/cm2), EWT = leaf_water_thickness, "
             "LMA = leaf_mass_per_area (g/cm2).  r2 = 1 - SS_res/SS_tot (can be negative: a biased estimate), "
             "r2_corr = squared Pearson correlation.  Before = baseline and declared base; after = final.",
+            *([f"Row `{CALIBRATED_MODEL}`: each leaf fitted again with the two-layer slab and the package's "
+               "calibrated coefficients (`harness.loop.calibration.fit_calibrated`, `--calibrated-retrieval`; "
+               "the model that beat PROSPECT-D on Cab, Car and EWT of held-out ANGERS species, "
+               "`results/retrieval-species-cv/`).  Its coefficients were calibrated on all 226 ANGERS leaves: "
+               "on ANGERS leaves this row is not held out."]
+              if any(r.calibrated is not None for r in results) else []),
             "",
             markdown_table(*tabs["retrieval.csv"]),
         ]

@@ -136,6 +136,12 @@ def _as_real_array(name, value) -> np.ndarray:
     """Float array from real numbers only; strings, bools, complex and objects are refused."""
     if isinstance(value, (str, bytes)):
         raise ParameterError(f"{name} must be a number, got text {value!r}")
+    if type(value) is float or (isinstance(value, np.ndarray) and value.dtype == np.float64):
+        # the forward model's own calls: nothing to scan or convert (LeafParams copies it)
+        array = np.asarray(value)
+        if array.size == 0:
+            raise ParameterError(f"{name} is empty")
+        return _finite(name, array)
     array = np.asarray(value, dtype=object) if not isinstance(value, np.ndarray) else value
     if array.dtype == object:
         flat = array.reshape(-1)
@@ -151,8 +157,13 @@ def _as_real_array(name, value) -> np.ndarray:
     array = array.astype(np.float64)
     if array.size == 0:
         raise ParameterError(f"{name} is empty")
-    bad = np.flatnonzero(~np.isfinite(array.reshape(-1)))
-    if bad.size:
+    return _finite(name, array)
+
+
+def _finite(name, array: np.ndarray) -> np.ndarray:
+    """``array`` if every value is finite, else a ParameterError naming the first that is not."""
+    if not np.isfinite(array).all():
+        bad = np.flatnonzero(~np.isfinite(array.reshape(-1)))
         raise ParameterError(
             f"{name} must be finite, got {array.reshape(-1)[bad[0]]!r} at index {int(bad[0])}"
         )

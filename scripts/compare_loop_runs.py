@@ -19,9 +19,7 @@ from pathlib import Path
 
 from harness.io.spectra import read_angers
 from harness.loop.closed_loop import retrieval_summary
-from harness.loop.runner import LeafInput
-
-QUANTITIES = ("Cab", "Car", "EWT", "LMA")
+from harness.loop.runner import QUANTITIES, LeafInput
 
 
 def _leaves(run: Path) -> dict[str, dict[str, str]]:

@@ -78,7 +78,8 @@ from scipy.optimize import nnls
 from harness.loop.closed_loop import fit_leaf
 from harness.loop.effects import simulate
 from harness.model.biochemistry import FREE_G, SCALES, LeafBiochemistry
-from harness.model.prospect_coefficients import CONSTITUENTS, ProspectCoefficients, read_prospect_d
+from harness.model.prospect_coefficients import (CONSTITUENTS, ProspectCoefficients, read_prospect_d,
+                                                 read_slab_coefficients)
 from harness.progress import NO_PROGRESS, Progress
 from harness.render.backend import InProcessBackend
 from harness.tools import rmse
@@ -306,8 +307,7 @@ def projected_structure(leaf: TrainingLeaf, table: ProspectCoefficients, start: 
     """
     from scipy.optimize import least_squares
 
-    from harness.loop.effects import EFFECTS, HELD_PARAMETERS, effect_parameters
-    from harness.model.biochemistry import BOUNDS
+    from harness.loop.closed_loop import _Problem
 
     wl = np.asarray(leaf.wavelength_nm, dtype=float)
     r, t = np.asarray(leaf.reflectance, dtype=float), np.asarray(leaf.transmittance, dtype=float)
@@ -318,22 +318,11 @@ def projected_structure(leaf: TrainingLeaf, table: ProspectCoefficients, start: 
     tau0 = sub.matrix() @ base.concentrations()
     step = _DERIVATIVE_STEP * np.maximum(tau0, TAU_RANGE[0])
     shifted = _absorber(sub, tau0 + step)
-    params0 = {**effect_parameters(effects), **(start_effects or {})}
-    names = [n for n in effect_parameters(effects) if n not in HELD_PARAMETERS]
-    spec = [(EFFECTS[n.split(".")[0]], n.split(".")[1]) for n in names]
-    lo = np.array([BOUNDS[n] for n in STRUCTURE_FREE] + [e.bounds[q] for e, q in spec], dtype=float)
-    scale = np.array([SCALES[n] for n in STRUCTURE_FREE] + [e.scales[q] for e, q in spec])
-    x0 = np.array([getattr(base, n) for n in STRUCTURE_FREE] + [params0[n] for n in names]) / scale
-    lower, upper = lo[:, 0] / scale, lo[:, 1] / scale
-    n_leaf = len(STRUCTURE_FREE)
-
-    def unpack(x):
-        v = np.clip(x, lower, upper) * scale
-        return (base.replace(**dict(zip(STRUCTURE_FREE, map(float, v[:n_leaf])))),
-                {**params0, **dict(zip(names, map(float, v[n_leaf:])))})
+    # the structure and every effect parameter but the held ones, scaled and bounded as fit_leaf's
+    problem = _Problem(effects, STRUCTURE_FREE, base, start_effects or {})
 
     def plain(x):
-        structure, ep = unpack(x)
+        structure, ep = problem.unpack(x)
         sim = simulate(structure, wl_u, effects, ep, coefficients=sub)
         return structure, ep, sim.reflectance - r_u, sim.transmittance - t_u
 
@@ -345,7 +334,7 @@ def projected_structure(leaf: TrainingLeaf, table: ProspectCoefficients, start: 
         shift = -np.divide(er * dr + et * dt, norm, out=np.zeros_like(norm), where=norm > 1e-20)
         return np.concatenate([er + shift * dr, et + shift * dt])
 
-    solution = least_squares(residuals, np.clip(x0, lower, upper), bounds=(lower, upper), method="trf",
+    solution = least_squares(residuals, problem.x0, bounds=(problem.lower, problem.upper), method="trf",
                              diff_step=1e-4, max_nfev=max_nfev)
     structure, ep, er, et = plain(solution.x)
     return structure, ep, rmse(np.concatenate([er, et]))
@@ -396,8 +385,6 @@ def fit_calibrated(wavelength_nm, reflectance, transmittance, coefficients: Pros
     -------
     harness.loop.closed_loop.FitResult
     """
-    from harness.model.prospect_coefficients import read_slab_coefficients
-
     return fit_leaf(wavelength_nm, reflectance, transmittance, STRUCTURE_EFFECTS, free=RETRIEVAL_FREE,
                     coefficients=coefficients or read_slab_coefficients(), max_nfev=max_nfev)
 

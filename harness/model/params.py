@@ -138,10 +138,7 @@ def _as_real_array(name, value) -> np.ndarray:
         raise ParameterError(f"{name} must be a number, got text {value!r}")
     if type(value) is float or (isinstance(value, np.ndarray) and value.dtype == np.float64):
         # the forward model's own calls: nothing to scan or convert (LeafParams copies it)
-        array = np.asarray(value)
-        if array.size == 0:
-            raise ParameterError(f"{name} is empty")
-        return _finite(name, array)
+        return _nonempty_finite(name, np.asarray(value))
     array = np.asarray(value, dtype=object) if not isinstance(value, np.ndarray) else value
     if array.dtype == object:
         flat = array.reshape(-1)
@@ -154,14 +151,13 @@ def _as_real_array(name, value) -> np.ndarray:
             raise ParameterError(f"{name} holds a number too large for a float") from None
     elif not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
         raise ParameterError(f"{name} must be real numbers, got dtype {array.dtype}")
-    array = array.astype(np.float64)
+    return _nonempty_finite(name, array.astype(np.float64))
+
+
+def _nonempty_finite(name, array: np.ndarray) -> np.ndarray:
+    """``array`` if it holds values, all finite, else a ParameterError naming the first that is not."""
     if array.size == 0:
         raise ParameterError(f"{name} is empty")
-    return _finite(name, array)
-
-
-def _finite(name, array: np.ndarray) -> np.ndarray:
-    """``array`` if every value is finite, else a ParameterError naming the first that is not."""
     if not np.isfinite(array).all():
         bad = np.flatnonzero(~np.isfinite(array.reshape(-1)))
         raise ParameterError(

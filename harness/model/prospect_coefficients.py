@@ -175,9 +175,10 @@ def read_prospect_d() -> ProspectCoefficients:
 #: 1: calibrated for the one-layer slab with a surface, all four measured constituents (2026-12-15);
 #: 2: for the two-layer slab with a surface, water and dry matter only (2026-12-20; README).
 SLAB_TABLE_VERSION = 2
+_SLAB_TABLE_PATTERN = "data/slab_coefficients_v{}.txt"
 #: The slab model's own coefficients, calibrated on ANGERS (``python -m harness calibrate``),
 #: shipped as package data of ``harness`` (pyproject.toml, ``[tool.setuptools.package-data]``).
-SLAB_TABLE = f"data/slab_coefficients_v{SLAB_TABLE_VERSION}.txt"
+SLAB_TABLE = _SLAB_TABLE_PATTERN.format(SLAB_TABLE_VERSION)
 
 
 def format_table(coefficients: ProspectCoefficients, comments=()) -> str:
@@ -210,7 +211,7 @@ def read_slab_coefficients(version: int = SLAB_TABLE_VERSION) -> ProspectCoeffic
     """
     if isinstance(version, bool) or not isinstance(version, int):
         raise TypeError(f"version must be an int, got {version!r}")
-    resource = importlib.resources.files("harness").joinpath(f"data/slab_coefficients_v{version}.txt")
+    resource = importlib.resources.files("harness").joinpath(_SLAB_TABLE_PATTERN.format(version))
     if not resource.is_file():
         raise ValueError(f"no slab coefficient table version {version}; the latest is {SLAB_TABLE_VERSION}")
     return parse_table(resource.read_text(encoding="utf-8"), source=str(resource))

@@ -76,6 +76,11 @@ def _anchor_values(result: LeafLoop) -> dict[str, float]:
 CALIBRATED_MODEL = "calibrated two-layer slab"
 
 
+def _any_calibrated(results: Sequence[LeafLoop]) -> bool:
+    """Whether the run retrieved its leaves with the calibrated slab as well."""
+    return any(r.calibrated is not None for r in results)
+
+
 def _calibrated_values(result: LeafLoop) -> dict[str, float]:
     if result.calibrated is None:
         return {q: float("nan") for q in QUANTITIES}
@@ -204,7 +209,7 @@ def retrieval_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
                   "declared base (multiple scattering)": [_slab_values(r.base)[q] for r in results],
                   "final (loop)": [_slab_values(r.loop.final)[q] for r in results],
                   "PROSPECT-D anchor": [_anchor_values(r)[q] for r in results]}
-        if any(r.calibrated is not None for r in results):
+        if _any_calibrated(results):
             models[CALIBRATED_MODEL] = [_calibrated_values(r)[q] for r in results]
         grown = np.array([bool(r.loop.added) for r in results])
         if grown.any() and not grown.all():
@@ -229,7 +234,7 @@ def leaf_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
     the project does not copy data it reads from ../shared."""
     header = ["leaf", "points", "added", "rmse_R_baseline", "rmse_T_baseline", "rmse_R_base", "rmse_T_base",
               "rmse_R_final", "rmse_T_final", "rmse_R_anchor", "rmse_T_anchor"]
-    calibrated = any(r.calibrated is not None for r in results)
+    calibrated = _any_calibrated(results)
     for q in QUANTITIES:
         header += [f"{q}_baseline", f"{q}_final", f"{q}_anchor"] + ([f"{q}_calibrated"] if calibrated else [])
     header += ["base_lag1", "base_n_effective", "n_effective_floor", "verdict", "noise_ratio", "noise_rms",
@@ -410,7 +415,7 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
                "the model that beat PROSPECT-D on Cab, Car and EWT of held-out ANGERS species, "
                "`results/retrieval-species-cv/`).  Its coefficients were calibrated on all 226 ANGERS leaves: "
                "on ANGERS leaves this row is not held out."]
-              if any(r.calibrated is not None for r in results) else []),
+              if _any_calibrated(results) else []),
             "",
             markdown_table(*tabs["retrieval.csv"]),
         ]

@@ -158,7 +158,7 @@ def _retrieval_figure(cv: SpeciesCV):
 
 def _coefficient_figure(cal: Calibration):
     """The all-leaves K of the calibrated constituents beside PROSPECT-D's, on a log axis over the whole
-    range (pigments would be on a linear axis over 400-800 nm)."""
+    range."""
     plt = pyplot()
     fig, axes = plt.subplots(1, len(CALIBRATED), figsize=(4 * len(CALIBRATED), 4.0), squeeze=False)
     axes = axes[0]
@@ -168,12 +168,9 @@ def _coefficient_figure(cal: Calibration):
         ax.plot(wl, cal.coefficients.specific[c], color="tab:red", lw=1.4, marker=".", ms=3,
                 label=f"slab, {len(cal.training)} leaves")
         ax.plot(wl, base.specific[c], color="k", lw=1.0, ls="--", label="PROSPECT-D")
-        if c in ("chlorophyll", "carotenoids"):
-            ax.set_xlim(400, 800)
-        else:
-            ax.set_yscale("log")
-            positive = base.specific[c][base.specific[c] > 0]
-            ax.set_ylim(positive.max() * 1e-4, positive.max() * 5)
+        ax.set_yscale("log")
+        positive = base.specific[c][base.specific[c] > 0]
+        ax.set_ylim(positive.max() * 1e-4, positive.max() * 5)
         ax.set_xlabel("wavelength [nm]")
         ax.set_ylabel(f"K {c} [{COEFFICIENT_UNITS[c]}]")
         ax.legend(fontsize=7)

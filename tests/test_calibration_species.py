@@ -159,6 +159,36 @@ def test_fit_leaf_uses_the_coefficients_it_is_given():
     assert wrong.leaf.water == pytest.approx(0.012 * 1.3, rel=0.05)
 
 
+def test_a_visible_model_error_leaks_into_the_whole_spectrum_water_but_not_into_the_subdomain_refit():
+    """Data whose chlorophyll K below 520 nm is twice the fit's: the whole-spectrum fit trades
+    that error against water and dry matter, the 1700-2400 nm refit cannot (the reason for the
+    domain, Féret et al. 2019)."""
+    from harness.loop.calibration import fit_calibrated
+
+    wl = np.arange(400.0, 2451.0, 25.0)
+    base = read_prospect_d().at(wl)
+    m = np.array(base.matrix(), dtype=float)
+    m[:, CONSTITUENTS.index("chlorophyll")] *= np.where(wl < 520, 2.0, 1.0)
+    truth = LeafBiochemistry(chlorophyll=40, carotenoids=9, anthocyanins=0, brown=0, water=0.012, dry_matter=0.005,
+                             scattering=3.0, g=0.6)
+    sim = simulate(truth, wl, STRUCTURE_EFFECTS, {"surface.alpha_deg": 50.0, "two_layer.absorption_share": 0.6,
+                                                  "two_layer.scattering_share": 0.3},
+                   coefficients=coefficients_from_matrix(wl, base.refractive_index, m, "blue x2"))
+    fit = fit_calibrated(wl, sim.reflectance, sim.transmittance, coefficients=base)
+    # measured: whole-spectrum water 0.66% low, dry matter 0.33% low; the refit within 1e-10
+    assert abs(fit.whole.leaf.water / 0.012 - 1) > 3e-3
+    assert fit.subdomain.leaf.water == pytest.approx(0.012, rel=1e-6)
+    assert fit.subdomain.leaf.dry_matter == pytest.approx(0.005, rel=1e-6)
+    assert (fit.leaf.water, fit.leaf.dry_matter) == (fit.subdomain.leaf.water, fit.subdomain.leaf.dry_matter)
+    assert fit.leaf.chlorophyll == fit.whole.leaf.chlorophyll and fit.subdomain.leaf.chlorophyll == fit.leaf.chlorophyll
+    assert (fit.rmse_r, fit.rmse_t) == (fit.whole.rmse_r, fit.whole.rmse_t)
+    # without the domain, or asked not to, the whole spectrum's values stand
+    vnir = wl <= 1000
+    short = fit_calibrated(wl[vnir], sim.reflectance[vnir], sim.transmittance[vnir], coefficients=base.at(wl[vnir]))
+    assert short.subdomain is None and short.leaf == short.whole.leaf
+    assert fit_calibrated(wl, sim.reflectance, sim.transmittance, coefficients=base, subdomain=False).subdomain is None
+
+
 def test_absorption_inversion_recovers_a_known_depth():
     wl = np.arange(400.0, 2451.0, 25.0)
     table = read_prospect_d().at(wl)
@@ -279,6 +309,9 @@ def test_species_cv_retrieves_water_better_with_the_folds_calibration_and_report
     report = (tmp_path / "report.md").read_text()
     r = np.corrcoef([x.measured["Cab"] for x in cv.leaves], [x.measured["Car"] for x in cv.leaves])[0, 1]
     assert f"r = {r:.2f}" in report and "Goal met for" in report
+    assert "from the whole spectrum (400-2450 nm)" in report and "1700-2400 nm alone" in report
+    header = (tmp_path / "retrieval.csv").read_text().splitlines()[0].split(",")
+    assert {f"{q}_{m}_whole" for q in ("EWT", "LMA") for m in ("slab-calibrated", "prospect-d")} <= set(header)
     text = coefficient_table_text(cv.full, command="python -m harness calibrate --test", training="12 leaves")
     assert f"version {SLAB_TABLE_VERSION}." in text.splitlines()[0]
     np.testing.assert_allclose(parse_table(text).matrix(), cv.full.coefficients.matrix(), rtol=1e-6, atol=1e-12)

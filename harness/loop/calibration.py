@@ -75,11 +75,12 @@ from typing import Mapping, Sequence
 import numpy as np
 from scipy.optimize import nnls
 
-from harness.loop.closed_loop import fit_leaf
+from harness.loop.closed_loop import FitResult, fit_leaf
 from harness.loop.effects import simulate
 from harness.model.biochemistry import FREE_G, SCALES, LeafBiochemistry
 from harness.model.prospect_coefficients import (CONSTITUENTS, ProspectCoefficients, read_prospect_d,
                                                  read_slab_coefficients)
+from harness.model.regions import domain_points
 from harness.progress import NO_PROGRESS, Progress
 from harness.render.backend import InProcessBackend
 from harness.tools import rmse
@@ -88,11 +89,14 @@ __all__ = [
     "CALIBRATED",
     "MEASURED",
     "RETRIEVAL_FREE",
+    "CalibratedRetrieval",
     "Calibration",
     "CalibrationIteration",
     "LeafAbsorption",
     "STRUCTURE_EFFECTS",
     "STRUCTURE_FREE",
+    "SUBDOMAIN_FIELDS",
+    "SUBDOMAIN_FREE",
     "TAU_RANGE",
     "TrainingLeaf",
     "calibrate",
@@ -118,6 +122,10 @@ RETRIEVAL_FREE = FREE_G
 MEASURED = ("chlorophyll", "carotenoids", "water", "dry_matter")
 #: Constituents whose K is calibrated (module docstring, step (c)); the others keep PROSPECT-D's.
 CALIBRATED = ("water", "dry_matter")
+#: Retrieved again from 1700-2400 nm alone by :func:`fit_calibrated`.
+SUBDOMAIN_FIELDS = ("water", "dry_matter")
+#: Fitted there: those two and the structure (the pigments absorb nothing there and stay).
+SUBDOMAIN_FREE = tuple(f for f in RETRIEVAL_FREE if f in SUBDOMAIN_FIELDS or f in STRUCTURE_FREE)
 #: Range searched for the absorption depth tau_a (unitless): below, the leaf is transparent to
 #: far under the noise; above, opaque (the slab's albedo < 0.03 at the largest scattering depth).
 TAU_RANGE = (1e-6, 500.0)
@@ -366,12 +374,47 @@ def leaf_absorption(leaf: TrainingLeaf, refractive_index, matrix, start: LeafBio
                           inverted, bound, time.perf_counter() - t0)
 
 
+@dataclass(frozen=True)
+class CalibratedRetrieval:
+    """A leaf retrieved with the slab the coefficients are calibrated for (:func:`fit_calibrated`).
+
+    ``whole``: the fit of the whole spectrum; ``subdomain``: the refit of
+    :data:`SUBDOMAIN_FREE` on :data:`harness.model.regions.WATER_DRY_MATTER_DOMAIN_NM`
+    (None where it was not asked for or the leaf has fewer than
+    :data:`harness.model.regions.MIN_DOMAIN_WAVELENGTHS` wavelengths there).
+    ``leaf``: the retrieved biochemistry, the pigments from ``whole`` and
+    :data:`SUBDOMAIN_FIELDS` from ``subdomain`` where there is one.  ``rmse_r``, ``rmse_t``:
+    the whole spectrum's fit (unitless).
+    """
+
+    whole: FitResult
+    subdomain: FitResult | None
+
+    @property
+    def leaf(self) -> LeafBiochemistry:
+        if self.subdomain is None:
+            return self.whole.leaf
+        return self.whole.leaf.replace(**{f: getattr(self.subdomain.leaf, f) for f in SUBDOMAIN_FIELDS})
+
+    @property
+    def rmse_r(self) -> float:
+        return self.whole.rmse_r
+
+    @property
+    def rmse_t(self) -> float:
+        return self.whole.rmse_t
+
+
 def fit_calibrated(wavelength_nm, reflectance, transmittance, coefficients: ProspectCoefficients | None = None,
-                   max_nfev: int = 400):
+                   max_nfev: int = 400, subdomain: bool = True) -> CalibratedRetrieval:
     """Retrieve a leaf with the slab the coefficients are calibrated for.
 
     :func:`harness.loop.closed_loop.fit_leaf` of :data:`STRUCTURE_EFFECTS` with every
-    concentration, the structure, g and the effects' parameters free (:data:`RETRIEVAL_FREE`).
+    concentration, the structure, g and the effects' parameters free (:data:`RETRIEVAL_FREE`)
+    on the whole spectrum; then, with ``subdomain``, water and dry matter again from
+    1700-2400 nm alone (:data:`harness.model.regions.WATER_DRY_MATTER_DOMAIN_NM`, Féret
+    et al. 2019), the pigments held at the first fit's values and the structure and the
+    effects' parameters refitted there from it (:data:`SUBDOMAIN_FREE`).
 
     Parameters
     ----------
@@ -380,13 +423,33 @@ def fit_calibrated(wavelength_nm, reflectance, transmittance, coefficients: Pros
     coefficients : ProspectCoefficients, optional
         Default: the package's calibrated table
         (:func:`harness.model.prospect_coefficients.read_slab_coefficients`).
+    max_nfev : int
+        Model evaluations per fit, at most.
+    subdomain : bool
+        Refit water and dry matter on 1700-2400 nm.
 
     Returns
     -------
-    harness.loop.closed_loop.FitResult
+    CalibratedRetrieval
+
+    References
+    ----------
+    J.-B. Féret et al. (2019), Estimating leaf mass per area and equivalent water thickness
+    based on leaf optical properties: Potential and limitations of physical modeling and
+    machine learning, Remote Sens. Environ. 231, 110959.
     """
-    return fit_leaf(wavelength_nm, reflectance, transmittance, STRUCTURE_EFFECTS, free=RETRIEVAL_FREE,
-                    coefficients=coefficients or read_slab_coefficients(), max_nfev=max_nfev)
+    table = coefficients or read_slab_coefficients()
+    whole = fit_leaf(wavelength_nm, reflectance, transmittance, STRUCTURE_EFFECTS, free=RETRIEVAL_FREE,
+                     coefficients=table, max_nfev=max_nfev)
+    if not subdomain:
+        return CalibratedRetrieval(whole, None)
+    inside = domain_points(wavelength_nm, reflectance, transmittance)
+    if inside is None:
+        return CalibratedRetrieval(whole, None)
+    refit = fit_leaf(wavelength_nm, reflectance, transmittance, STRUCTURE_EFFECTS, free=SUBDOMAIN_FREE,
+                     start=whole.leaf, effect_start=whole.effect_params, mask=inside, coefficients=table,
+                     max_nfev=max_nfev)
+    return CalibratedRetrieval(whole, refit)
 
 
 def support(table: ProspectCoefficients, names: Sequence[str] = MEASURED,

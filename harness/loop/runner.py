@@ -34,7 +34,7 @@ import numpy as np
 from harness.loop.closed_loop import ADAPTIVE_FREE, CANDIDATE_EFFECTS, CORRELATION_LENGTH_NM, STOP_RATIO, FitResult, \
     LoopResult, closed_loop, effective_points, fit_leaf
 from harness.io.spectra import micrometre_hint
-from harness.loop.calibration import fit_calibrated
+from harness.loop.calibration import CalibratedRetrieval, fit_calibrated
 from harness.loop.noise import NOISE_FLOOR, NoiseEstimate, estimate_noise
 from harness.model.biochemistry import DEFAULT_FREE, FREE_G
 from harness.physics.adding_doubling import single_threaded_blas
@@ -203,7 +203,7 @@ class LeafLoop:
     anchor_note: str
     seconds: float
     correlation_length_nm: float | None = None  # how the BIC counted points (None: lag-1)
-    calibrated: FitResult | None = None  # the calibrated two-layer slab's retrieval, where asked for
+    calibrated: CalibratedRetrieval | None = None  # the calibrated two-layer slab's retrieval, where asked for
 
     @property
     def base(self) -> FitResult:

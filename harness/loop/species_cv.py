@@ -12,6 +12,11 @@ points:
 ``slab-prospect-d``  the same fit with PROSPECT-D's coefficients;
 ``prospect-d``  PROSPECT-D itself (:func:`harness.fit.prospect_anchor.invert_prospect`).
 
+In all three, EWT and LMA come from a second fit on 1700-2400 nm alone
+(:data:`harness.model.regions.WATER_DRY_MATTER_DOMAIN_NM`), the domain Féret et al. (2019)
+found best for them in PROSPECT inversions, chosen from that paper before these folds were
+scored; the whole spectrum's EWT and LMA are kept beside them (:attr:`LeafRetrieval.whole_spectrum`).
+
 PROSPECT-D's coefficients were calibrated by Féret et al. (2017) on data sets that
 include ANGERS, so the two PROSPECT-D columns are not held out; only the
 ``slab-calibrated`` column is.  The first calibration pass (structure fits with
@@ -24,6 +29,10 @@ References
 J.-B. Féret, A. A. Gitelson, S. D. Noble, S. Jacquemoud (2017), PROSPECT-D: Towards
 modeling leaf optical properties through a complete lifecycle, Remote Sens. Environ.
 193, 204-215.
+
+J.-B. Féret et al. (2019), Estimating leaf mass per area and equivalent water thickness
+based on leaf optical properties: Potential and limitations of physical modeling and
+machine learning, Remote Sens. Environ. 231, 110959.
 """
 
 from __future__ import annotations
@@ -35,7 +44,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from harness.fit.prospect_anchor import invert_prospect
+from harness.fit.prospect_anchor import invert_prospect, invert_prospect_subdomain
 from harness.loop.calibration import (RETRIEVAL_FREE, Calibration, TrainingLeaf, calibrate,
                                       coefficients_from_matrix, fit_calibrated, leaf_absorption)
 from harness.model.prospect_coefficients import read_prospect_d
@@ -43,7 +52,7 @@ from harness.progress import NO_PROGRESS, Progress
 from harness.render.backend import InProcessBackend
 from harness.validate.species_cv import SpeciesFold, species_folds
 
-__all__ = ["MODELS", "QUANTITIES", "RETRIEVAL_FREE", "FoldOutcome", "LeafRetrieval", "SpeciesCV", "retrieve_leaf",
+__all__ = ["MODELS", "QUANTITIES", "RETRIEVAL_FREE", "SUBDOMAIN_QUANTITIES", "FoldOutcome", "LeafRetrieval", "SpeciesCV", "retrieve_leaf",
            "species_cv"]
 
 #: The three retrievals, in report order.
@@ -55,12 +64,18 @@ QUANTITIES = {
     "EWT": ("water", "cw", "g/cm2"),
     "LMA": ("dry_matter", "cm", "g/cm2"),
 }
+#: The quantities retrieved from 1700-2400 nm (module docstring).
+SUBDOMAIN_QUANTITIES = ("EWT", "LMA")
 
 
 @dataclass(frozen=True)
 class LeafRetrieval:
     """One held-out leaf: measured and retrieved quantities (:data:`QUANTITIES` units) per model,
-    and each fit's RMSE of R and of T (unitless)."""
+    and each whole-spectrum fit's RMSE of R and of T (unitless).
+
+    ``estimated``: the retrieval (:data:`SUBDOMAIN_QUANTITIES` from 1700-2400 nm where the leaf
+    has that domain); ``whole_spectrum``: :data:`SUBDOMAIN_QUANTITIES` from the whole spectrum's fit.
+    """
 
     sample_id: str
     species: str
@@ -69,6 +84,7 @@ class LeafRetrieval:
     estimated: Mapping[str, Mapping[str, float]]
     fit_rmse: Mapping[str, tuple[float, float]]
     seconds: float
+    whole_spectrum: Mapping[str, Mapping[str, float]]
 
 
 @dataclass(frozen=True)
@@ -97,16 +113,21 @@ def retrieve_leaf(leaf: TrainingLeaf, calibrated_matrix, refractive_index, *, sp
     wl, r, t = leaf.wavelength_nm, leaf.reflectance, leaf.transmittance
     tables = {"slab-calibrated": coefficients_from_matrix(wl, refractive_index, calibrated_matrix, "calibrated"),
               "slab-prospect-d": read_prospect_d().at(wl)}
-    estimated, fit_rmse = {}, {}
+    estimated, whole, fit_rmse = {}, {}, {}
     for model, table in tables.items():
         fit = fit_calibrated(wl, r, t, coefficients=table)
         estimated[model] = {q: float(getattr(fit.leaf, field)) for q, (field, _, _) in QUANTITIES.items()}
+        whole[model] = {q: float(getattr(fit.whole.leaf, QUANTITIES[q][0])) for q in SUBDOMAIN_QUANTITIES}
         fit_rmse[model] = (fit.rmse_r, fit.rmse_t)
     anchor = invert_prospect(wl, r, t, leaf.sample_id)
-    estimated["prospect-d"] = {q: float(anchor.values[p]) for q, (_, p, _) in QUANTITIES.items()}
+    refit = invert_prospect_subdomain(wl, r, t, anchor) or anchor
+    estimated["prospect-d"] = {q: float((refit if q in SUBDOMAIN_QUANTITIES else anchor).values[p])
+                               for q, (_, p, _) in QUANTITIES.items()}
+    whole["prospect-d"] = {q: float(anchor.values[QUANTITIES[q][1]]) for q in SUBDOMAIN_QUANTITIES}
     fit_rmse["prospect-d"] = (anchor.rmse_r, anchor.rmse_t)
     measured = {q: leaf.concentrations[field] for q, (field, _, _) in QUANTITIES.items()}
-    return LeafRetrieval(leaf.sample_id, species, fold, measured, estimated, fit_rmse, time.perf_counter() - t0)
+    return LeafRetrieval(leaf.sample_id, species, fold, measured, estimated, fit_rmse, time.perf_counter() - t0,
+                         whole)
 
 
 def _retrieve_task(item, matrix, refractive_index):

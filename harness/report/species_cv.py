@@ -18,7 +18,8 @@ import numpy as np
 
 from harness.loop.calibration import CALIBRATED, STRUCTURE_EFFECTS, STRUCTURE_FREE, SUPPORT_FRACTION, Calibration
 from harness.loop.closed_loop import retrieval_summary
-from harness.loop.species_cv import MODELS, QUANTITIES, RETRIEVAL_FREE, SpeciesCV
+from harness.loop.species_cv import MODELS, QUANTITIES, RETRIEVAL_FREE, SUBDOMAIN_QUANTITIES, SpeciesCV
+from harness.model.regions import WATER_DRY_MATTER_DOMAIN_NM
 from harness.model.prospect_coefficients import (COEFFICIENT_UNITS, SLAB_TABLE, SLAB_TABLE_VERSION, format_table,
                                                  read_prospect_d)
 from harness.render.forward import ForwardResult
@@ -36,24 +37,30 @@ _SHOWN = {"Cab": (1.0, "ug/cm2"), "Car": (1.0, "ug/cm2"), "EWT": (1000.0, "mg/cm
 
 
 def retrieval_rows(cv: SpeciesCV) -> tuple[list[str], list[list]]:
-    """One row per held-out leaf: fold, species, measured and retrieved quantities, fit RMSEs (no times:
-    they change from run to run, and the table is tracked)."""
+    """One row per held-out leaf: fold, species, measured and retrieved quantities, the whole-spectrum
+    EWT and LMA (``<q>_<model>_whole``), fit RMSEs (no times: they change from run to run, and the
+    table is tracked)."""
     header = ["sample_id", "species", "fold"]
     for q, (_, _, unit) in QUANTITIES.items():
         header += [f"{q}_measured_{unit}"] + [f"{q}_{m}" for m in MODELS]
+        if q in SUBDOMAIN_QUANTITIES:
+            header += [f"{q}_{m}_whole" for m in MODELS]
     header += [f"rmse_{rt}_{m}" for m in MODELS for rt in ("r", "t")]
     rows = []
     for leaf in cv.leaves:
         row = [leaf.sample_id, leaf.species, leaf.fold]
         for q in QUANTITIES:
             row += [leaf.measured[q]] + [leaf.estimated[m][q] for m in MODELS]
+            if q in SUBDOMAIN_QUANTITIES:
+                row += [leaf.whole_spectrum[m][q] for m in MODELS]
         row += [v for m in MODELS for v in leaf.fit_rmse[m]]
         rows.append(row)
     return header, rows
 
 
-def _scores(leaves, model: str, quantity: str) -> dict:
-    return retrieval_summary([leaf.estimated[model][quantity] for leaf in leaves],
+def _scores(leaves, model: str, quantity: str, whole: bool = False) -> dict:
+    """retrieval_summary of one model and quantity; ``whole``: the whole-spectrum EWT or LMA."""
+    return retrieval_summary([(leaf.whole_spectrum if whole else leaf.estimated)[model][quantity] for leaf in leaves],
                              [leaf.measured[quantity] for leaf in leaves])
 
 
@@ -188,6 +195,12 @@ def markdown(cv: SpeciesCV, *, command: str, step_nm: float, n_leaves: int) -> s
         met = pooled[q]["slab-calibrated"]["rmse"] <= pooled[q]["prospect-d"]["rmse"]
         verdicts.append((q, met))
         rows.append([q, shown, *cells, "met" if met else "missed"])
+    whole_rows = []
+    for q in SUBDOMAIN_QUANTITIES:
+        scale, shown = _SHOWN[q]
+        whole_rows.append([q, shown, *(f"{(w := _scores(cv.leaves, m, q, whole=True))['rmse'] * scale:.3g} "
+                                       f"({w['r2']:.2f})" for m in MODELS)])
+    lo, hi = WATER_DRY_MATTER_DOMAIN_NM
     fold_lines = []
     for o in cv.folds:
         leaves = [leaf for leaf in cv.leaves if leaf.fold == o.fold.name]
@@ -218,11 +231,17 @@ Rerun: `{command}`
 Models: **slab-calibrated** = the slab ({' + '.join(STRUCTURE_EFFECTS)}; fitted: {', '.join(RETRIEVAL_FREE)},
 the surface's half-angle and the layers' shares) with the fold's recalibrated coefficients; **slab-prospect-d** = the same fit
 with PROSPECT-D's coefficients; **prospect-d** = a PROSPECT-D inversion (prosail) on the same points.
-Goal: slab-calibrated no worse (RMSE) than PROSPECT-D.
+In all three, {' and '.join(SUBDOMAIN_QUANTITIES)} come from a second fit on {lo:g}-{hi:g} nm alone (the pigments held,
+structure, water and dry matter refitted from the whole-spectrum fit), the domain Féret et al. (2019)
+found best for them when PROSPECT is inverted on R and T (`harness.model.regions`); Cab and Car
+from the whole spectrum. Goal: slab-calibrated no worse (RMSE) than PROSPECT-D.
 
 {markdown_table(["quantity", "unit", *MODELS, "goal"], rows)}
 Goal met for {', '.join(met) or 'none'}; missed for {', '.join(missed) or 'none'}.
 
+The same fits' {' and '.join(SUBDOMAIN_QUANTITIES)} from the whole spectrum (400-2450 nm), RMSE (R^2):
+
+{markdown_table(["quantity", "unit", *MODELS], whole_rows)}
 **Caveat: PROSPECT-D is not held out.** Its coefficients were calibrated by Féret et al. (2017) on
 data sets that include ANGERS, so both PROSPECT-D columns have seen these leaves (and species);
 only the slab-calibrated column is a held-out score.
@@ -243,7 +262,8 @@ nnls_misfit: median over wavelengths of the weighted relative misfit of tau_a = 
 k_change: median relative change of the calibrated K.
 
 {markdown_table(calibration_rows(cv)[0], cal_rows)}
-Files: `retrieval.csv` (per held-out leaf: measured and retrieved quantities, fit RMSEs),
+Files: `retrieval.csv` (per held-out leaf: measured and retrieved quantities, the whole-spectrum
+EWT and LMA as `*_whole`, fit RMSEs),
 `folds.csv` (scores per fold and pooled), `calibration.csv` (the passes), `coefficients.csv` (the
 all-leaves table beside PROSPECT-D's), `retrieval.png`, `coefficients.png`. The all-leaves table
 ships as `harness/{SLAB_TABLE}`

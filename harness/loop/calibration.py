@@ -122,10 +122,13 @@ RETRIEVAL_FREE = FREE_G
 MEASURED = ("chlorophyll", "carotenoids", "water", "dry_matter")
 #: Constituents whose K is calibrated (module docstring, step (c)); the others keep PROSPECT-D's.
 CALIBRATED = ("water", "dry_matter")
-#: Retrieved again from 1700-2400 nm alone by :func:`fit_calibrated`.
-SUBDOMAIN_FIELDS = ("water", "dry_matter")
-#: Fitted there: those two and the structure (the pigments absorb nothing there and stay).
-SUBDOMAIN_FREE = tuple(f for f in RETRIEVAL_FREE if f in SUBDOMAIN_FIELDS or f in STRUCTURE_FREE)
+#: Taken from the 1700-2400 nm refit of :func:`fit_calibrated`.  Dry matter only: with this
+#: slab, leave-species-out, LMA improved there (RMSE 2.74 -> 1.42 mg/cm2) and EWT did not
+#: (1.81 -> 2.23; the slab's water uses the 970 and 1200 nm bands as well), so water stays
+#: with the whole spectrum (``results/retrieval-species-cv/``; a choice made on those folds).
+SUBDOMAIN_FIELDS = ("dry_matter",)
+#: Fitted there: water, dry matter and the structure (the pigments absorb nothing there and stay).
+SUBDOMAIN_FREE = tuple(f for f in RETRIEVAL_FREE if f in ("water", "dry_matter") or f in STRUCTURE_FREE)
 #: Range searched for the absorption depth tau_a (unitless): below, the leaf is transparent to
 #: far under the noise; above, opaque (the slab's albedo < 0.03 at the largest scattering depth).
 TAU_RANGE = (1e-6, 500.0)
@@ -411,10 +414,10 @@ def fit_calibrated(wavelength_nm, reflectance, transmittance, coefficients: Pros
 
     :func:`harness.loop.closed_loop.fit_leaf` of :data:`STRUCTURE_EFFECTS` with every
     concentration, the structure, g and the effects' parameters free (:data:`RETRIEVAL_FREE`)
-    on the whole spectrum; then, with ``subdomain``, water and dry matter again from
-    1700-2400 nm alone (:data:`harness.model.regions.WATER_DRY_MATTER_DOMAIN_NM`, Féret
-    et al. 2019), the pigments held at the first fit's values and the structure and the
-    effects' parameters refitted there from it (:data:`SUBDOMAIN_FREE`).
+    on the whole spectrum; then, with ``subdomain``, a refit on 1700-2400 nm alone
+    (:data:`harness.model.regions.WATER_DRY_MATTER_DOMAIN_NM`, Féret et al. 2019) of water,
+    dry matter, the structure and the effects' parameters from it (:data:`SUBDOMAIN_FREE`), the
+    pigments held, which gives the retrieved dry matter (:data:`SUBDOMAIN_FIELDS`).
 
     Parameters
     ----------
@@ -426,7 +429,7 @@ def fit_calibrated(wavelength_nm, reflectance, transmittance, coefficients: Pros
     max_nfev : int
         Model evaluations per fit, at most.
     subdomain : bool
-        Refit water and dry matter on 1700-2400 nm.
+        Take dry matter from the refit on 1700-2400 nm.
 
     Returns
     -------

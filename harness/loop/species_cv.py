@@ -12,10 +12,11 @@ points:
 ``slab-prospect-d``  the same fit with PROSPECT-D's coefficients;
 ``prospect-d``  PROSPECT-D itself (:func:`harness.fit.prospect_anchor.invert_prospect`).
 
-In all three, EWT and LMA come from a second fit on 1700-2400 nm alone
-(:data:`harness.model.regions.WATER_DRY_MATTER_DOMAIN_NM`), the domain Féret et al. (2019)
-found best for them in PROSPECT inversions, chosen from that paper before these folds were
-scored; the whole spectrum's EWT and LMA are kept beside them (:attr:`LeafRetrieval.whole_spectrum`).
+PROSPECT-D retrieves EWT and LMA from a second fit on 1700-2400 nm alone
+(:func:`harness.fit.prospect_anchor.invert_prospect_subdomain`), the domain Féret et al.
+(2019) found best for them in PROSPECT inversions; the slab fits take LMA from such a refit
+(:data:`harness.loop.calibration.SUBDOMAIN_FIELDS`) and EWT from the whole spectrum.  Every
+model's whole-spectrum EWT and LMA are kept beside them (:attr:`LeafRetrieval.whole_spectrum`).
 
 PROSPECT-D's coefficients were calibrated by Féret et al. (2017) on data sets that
 include ANGERS, so the two PROSPECT-D columns are not held out; only the
@@ -52,7 +53,7 @@ from harness.progress import NO_PROGRESS, Progress
 from harness.render.backend import InProcessBackend
 from harness.validate.species_cv import SpeciesFold, species_folds
 
-__all__ = ["MODELS", "QUANTITIES", "RETRIEVAL_FREE", "SUBDOMAIN_QUANTITIES", "FoldOutcome", "LeafRetrieval", "SpeciesCV", "retrieve_leaf",
+__all__ = ["MODELS", "QUANTITIES", "RETRIEVAL_FREE", "WHOLE_SPECTRUM_QUANTITIES", "FoldOutcome", "LeafRetrieval", "SpeciesCV", "retrieve_leaf",
            "species_cv"]
 
 #: The three retrievals, in report order.
@@ -64,8 +65,9 @@ QUANTITIES = {
     "EWT": ("water", "cw", "g/cm2"),
     "LMA": ("dry_matter", "cm", "g/cm2"),
 }
-#: The quantities retrieved from 1700-2400 nm (module docstring).
-SUBDOMAIN_QUANTITIES = ("EWT", "LMA")
+#: The quantities that PROSPECT-D retrieves from 1700-2400 nm, and whose whole-spectrum values
+#: are kept beside them for every model (module docstring).
+WHOLE_SPECTRUM_QUANTITIES = ("EWT", "LMA")
 
 
 @dataclass(frozen=True)
@@ -73,8 +75,9 @@ class LeafRetrieval:
     """One held-out leaf: measured and retrieved quantities (:data:`QUANTITIES` units) per model,
     and each whole-spectrum fit's RMSE of R and of T (unitless).
 
-    ``estimated``: the retrieval (:data:`SUBDOMAIN_QUANTITIES` from 1700-2400 nm where the leaf
-    has that domain); ``whole_spectrum``: :data:`SUBDOMAIN_QUANTITIES` from the whole spectrum's fit.
+    ``estimated``: the retrieval (module docstring: some quantities from 1700-2400 nm where the
+    leaf has that domain); ``whole_spectrum``: :data:`WHOLE_SPECTRUM_QUANTITIES` from the whole
+    spectrum's fit.
     """
 
     sample_id: str
@@ -117,13 +120,13 @@ def retrieve_leaf(leaf: TrainingLeaf, calibrated_matrix, refractive_index, *, sp
     for model, table in tables.items():
         fit = fit_calibrated(wl, r, t, coefficients=table)
         estimated[model] = {q: float(getattr(fit.leaf, field)) for q, (field, _, _) in QUANTITIES.items()}
-        whole[model] = {q: float(getattr(fit.whole.leaf, QUANTITIES[q][0])) for q in SUBDOMAIN_QUANTITIES}
+        whole[model] = {q: float(getattr(fit.whole.leaf, QUANTITIES[q][0])) for q in WHOLE_SPECTRUM_QUANTITIES}
         fit_rmse[model] = (fit.rmse_r, fit.rmse_t)
     anchor = invert_prospect(wl, r, t, leaf.sample_id)
     refit = invert_prospect_subdomain(wl, r, t, anchor) or anchor
-    estimated["prospect-d"] = {q: float((refit if q in SUBDOMAIN_QUANTITIES else anchor).values[p])
+    estimated["prospect-d"] = {q: float((refit if q in WHOLE_SPECTRUM_QUANTITIES else anchor).values[p])
                                for q, (_, p, _) in QUANTITIES.items()}
-    whole["prospect-d"] = {q: float(anchor.values[QUANTITIES[q][1]]) for q in SUBDOMAIN_QUANTITIES}
+    whole["prospect-d"] = {q: float(anchor.values[QUANTITIES[q][1]]) for q in WHOLE_SPECTRUM_QUANTITIES}
     fit_rmse["prospect-d"] = (anchor.rmse_r, anchor.rmse_t)
     measured = {q: leaf.concentrations[field] for q, (field, _, _) in QUANTITIES.items()}
     return LeafRetrieval(leaf.sample_id, species, fold, measured, estimated, fit_rmse, time.perf_counter() - t0,

@@ -16,9 +16,10 @@ from typing import Sequence
 
 import numpy as np
 
-from harness.loop.calibration import CALIBRATED, STRUCTURE_EFFECTS, STRUCTURE_FREE, SUPPORT_FRACTION, Calibration
+from harness.loop.calibration import (CALIBRATED, STRUCTURE_EFFECTS, STRUCTURE_FREE, SUBDOMAIN_FIELDS, SUPPORT_FRACTION,
+                                      Calibration)
 from harness.loop.closed_loop import retrieval_summary
-from harness.loop.species_cv import MODELS, QUANTITIES, RETRIEVAL_FREE, SUBDOMAIN_QUANTITIES, SpeciesCV
+from harness.loop.species_cv import MODELS, QUANTITIES, RETRIEVAL_FREE, WHOLE_SPECTRUM_QUANTITIES, SpeciesCV
 from harness.model.regions import WATER_DRY_MATTER_DOMAIN_NM
 from harness.model.prospect_coefficients import (COEFFICIENT_UNITS, SLAB_TABLE, SLAB_TABLE_VERSION, format_table,
                                                  read_prospect_d)
@@ -32,6 +33,8 @@ from harness.scene.batch import MediaQuality
 __all__ = ["calibration_rows", "coefficient_table_text", "fold_rows", "pooled_scores", "retrieval_rows",
            "write_species_cv"]
 
+#: A slab field's quantity name in the prose.
+_NAMES = {field: q for q, (field, _, _) in QUANTITIES.items()}
 #: Display scale of each quantity in the report's tables (EWT and LMA in mg/cm2 read better).
 _SHOWN = {"Cab": (1.0, "ug/cm2"), "Car": (1.0, "ug/cm2"), "EWT": (1000.0, "mg/cm2"), "LMA": (1000.0, "mg/cm2")}
 
@@ -43,7 +46,7 @@ def retrieval_rows(cv: SpeciesCV) -> tuple[list[str], list[list]]:
     header = ["sample_id", "species", "fold"]
     for q, (_, _, unit) in QUANTITIES.items():
         header += [f"{q}_measured_{unit}"] + [f"{q}_{m}" for m in MODELS]
-        if q in SUBDOMAIN_QUANTITIES:
+        if q in WHOLE_SPECTRUM_QUANTITIES:
             header += [f"{q}_{m}_whole" for m in MODELS]
     header += [f"rmse_{rt}_{m}" for m in MODELS for rt in ("r", "t")]
     rows = []
@@ -51,7 +54,7 @@ def retrieval_rows(cv: SpeciesCV) -> tuple[list[str], list[list]]:
         row = [leaf.sample_id, leaf.species, leaf.fold]
         for q in QUANTITIES:
             row += [leaf.measured[q]] + [leaf.estimated[m][q] for m in MODELS]
-            if q in SUBDOMAIN_QUANTITIES:
+            if q in WHOLE_SPECTRUM_QUANTITIES:
                 row += [leaf.whole_spectrum[m][q] for m in MODELS]
         row += [v for m in MODELS for v in leaf.fit_rmse[m]]
         rows.append(row)
@@ -192,11 +195,13 @@ def markdown(cv: SpeciesCV, *, command: str, step_nm: float, n_leaves: int) -> s
     for q, (_, _, unit) in QUANTITIES.items():
         scale, shown = _SHOWN[q]
         cells = [f"{pooled[q][m]['rmse'] * scale:.3g} ({pooled[q][m]['r2']:.2f})" for m in MODELS]
-        met = pooled[q]["slab-calibrated"]["rmse"] <= pooled[q]["prospect-d"]["rmse"]
-        verdicts.append((q, met))
-        rows.append([q, shown, *cells, "met" if met else "missed"])
+        ours = pooled[q]["slab-calibrated"]["rmse"]
+        rival = pooled[q]["prospect-d"]["rmse"]
+        plain = _scores(cv.leaves, "prospect-d", q, whole=True)["rmse"] if q in WHOLE_SPECTRUM_QUANTITIES else rival
+        verdicts.append((q, ours <= rival, ours <= plain))
+        rows.append([q, shown, *cells, "met" if ours <= rival else "missed", "met" if ours <= plain else "missed"])
     whole_rows = []
-    for q in SUBDOMAIN_QUANTITIES:
+    for q in WHOLE_SPECTRUM_QUANTITIES:
         scale, shown = _SHOWN[q]
         whole_rows.append([q, shown, *(f"{(w := _scores(cv.leaves, m, q, whole=True))['rmse'] * scale:.3g} "
                                        f"({w['r2']:.2f})" for m in MODELS)])
@@ -210,8 +215,9 @@ def markdown(cv: SpeciesCV, *, command: str, step_nm: float, n_leaves: int) -> s
             cells.append(" / ".join(f"{_scores(leaves, m, q)['rmse'] * scale:.3g}" for m in MODELS))
         fold_lines.append([o.fold.name, len(leaves), len(o.fold.species), len(o.calibration.training), *cells])
     cal_rows = calibration_rows(cv)[1]
-    met = [q for q, ok in verdicts if ok]
-    missed = [q for q, ok in verdicts if not ok]
+    met = [q for q, ok, _ in verdicts if ok]
+    missed = [q for q, ok, _ in verdicts if not ok]
+    missed_plain = [q for q, _, ok in verdicts if not ok]
     folds_md = "\n".join(f"- `{o.fold.name}` ({len(o.fold)} leaves): {', '.join(o.fold.species)}" for o in cv.folds)
     pigment_r = float(np.corrcoef([leaf.measured["Cab"] for leaf in cv.leaves],
                                   [leaf.measured["Car"] for leaf in cv.leaves])[0, 1])
@@ -231,15 +237,18 @@ Rerun: `{command}`
 Models: **slab-calibrated** = the slab ({' + '.join(STRUCTURE_EFFECTS)}; fitted: {', '.join(RETRIEVAL_FREE)},
 the surface's half-angle and the layers' shares) with the fold's recalibrated coefficients; **slab-prospect-d** = the same fit
 with PROSPECT-D's coefficients; **prospect-d** = a PROSPECT-D inversion (prosail) on the same points.
-In all three, {' and '.join(SUBDOMAIN_QUANTITIES)} come from a second fit on {lo:g}-{hi:g} nm alone (the pigments held,
-structure, water and dry matter refitted from the whole-spectrum fit), the domain Féret et al. (2019)
-found best for them when PROSPECT is inverted on R and T (`harness.model.regions`); Cab and Car
-from the whole spectrum. Goal: slab-calibrated no worse (RMSE) than PROSPECT-D.
+PROSPECT-D takes {' and '.join(WHOLE_SPECTRUM_QUANTITIES)} from a second fit on {lo:g}-{hi:g} nm alone (N, EWT and LMA
+refitted from the whole-spectrum fit, the pigments held), the domain Féret et al. (2019) found best for
+them when PROSPECT is inverted on R and T (`harness.model.regions`); the slab fits take
+{' and '.join(_NAMES[f] for f in SUBDOMAIN_FIELDS)} from such a refit (water, dry matter, the structure and the effects' parameters
+free) and the rest from the whole spectrum. Goal: slab-calibrated no worse (RMSE) than PROSPECT-D
+(`goal`), and than PROSPECT-D's whole-spectrum inversion (`goal, whole-spectrum PROSPECT-D`).
 
-{markdown_table(["quantity", "unit", *MODELS, "goal"], rows)}
-Goal met for {', '.join(met) or 'none'}; missed for {', '.join(missed) or 'none'}.
+{markdown_table(["quantity", "unit", *MODELS, "goal", "goal, whole-spectrum PROSPECT-D"], rows)}
+Goal met for {', '.join(met) or 'none'}; missed for {', '.join(missed) or 'none'}. Against PROSPECT-D inverted on the
+whole spectrum: missed for {', '.join(missed_plain) or 'none'}.
 
-The same fits' {' and '.join(SUBDOMAIN_QUANTITIES)} from the whole spectrum (400-2450 nm), RMSE (R^2):
+The same fits' {' and '.join(WHOLE_SPECTRUM_QUANTITIES)} from the whole spectrum (400-2450 nm), RMSE (R^2):
 
 {markdown_table(["quantity", "unit", *MODELS], whole_rows)}
 **Caveat: PROSPECT-D is not held out.** Its coefficients were calibrated by Féret et al. (2017) on

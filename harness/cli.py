@@ -171,10 +171,11 @@ def _parser() -> argparse.ArgumentParser:
     loop.add_argument("--candidates", nargs="+", default=None, help="effects the loop may add "
                       "(default surface bandpass two_layer)")
     loop.add_argument("--no-anchor", action="store_true", help="skip the PROSPECT-D inversion")
-    loop.add_argument("--calibrated-retrieval", action="store_true",
-                      help="also retrieve Cab, Car, EWT and LMA with the two-layer slab and the package's calibrated "
-                      "coefficients (python -m harness calibrate; better than PROSPECT-D on Cab, Car and EWT of "
-                      "held-out ANGERS species): one more fit per leaf, a row of the retrieval table and columns "
+    loop.add_argument("--calibrated-retrieval", action=argparse.BooleanOptionalAction, default=True,
+                      help="(default on) also retrieve Cab, Car, EWT and LMA with the two-layer slab and the package's calibrated "
+                      "coefficients (python -m harness calibrate; LMA from a refit on 1700-2400 nm; better than "
+                      "PROSPECT-D's whole-spectrum inversion on held-out ANGERS species): two more fits per leaf, "
+                      "a row of the retrieval table and columns "
                       "<quantity>_calibrated in leaves.csv")
     loop.add_argument("--engine", choices=("povray", "adding-doubling"), default="povray",
                       help="multiple-scattering slab engine: povray = a table of POV-Ray renders (cached), "
@@ -353,14 +354,16 @@ def _generalise(args, argv) -> int:
         base_leaves = synthetic_stability_leaves(args.stability_leaves, args.seed)
         source = f"{len(base_leaves)} synthetic iadpython leaves at 1 nm (noise 0.001)"
     variants = [(label, leaf) for leaf in base_leaves for label, leaf in stability_variants(leaf)]
-    config_of = {m: LoopConfig(step_nm=5.0, engine=args.engine, model=m) for m in args.models}
+    # the synthetic leaves are made with PROSPECT-D's coefficients: no calibrated retrieval
+    config_of = {m: LoopConfig(step_nm=5.0, engine=args.engine, model=m, calibrated_retrieval=False)
+                 for m in args.models}
     outcomes, stability = {}, {}
     for model in args.models:
         engine = loop_engine(args.engine, model)
         results = run_leaves([case_input(c) for c in cases], config_of[model], workers=args.jobs, engine=engine,
                              progress=terminal_progress())
         outcomes[model] = [score_case(c, r) for c, r in zip(cases, results)]
-        fine = LoopConfig(step_nm=1.0, engine=args.engine, model=model, anchor=False)
+        fine = LoopConfig(step_nm=1.0, engine=args.engine, model=model, anchor=False, calibrated_retrieval=False)
         runs = run_leaves([leaf for _, leaf in variants], fine, workers=args.jobs, engine=engine,
                           progress=terminal_progress())
         stability[model] = [(label, r) for (label, _), r in zip(variants, runs)]

@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         f" --leaves {args.leaves}" if args.leaves != 5 else "")
     ids = every_kth([p.stem for p in (args.angers / "spectra").glob("*.csvy")], args.leaves)
     spectra = read_angers(args.angers, ids, wavelength_range_nm=(400.0, 2500.0))
-    config = LoopConfig(step_nm=5.0, engine="adding-doubling", anchor=False,
+    config = LoopConfig(step_nm=5.0, engine="adding-doubling", anchor=False, calibrated_retrieval=False,
                         candidates=("surface", "bandpass", "two_layer"))
     start = time.perf_counter()
     results = run_leaves([LeafInput.from_spectra(s) for s in spectra], config)

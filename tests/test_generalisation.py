@@ -113,7 +113,7 @@ def test_prospect_d_null_gets_its_own_structure_and_nothing_else():
     from harness.validate.synthetic_leaves import suite
 
     case = next(c for c in suite(seed=0, n_null=3, n_in_library=0, n_out_of_library=0) if c.engine == "prospect-d")
-    config = LoopConfig(model="free-g", engine="adding-doubling", anchor=False)
+    config = LoopConfig(model="free-g", engine="adding-doubling", anchor=False, calibrated_retrieval=False)
     result = analyse_leaf(case_input(case), config)
     outcome = score_case(case, result)
     assert outcome.added == ("surface", "plate_stack")
@@ -134,7 +134,8 @@ def test_bandpass_on_an_iadpython_leaf_is_found_below_the_verdict_ratio():
 
     case = suite(seed=0, n_null=1, n_in_library=1, n_out_of_library=0, engines=("iadpython",))[1]
     assert case.effects == ("bandpass",)
-    result = analyse_leaf(case_input(case), LoopConfig(model="free-g", engine="adding-doubling", anchor=False))
+    config = LoopConfig(model="free-g", engine="adding-doubling", anchor=False, calibrated_retrieval=False)
+    result = analyse_leaf(case_input(case), config)
     outcome = score_case(case, result)
     assert outcome.added == ("surface", "bandpass") and outcome.false_claims == ()
     assert outcome.verdict == "explained within noise" and outcome.ratio < 1.1
@@ -150,7 +151,8 @@ def test_sampling_step_and_smoothing_do_not_change_the_effects_or_the_verdict():
 
     (leaf,) = synthetic_stability_leaves(1, seed=0)
     variants = stability_variants(leaf)
-    config = LoopConfig(step_nm=1.0, engine="adding-doubling", model="free-g", anchor=False)
+    config = LoopConfig(step_nm=1.0, engine="adding-doubling", model="free-g", anchor=False,
+                        calibrated_retrieval=False)
     results = run_leaves([v for _, v in variants], config)
     outcomes = {label: (r.loop.added, r.loop.verdict.label) for (label, _), r in zip(variants, results)}
     assert set(outcomes.values()) == {(("dielectric_faces",), "explained within noise")}, outcomes

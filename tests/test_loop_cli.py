@@ -115,8 +115,8 @@ def test_calibrated_retrieval_adds_its_columns_and_uses_the_calibrated_fit(tmp_p
     direct = fit_calibrated(leaf.wavelength_nm, leaf.reflectance, leaf.transmittance)
     assert float(rows[0]["EWT_calibrated"]) == pytest.approx(direct.leaf.water, rel=1e-6)
     assert float(rows[0]["Cab_calibrated"]) == pytest.approx(direct.leaf.chlorophyll, rel=1e-6)
-    # without the option the columns are not there
-    assert main(argv[:-3] + ["--results", str(tmp_path / "plain")]) == 0
+    # turned off, the columns are not there
+    assert main(argv[:-3] + ["--no-calibrated-retrieval", "--results", str(tmp_path / "plain")]) == 0
     plain = list(csv.DictReader((tmp_path / "plain" / "loop-leaf" / "leaves.csv").open()))
     assert not any(k.endswith("_calibrated") for k in plain[0])
 

@@ -7,7 +7,7 @@ from harness.loop.effects import simulate
 from harness.loop.runner import LeafInput, LoopConfig, analyse_leaf, select_wavelengths
 from harness.model.biochemistry import LeafBiochemistry
 
-FIVE = LoopConfig(step_nm=5.0, engine="adding-doubling", anchor=False)
+FIVE = LoopConfig(step_nm=5.0, engine="adding-doubling", anchor=False, calibrated_retrieval=False)
 
 
 @pytest.mark.parametrize("step", [1.0, 5.0, 10.0])

@@ -95,8 +95,9 @@ class LoopConfig:
     anchor: bool = True
     engine: str = "povray"  # multiple-scattering slab engine: "povray" (rendered table) or "adding-doubling"
     model: str = "fixed-g"  # leaf model, one of MODELS
-    # also retrieve each leaf with the calibrated two-layer slab (harness.loop.calibration.fit_calibrated)
-    calibrated_retrieval: bool = False
+    # also retrieve each leaf with the calibrated two-layer slab (harness.loop.calibration.fit_calibrated):
+    # on held-out ANGERS species it retrieves all four quantities better than the loop's own fit
+    calibrated_retrieval: bool = True
 
     def __post_init__(self):
         if self.model not in MODELS:

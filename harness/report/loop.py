@@ -291,6 +291,13 @@ def _comparison_sentences(results: Sequence[LeafLoop]) -> list[str]:
         f, a = by.get((q, "final (loop)")), by.get((q, "PROSPECT-D anchor"))
         if f and a and f[4] > a[4]:
             worse.append(f"{q} retrieval (RMSE {f[4]:.3g} vs {a[4]:.3g}, R^2 {f[6]:.2f} vs {a[6]:.2f})")
+    calibrated = []
+    for q in QUANTITIES:
+        c, a = by.get((q, CALIBRATED_MODEL)), by.get((q, "PROSPECT-D anchor"))
+        if c and a:
+            calibrated.append(f"{q} RMSE {c[4]:.3g} vs {a[4]:.3g} ({'no worse' if c[4] <= a[4] else 'worse'})")
+    calibrated_line = ([f"Retrieved with the {CALIBRATED_MODEL} instead (row `{CALIBRATED_MODEL}`), against "
+                        "PROSPECT-D: " + "; ".join(calibrated) + "."] if calibrated else [])
     idle = [r for r in anchored if not r.loop.added]
     split = []
     if idle and len(idle) < len(anchored):
@@ -301,9 +308,10 @@ def _comparison_sentences(results: Sequence[LeafLoop]) -> list[str]:
             "slab's numbers are the ones to compare with PROSPECT-D."]
     if not worse:
         return ["On these leaves the final slab model matches or beats PROSPECT-D on every spectral-RMSE "
-                "figure and every retrieval RMSE in the tables above."]
+                "figure and every retrieval RMSE in the tables above.", *calibrated_line]
     return [
         "The final slab model does not match or beat PROSPECT-D in: " + "; ".join(worse) + ".",
+        *calibrated_line,
         "Why (what the models differ in; the numbers above do not separate these causes): the specific "
         "absorption coefficients K_i used by both were calibrated by Feret et al. (2017) *inside* PROSPECT's "
         "plate model (N plates, alpha = 40 deg), on leaves including ANGERS, so a different transport model "
@@ -412,8 +420,9 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
             "r2_corr = squared Pearson correlation.  Before = baseline and declared base; after = final.",
             *([f"Row `{CALIBRATED_MODEL}`: each leaf fitted again with the two-layer slab and the package's "
                "calibrated coefficients (`harness.loop.calibration.fit_calibrated`, `--calibrated-retrieval`; "
-               "the model that beat PROSPECT-D on Cab, Car and EWT of held-out ANGERS species, "
-               "`results/retrieval-species-cv/`).  Its coefficients were calibrated on all 226 ANGERS leaves: "
+               "LMA from a refit on 1700-2400 nm; the model that beat PROSPECT-D's whole-spectrum inversion on "
+               "all four quantities of held-out ANGERS species, `results/retrieval-species-cv/`).  Its "
+               "coefficients were calibrated on all 226 ANGERS leaves: "
                "on ANGERS leaves this row is not held out."]
               if _any_calibrated(results) else []),
             "",

@@ -53,8 +53,8 @@ from harness.progress import NO_PROGRESS, Progress
 from harness.render.backend import InProcessBackend
 from harness.validate.species_cv import SpeciesFold, species_folds
 
-__all__ = ["MODELS", "QUANTITIES", "RETRIEVAL_FREE", "WHOLE_SPECTRUM_QUANTITIES", "FoldOutcome", "LeafRetrieval", "SpeciesCV", "retrieve_leaf",
-           "species_cv"]
+__all__ = ["MODELS", "QUANTITIES", "RETRIEVAL_FREE", "WHOLE_SPECTRUM_QUANTITIES", "FoldOutcome", "LeafRetrieval",
+           "SpeciesCV", "retrieve_leaf", "species_cv"]
 
 #: The three retrievals, in report order.
 MODELS = ("slab-calibrated", "slab-prospect-d", "prospect-d")

@@ -1,4 +1,5 @@
-"""Spectral regions of a leaf spectrum: where the residual diagnosis and the reports split RMSE.
+"""Spectral regions of a leaf spectrum: where the residual diagnosis and the reports split RMSE,
+and the domain that water and dry matter are retrieved from (:data:`WATER_DRY_MATTER_DOMAIN_NM`).
 
 The boundaries follow the leaf's absorbers: pigments below 700 nm, the red edge
 of chlorophyll absorption 700-760 nm, the near-infrared plateau of weak

@@ -254,6 +254,15 @@ def test_retrieval_summary():
     assert s["bias"] == pytest.approx(-1 / 3)
 
 
+def test_retrieval_summary_of_no_pairs_is_nan_without_a_warning():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's "Mean of empty slice" would raise here
+        s = retrieval_summary([np.nan, np.nan], [1.0, 2.0])
+    assert s["n"] == 0 and all(np.isnan(s[k]) for k in ("rmse", "bias", "r2", "r2_corr"))
+
+
 @pytest.mark.requires_angers
 def test_loop_on_one_angers_leaf_adds_the_surface(angers_dir):
     from harness.io.spectra import read_angers

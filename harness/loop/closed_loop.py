@@ -688,6 +688,8 @@ def retrieval_summary(estimated: Sequence[float], measured: Sequence[float]) -> 
     m = np.asarray(measured, dtype=float)
     ok = np.isfinite(e) & np.isfinite(m)
     e, m = e[ok], m[ok]
+    if not ok.any():  # e.g. a run without the PROSPECT-D anchor: nothing to score, and no warning
+        return {"n": 0, "rmse": float("nan"), "bias": float("nan"), "r2": float("nan"), "r2_corr": float("nan")}
     ss_tot = float(np.sum((m - m.mean()) ** 2))
     return {
         "n": int(ok.sum()),

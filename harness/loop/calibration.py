@@ -427,7 +427,7 @@ def fit_calibrated(wavelength_nm, reflectance, transmittance, coefficients: Pros
         Default: the package's calibrated table
         (:func:`harness.model.prospect_coefficients.read_slab_coefficients`).
     max_nfev : int
-        Model evaluations per fit, at most.
+        scipy ``least_squares``' ``max_nfev`` of each fit.
     subdomain : bool
         Take dry matter from the refit on 1700-2400 nm.
 

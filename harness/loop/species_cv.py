@@ -65,8 +65,8 @@ QUANTITIES = {
     "EWT": ("water", "cw", "g/cm2"),
     "LMA": ("dry_matter", "cm", "g/cm2"),
 }
-#: The quantities that PROSPECT-D retrieves from 1700-2400 nm, and whose whole-spectrum values
-#: are kept beside them for every model (module docstring).
+#: The quantities whose whole-spectrum values are kept beside the retrieval for every model
+#: (module docstring).
 WHOLE_SPECTRUM_QUANTITIES = ("EWT", "LMA")
 
 
@@ -123,9 +123,8 @@ def retrieve_leaf(leaf: TrainingLeaf, calibrated_matrix, refractive_index, *, sp
         whole[model] = {q: float(getattr(fit.whole.leaf, QUANTITIES[q][0])) for q in WHOLE_SPECTRUM_QUANTITIES}
         fit_rmse[model] = (fit.rmse_r, fit.rmse_t)
     anchor = invert_prospect(wl, r, t, leaf.sample_id)
-    refit = invert_prospect_subdomain(wl, r, t, anchor) or anchor
-    estimated["prospect-d"] = {q: float((refit if q in WHOLE_SPECTRUM_QUANTITIES else anchor).values[p])
-                               for q, (_, p, _) in QUANTITIES.items()}
+    refit = invert_prospect_subdomain(wl, r, t, anchor) or anchor  # its pigments are the anchor's, held
+    estimated["prospect-d"] = {q: float(refit.values[p]) for q, (_, p, _) in QUANTITIES.items()}
     whole["prospect-d"] = {q: float(anchor.values[QUANTITIES[q][1]]) for q in WHOLE_SPECTRUM_QUANTITIES}
     fit_rmse["prospect-d"] = (anchor.rmse_r, anchor.rmse_t)
     measured = {q: leaf.concentrations[field] for q, (field, _, _) in QUANTITIES.items()}

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MIN_DOMAIN_WAVELENGTHS", "REGIONS", "WATER_DRY_MATTER_DOMAIN_NM", "domain_mask", "domain_points", "region_masks"]
+__all__ = ["MIN_DOMAIN_WAVELENGTHS", "REGIONS", "WATER_DRY_MATTER_DOMAIN_NM", "domain_mask", "domain_points",
+           "region_masks"]
 
 #: Region name -> (lower, upper) wavelength, nm: [lower, upper) except the last, which includes upper.
 REGIONS = {"VIS": (400.0, 700.0), "red_edge": (700.0, 760.0), "NIR": (760.0, 1300.0), "SWIR": (1300.0, 2500.0)}

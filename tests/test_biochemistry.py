@@ -15,7 +15,8 @@ from harness.model.biochemistry import (
     slab_from_depths,
 )
 from harness.model.params import MAX_OPTICAL_THICKNESS
-from harness.model.prospect_coefficients import CONSTITUENTS, parse_table, read_prospect_d, table_path
+from harness.model.prospect_coefficients import (CONSTITUENTS, format_table, on_finer_grid, parse_table,
+                                                 read_prospect_d, table_path)
 
 
 def test_table_is_prosails_own():
@@ -59,6 +60,28 @@ def test_interpolated_table():
     assert table.specific["water"][1] == full.specific["water"][300]
     with pytest.raises(ValueError):
         read_prospect_d().at([399])
+
+
+def test_coarse_table_on_finer_grid_keeps_the_base_columns_it_repeats():
+    """A 10 nm table written to text, with one column changed: read back on the 1 nm grid, the
+    unchanged columns are the base's own at every nm, the changed one interpolated between rows."""
+    base = read_prospect_d()
+    rows = base.at(np.arange(400.0, 2451.0, 10.0))
+    water = rows.specific["water"] * np.linspace(0.8, 1.2, rows.wavelength_nm.size)
+    changed = type(rows)(rows.wavelength_nm, rows.refractive_index,
+                         {**rows.specific, "water": water}, "test")
+    coarse = parse_table(format_table(changed))  # 7 significant digits, as a shipped table
+    fine = on_finer_grid(coarse, base)
+    np.testing.assert_array_equal(fine.wavelength_nm, np.arange(400.0, 2451.0))  # the coarse table's range
+    inside = base.wavelength_nm <= 2450
+    for name in ("chlorophyll", "carotenoids", "dry_matter"):
+        np.testing.assert_array_equal(fine.specific[name], base.specific[name][inside])
+    np.testing.assert_array_equal(fine.refractive_index, base.refractive_index[inside])
+    np.testing.assert_allclose(fine.specific["water"], np.interp(fine.wavelength_nm, coarse.wavelength_nm, water),
+                               rtol=1e-6)
+    # between rows a linear read of the pigments differs from PROSPECT-D's own K (what this avoids)
+    linear = coarse.at(fine.wavelength_nm).specific["chlorophyll"]
+    assert np.max(np.abs(linear / np.maximum(fine.specific["chlorophyll"], 1e-9) - 1)[fine.wavelength_nm < 750]) > 0.05
 
 
 def test_absorption_is_linear_in_concentrations():

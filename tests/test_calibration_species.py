@@ -131,6 +131,19 @@ def test_shipped_slab_table():
     assert any(not np.allclose(slab.specific[c], base.specific[c], rtol=1e-3) for c in CALIBRATED)
 
 
+def test_retrieval_reads_the_uncalibrated_columns_at_every_nm():
+    from harness.loop.calibration import retrieval_coefficients
+
+    fine, slab, pd = retrieval_coefficients(), read_slab_coefficients(), read_prospect_d()
+    inside = pd.wavelength_nm <= slab.wavelength_nm[-1]
+    np.testing.assert_array_equal(fine.wavelength_nm, pd.wavelength_nm[inside])
+    for name in CONSTITUENTS:
+        if name in CALIBRATED:  # its rows, linearly between them
+            np.testing.assert_array_equal(fine.at(slab.wavelength_nm).specific[name], slab.specific[name])
+        else:
+            np.testing.assert_array_equal(fine.specific[name], pd.specific[name][inside])
+
+
 # --------------------------------------------------------------------------- the slab model
 
 

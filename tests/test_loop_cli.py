@@ -125,20 +125,19 @@ def test_calibrated_retrieval_recovers_a_leaf_of_its_own_model_and_is_scored():
     """A leaf made by the two-layer slab with the package's calibrated K (its own model: this checks
     that the loop's extra fit uses that model and table, not that the table is right; that is the
     leave-species-out check, results/retrieval-species-cv/)."""
-    from harness.loop.calibration import STRUCTURE_EFFECTS
+    from harness.loop.calibration import STRUCTURE_EFFECTS, retrieval_coefficients
     from harness.loop.runner import LeafInput, LoopConfig, analyse_leaf
-    from harness.model.prospect_coefficients import read_slab_coefficients
     from harness.report.loop import CALIBRATED_MODEL, retrieval_rows
 
-    wl = np.arange(400.0, 2441.0, 10.0)
+    wl = np.arange(400.0, 2441.0, 5.0)  # between the table's 10 nm rows too
     truth = LeafBiochemistry(chlorophyll=38, carotenoids=8, anthocyanins=0.3, water=0.011, dry_matter=0.0045,
                              scattering=2.5, scattering_exponent=0.2, g=0.6)
     sim = simulate(truth, wl, STRUCTURE_EFFECTS, {"surface.alpha_deg": 50.0, "two_layer.absorption_share": 0.6,
                                                   "two_layer.scattering_share": 0.2},
-                   coefficients=read_slab_coefficients())
+                   coefficients=retrieval_coefficients())
     leaf = LeafInput("own", wl, sim.reflectance, sim.transmittance,
                      {"Cab": 38.0, "Car": 8.0, "EWT": 0.011, "LMA": 0.0045})
-    config = LoopConfig(step_nm=10.0, candidates=("surface",), cv_blocks=0, anchor=False, engine="adding-doubling",
+    config = LoopConfig(step_nm=5.0, candidates=("surface",), cv_blocks=0, anchor=False, engine="adding-doubling",
                         calibrated_retrieval=True)
     result = analyse_leaf(leaf, config)
     fitted = result.calibrated.leaf

@@ -78,8 +78,8 @@ from scipy.optimize import nnls
 from harness.loop.closed_loop import FitResult, fit_leaf
 from harness.loop.effects import simulate
 from harness.model.biochemistry import FREE_G, SCALES, LeafBiochemistry
-from harness.model.prospect_coefficients import (CONSTITUENTS, ProspectCoefficients, read_prospect_d,
-                                                 read_slab_coefficients)
+from harness.model.prospect_coefficients import (CONSTITUENTS, ProspectCoefficients, on_finer_grid,
+                                                 read_prospect_d, read_slab_coefficients)
 from harness.model.regions import domain_points
 from harness.progress import NO_PROGRESS, Progress
 from harness.render.backend import InProcessBackend
@@ -106,6 +106,7 @@ __all__ = [
     "invert_absorption",
     "leaf_absorption",
     "projected_structure",
+    "retrieval_coefficients",
     "support",
 ]
 
@@ -408,6 +409,20 @@ class CalibratedRetrieval:
         return self.whole.rmse_t
 
 
+@functools.lru_cache(maxsize=1)
+def retrieval_coefficients() -> ProspectCoefficients:
+    """The package's calibrated table on PROSPECT-D's 1 nm grid, what :func:`fit_calibrated` uses.
+
+    The file has rows every 10 nm (the calibration's grid); its uncalibrated columns
+    (the pigments, the refractive index) are PROSPECT-D's own at every nm, the calibrated
+    ones (:data:`CALIBRATED`) interpolated between the rows
+    (:func:`harness.model.prospect_coefficients.on_finer_grid`).  At 5 nm this retrieves
+    chlorophyll with an RMSE of 3.9 ug/cm2 on 20 ANGERS leaves, against 4.6 with the pigments
+    interpolated between the rows (README).
+    """
+    return on_finer_grid(read_slab_coefficients(), read_prospect_d())
+
+
 def fit_calibrated(wavelength_nm, reflectance, transmittance, coefficients: ProspectCoefficients | None = None,
                    max_nfev: int = 400, subdomain: bool = True) -> CalibratedRetrieval:
     """Retrieve a leaf with the slab the coefficients are calibrated for.
@@ -424,8 +439,7 @@ def fit_calibrated(wavelength_nm, reflectance, transmittance, coefficients: Pros
     wavelength_nm, reflectance, transmittance : array_like
         The leaf (nm; unitless).
     coefficients : ProspectCoefficients, optional
-        Default: the package's calibrated table
-        (:func:`harness.model.prospect_coefficients.read_slab_coefficients`).
+        Default: the package's calibrated table on the 1 nm grid (:func:`retrieval_coefficients`).
     max_nfev : int
         scipy ``least_squares``' ``max_nfev`` of each fit.
     subdomain : bool
@@ -441,7 +455,7 @@ def fit_calibrated(wavelength_nm, reflectance, transmittance, coefficients: Pros
     based on leaf optical properties: Potential and limitations of physical modeling and
     machine learning, Remote Sens. Environ. 231, 110959.
     """
-    table = coefficients or read_slab_coefficients()
+    table = coefficients or retrieval_coefficients()
     whole = fit_leaf(wavelength_nm, reflectance, transmittance, STRUCTURE_EFFECTS, free=RETRIEVAL_FREE,
                      coefficients=table, max_nfev=max_nfev)
     if not subdomain:

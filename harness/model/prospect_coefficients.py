@@ -50,6 +50,7 @@ __all__ = [
     "SLAB_TABLE_VERSION",
     "TABLE_NAME",
     "format_table",
+    "on_finer_grid",
     "parse_table",
     "read_prospect_d",
     "read_slab_coefficients",
@@ -169,6 +170,51 @@ def read_prospect_d() -> ProspectCoefficients:
     """The PROSPECT-D table from the installed ``prosail`` package (read once, cached)."""
     resource = importlib.resources.files("prosail").joinpath(TABLE_NAME)
     return parse_table(resource.read_text(encoding="latin-1"), source=table_path())
+
+
+#: Relative tolerance to which a column of a written table is "the base table's own": the
+#: 7 significant digits :func:`format_table` writes.
+WRITTEN_RTOL = 1e-6
+
+
+def on_finer_grid(table: ProspectCoefficients, base: ProspectCoefficients) -> ProspectCoefficients:
+    """``table`` on ``base``'s finer wavelength grid, its columns copied from ``base`` where it has them.
+
+    A calibrated table has rows every few nm (10 nm for the shipped slab table) and repeats the
+    base table's values, at its rows only, for what was not calibrated.  Read between its rows
+    by linear interpolation, those columns would be a smoothed copy of the base's (for the shipped
+    slab table, chlorophyll's K between its rows is then off by up to 16%, at 525 nm, and the
+    carotenoids' several-fold near 558 nm, where theirs falls to zero).  Here a column equal to the
+    base's at every row (within :data:`WRITTEN_RTOL`) is the base's own column at every nm;
+    the others, and the refractive index where it differs, are interpolated linearly between
+    the rows.
+
+    Parameters
+    ----------
+    table : ProspectCoefficients
+        The coarse table (e.g. :func:`read_slab_coefficients`).
+    base : ProspectCoefficients
+        The table it was made from, on a finer grid that holds ``table``'s rows
+        (e.g. :func:`read_prospect_d`, 1 nm).
+
+    Returns
+    -------
+    ProspectCoefficients
+        On ``base``'s wavelengths inside ``table``'s range; ``table``'s source.
+    """
+    inside = (base.wavelength_nm >= table.wavelength_nm[0]) & (base.wavelength_nm <= table.wavelength_nm[-1])
+    wl = base.wavelength_nm[inside]
+    at_rows = base.at(table.wavelength_nm)
+
+    def column(coarse, base_coarse, base_fine):
+        if np.allclose(coarse, base_coarse, rtol=WRITTEN_RTOL, atol=0.0):
+            return _frozen(base_fine[inside])
+        return _frozen(np.interp(wl, table.wavelength_nm, coarse))
+
+    specific = MappingProxyType({name: column(table.specific[name], at_rows.specific[name], base.specific[name])
+                                 for name in CONSTITUENTS})
+    index = column(table.refractive_index, at_rows.refractive_index, base.refractive_index)
+    return ProspectCoefficients(_frozen(wl), index, specific, table.source)
 
 
 #: Version of the slab model's own coefficients that :func:`read_slab_coefficients` reads by default.

@@ -201,8 +201,8 @@ def _parser() -> argparse.ArgumentParser:
         help="the closed loop on synthetic leaves from independent engines and on resampled/smoothed leaves",
         description="Run synthetic leaves from iadpython and prosail (harness.validate.synthetic_leaves) through "
         "the closed loop with each --models entry, score false claims, detections and verdicts, and check that "
-        "one leaf at 1-10 nm and after 2-10 nm bandpasses gets the same effects and verdict.  Writes "
-        "results/loop-generalisation/.")
+        "one leaf at 1-10 nm and after 2-10 nm bandpasses gets the same effects and verdict; with --angers, "
+        "also the leave-species-out retrieval beside PROSPECT-D.  Writes results/loop-generalisation/.")
     gen.add_argument("--models", nargs="+", choices=("fixed-g", "free-g"), default=["fixed-g", "free-g"],
                      help="leaf models to score (default both)")
     gen.add_argument("--nulls", type=_positive, default=40, help="null cases (default 40)")
@@ -214,6 +214,13 @@ def _parser() -> argparse.ArgumentParser:
                      "smoothing check (default: synthetic iadpython leaves at 1 nm)")
     gen.add_argument("--stability-leaves", type=_positive, default=3, help="leaves in the sampling/smoothing "
                      "check (default 3)")
+    gen.add_argument("--retrieval-cv", action=argparse.BooleanOptionalAction, default=None,
+                     help="with --angers: also the leave-species-out retrieval of Cab, Car, EWT and LMA beside "
+                     "PROSPECT-D (the calibrated slab, coefficients recalibrated on the training folds only; "
+                     "default on when --angers is given)")
+    gen.add_argument("--cv-step", type=_positive, default=10, help="wavelength step of the leave-species-out "
+                     "retrieval, whole nm (default 10, the shipped table's grid)")
+    gen.add_argument("--cv-iterations", type=_positive, default=1, help="calibration passes per fold (default 1)")
     gen.add_argument("--engine", choices=("povray", "adding-doubling"), default="adding-doubling",
                      help="multiple-scattering slab engine (default adding-doubling)")
     gen.add_argument("--jobs", type=_positive, default=1, help="leaves at once: Dask worker processes")
@@ -341,6 +348,11 @@ def _generalise(args, argv) -> int:
     from harness.report.generalisation import write_generalisation
     from harness.validate.synthetic_leaves import suite
 
+    retrieval_cv = args.angers is not None if args.retrieval_cv is None else args.retrieval_cv
+    if retrieval_cv and args.angers is None:
+        raise InputError("--retrieval-cv needs --angers DIR (its leaves and their measured biochemistry)")
+    # read and checked before the loops run (an hour), not after
+    cv_leaves = _angers_training_set(args.angers, None, float(args.cv_step)) if retrieval_cv else None
     _refuse_foreign_files(args.results, args.run_id, args.force)  # before the fits, not after
     start = time.perf_counter()
     cases = suite(seed=args.seed, n_null=args.nulls, n_in_library=args.in_library,
@@ -367,10 +379,14 @@ def _generalise(args, argv) -> int:
         runs = run_leaves([leaf for _, leaf in variants], fine, workers=args.jobs, engine=engine,
                           progress=terminal_progress())
         stability[model] = [(label, r) for (label, _), r in zip(variants, runs)]
+    cv = None
+    if retrieval_cv:
+        cv = _species_cv(*cv_leaves, iterations=args.cv_iterations, jobs=args.jobs)
     wall = time.perf_counter() - start
     with _run_folder(args.results, args.run_id, force=args.force) as folder:
         write_generalisation(folder, outcomes, stability, config=config_of[args.models[0]], argv=argv,
-                             seed=args.seed, wall_seconds=wall, workers=args.jobs, stability_source=source)
+                             seed=args.seed, wall_seconds=wall, workers=args.jobs, stability_source=source,
+                             retrieval_cv=cv, cv_step_nm=float(args.cv_step))
     print(f"{len(cases)} cases x {len(args.models)} models, {len(variants)} stability runs; "
           f"wrote {args.results / args.run_id}")
     return 0
@@ -627,44 +643,45 @@ def _calibrate_command(sub) -> None:
     cal.set_defaults(run=_calibrate, default_run_id="retrieval-species-cv")
 
 
+def _angers_training_set(angers: Path, count: int | None, step_nm: float):
+    """(training leaves, species) of an ANGERS folder: all leaves, or every k-th by id to ``count``,
+    at every ``step_nm``-th nm of 400-2450 nm; bad input as InputError."""
+    from harness.io.spectra import SpectraError, read_angers
+    from harness.loop.runner import every_kth
+    from harness.loop.species_cv import training_set
+
+    if not (angers / "metadata.csvy").is_file():
+        raise InputError(f"{angers}: no metadata.csvy here (expected an ANGERS folder)")
+    ids = sorted(p.stem for p in (angers / "spectra").glob("*.csvy"))
+    if count is not None:
+        ids = every_kth(ids, count)
+    try:
+        return training_set(read_angers(angers, ids, wavelength_range_nm=(400.0, 2450.0)), step_nm)
+    except (SpectraError, ValueError) as err:
+        raise InputError(str(err)) from err
+
+
+def _species_cv(leaves, species, *, iterations: int, jobs: int):
+    """:func:`harness.loop.species_cv.species_cv` on ``jobs`` Dask worker processes (1: this process)."""
+    from harness.loop.species_cv import species_cv
+    from harness.render.backend import get_backend
+
+    with get_backend(None, jobs, threads=1, cluster=jobs > 1) as backend:
+        return species_cv(leaves, species, iterations=iterations, backend=backend, progress=terminal_progress())
+
+
 def _calibrate(args, argv) -> int:
     """``calibrate``: folds, calibrations, retrievals, report, and the all-leaves table."""
-    import numpy as np
-
-    from harness.io.spectra import SpectraError, read_angers
-    from harness.loop.calibration import TrainingLeaf
-    from harness.loop.runner import every_kth
-    from harness.loop.species_cv import species_cv
     from harness.model import prospect_coefficients
-    from harness.model.biochemistry import angers_truth
-    from harness.render.backend import get_backend
     from harness.report.species_cv import coefficient_table_text, write_species_cv
 
-    if not (args.angers / "metadata.csvy").is_file():
-        raise InputError(f"{args.angers}: no metadata.csvy here (expected an ANGERS folder)")
-    ids = sorted(p.stem for p in (args.angers / "spectra").glob("*.csvy"))
-    if args.leaves is not None:
-        ids = every_kth(ids, args.leaves)
-    try:
-        spectra = read_angers(args.angers, ids, wavelength_range_nm=(400.0, 2450.0))
-    except SpectraError as err:
-        raise InputError(str(err)) from err
-    leaves, species = [], []
-    for s in spectra:
-        keep = np.abs(s.wavelength_nm / args.step - np.rint(s.wavelength_nm / args.step)) < 1e-9
-        try:
-            leaves.append(TrainingLeaf(s.sample_id, s.wavelength_nm[keep], s.reflectance[keep], s.transmittance[keep],
-                                       angers_truth(s.metadata)))
-        except ValueError as err:
-            raise InputError(str(err)) from err
-        species.append(str(s.metadata.get("scientific_name") or s.metadata.get("species_code") or ""))
+    leaves, species = _angers_training_set(args.angers, args.leaves, float(args.step))
     _refuse_foreign_files(args.results, args.run_id, args.force)
     table = args.table
     if table is None and args.leaves is None:
         table = Path(prospect_coefficients.__file__).resolve().parents[1] / prospect_coefficients.SLAB_TABLE
     start = time.perf_counter()
-    with get_backend(None, args.jobs, threads=1, cluster=args.jobs > 1) as backend:
-        cv = species_cv(leaves, species, iterations=args.iterations, backend=backend, progress=terminal_progress())
+    cv = _species_cv(leaves, species, iterations=args.iterations, jobs=args.jobs)
     wall = time.perf_counter() - start
     source = f"ANGERS ({args.angers.name}/, {len(leaves)} leaves, {len(set(species))} species)"
     with _run_folder(args.results, args.run_id, force=args.force) as folder:

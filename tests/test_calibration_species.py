@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import csv
 from collections import Counter
 
 import numpy as np
@@ -326,6 +327,22 @@ def test_species_cv_retrieves_water_better_with_the_folds_calibration_and_report
     assert "from the whole spectrum (400-2450 nm)" in report and "1700-2400 nm alone" in report
     header = (tmp_path / "retrieval.csv").read_text().splitlines()[0].split(",")
     assert {f"{q}_{m}_whole" for q in ("EWT", "LMA") for m in ("slab-calibrated", "prospect-d")} <= set(header)
+    # the generalisation report carries the same pooled table, and the scores per fold and pooled
+    from harness.loop.runner import LoopConfig
+    from harness.report.generalisation import write_generalisation
+    from harness.report.species_cv import pooled_markdown
+
+    gen = tmp_path / "generalisation"
+    gen.mkdir()
+    files = write_generalisation(gen, {}, {}, config=LoopConfig(), argv=["generalise", "--test"], seed=0,
+                                 wall_seconds=1.0, workers=1, stability_source="none", retrieval_cv=cv,
+                                 cv_step_nm=25.0)
+    assert "retrieval_cv.csv" in files
+    assert pooled_markdown(cv) in (gen / "report.md").read_text()
+    scores = list(csv.DictReader((gen / "retrieval_cv.csv").open()))
+    pooled = [row for row in scores if row["fold"] == "pooled" and row["model"] == "slab-calibrated"
+              and row["quantity"] == "EWT"]
+    assert len(pooled) == 1 and float(pooled[0]["rmse"]) == pytest.approx(water_rmse("slab-calibrated"), rel=1e-6)
     text = coefficient_table_text(cv.full, command="python -m harness calibrate --test", training="12 leaves")
     assert f"version {SLAB_TABLE_VERSION}." in text.splitlines()[0]
     np.testing.assert_allclose(parse_table(text).matrix(), cv.full.coefficients.matrix(), rtol=1e-6, atol=1e-12)

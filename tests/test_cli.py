@@ -75,6 +75,16 @@ def test_counts_below_one_are_argument_errors(argv, capsys):
     assert "must be >= 1" in err or "is not an integer" in err
 
 
+def test_generalise_refuses_a_retrieval_cv_without_angers_before_any_fit(tmp_path, capsys):
+    results = tmp_path / "results"
+    assert main(["generalise", "--retrieval-cv", "--results", str(results)]) == 2
+    assert "--retrieval-cv needs --angers" in capsys.readouterr().err
+    assert not results.exists()
+    assert main(["generalise", "--angers", str(tmp_path), "--results", str(results)]) == 2  # no metadata.csvy
+    assert "no metadata.csvy" in capsys.readouterr().err
+    assert not results.exists()
+
+
 def test_version(capsys):
     from harness import __version__
 

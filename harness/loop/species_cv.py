@@ -48,13 +48,14 @@ import numpy as np
 from harness.fit.prospect_anchor import invert_prospect, invert_prospect_subdomain
 from harness.loop.calibration import (RETRIEVAL_FREE, Calibration, TrainingLeaf, calibrate,
                                       coefficients_from_matrix, fit_calibrated, leaf_absorption)
+from harness.model.biochemistry import angers_truth
 from harness.model.prospect_coefficients import read_prospect_d
 from harness.progress import NO_PROGRESS, Progress
 from harness.render.backend import InProcessBackend
 from harness.validate.species_cv import SpeciesFold, species_folds
 
 __all__ = ["MODELS", "QUANTITIES", "RETRIEVAL_FREE", "WHOLE_SPECTRUM_QUANTITIES", "FoldOutcome", "LeafRetrieval",
-           "SpeciesCV", "retrieve_leaf", "species_cv"]
+           "SpeciesCV", "retrieve_leaf", "species_cv", "training_set"]
 
 #: The three retrievals, in report order.
 MODELS = ("slab-calibrated", "slab-prospect-d", "prospect-d")
@@ -130,6 +131,38 @@ def retrieve_leaf(leaf: TrainingLeaf, calibrated_matrix, refractive_index, *, sp
     measured = {q: leaf.concentrations[field] for q, (field, _, _) in QUANTITIES.items()}
     return LeafRetrieval(leaf.sample_id, species, fold, measured, estimated, fit_rmse, time.perf_counter() - t0,
                          whole)
+
+
+def training_set(spectra, step_nm: float) -> tuple[list[TrainingLeaf], list[str]]:
+    """ANGERS-style leaves as training leaves on every ``step_nm``-th whole nm, and their species.
+
+    Parameters
+    ----------
+    spectra : sequence of harness.io.spectra.Spectra
+        Leaves whose metadata holds the measured concentrations
+        (:func:`harness.model.biochemistry.angers_truth`) and ``scientific_name`` or ``species_code``.
+    step_nm : float
+        Wavelength step (nm): the points at whole multiples of it are kept.
+
+    Returns
+    -------
+    leaves : list of TrainingLeaf
+    species : list of str
+        Empty where the metadata names none.
+
+    Raises
+    ------
+    ValueError
+        A leaf without a measured concentration, or with too few points (:class:`TrainingLeaf`).
+    """
+    leaves, species = [], []
+    for s in spectra:
+        wl = np.asarray(s.wavelength_nm, dtype=float)
+        keep = np.abs(wl / step_nm - np.rint(wl / step_nm)) < 1e-9
+        leaves.append(TrainingLeaf(s.sample_id, wl[keep], np.asarray(s.reflectance)[keep],
+                                   np.asarray(s.transmittance)[keep], angers_truth(s.metadata)))
+        species.append(str(s.metadata.get("scientific_name") or s.metadata.get("species_code") or ""))
+    return leaves, species
 
 
 def _retrieve_task(item, matrix, refractive_index):

@@ -12,10 +12,12 @@ import numpy as np
 from harness.loop.closed_loop import retrieval_summary
 from harness.loop.generalisation import CaseOutcome, rates
 from harness.loop.runner import QUANTITIES, LeafLoop, LoopConfig, default_candidates
+from harness.loop.species_cv import SpeciesCV
 from harness.loop.verdict import VERDICT_RATIO
 from harness.render.forward import ForwardResult
 from harness.report.html import write_index_html
 from harness.report.manifest import build_manifest, package_versions, write_manifest
+from harness.report.species_cv import fold_markdown, fold_rows, pooled_markdown, setup_markdown
 from harness.report.tables import markdown_table, write_tables
 from harness.scene.batch import MediaQuality
 
@@ -105,8 +107,31 @@ def _rate_sentence(model: str, r: Mapping[str, float]) -> str:
             "(target >= 90%).")
 
 
+def _retrieval_cv_markdown(cv: SpeciesCV, step_nm: float) -> list[str]:
+    """The leave-species-out section: the retrieval ``loop`` adds, held out by species, beside PROSPECT-D."""
+    return [
+        "## Retrieval on species it was not calibrated on (leave-species-out within ANGERS)",
+        "",
+        "The retrieval that `loop` adds to every leaf (`<quantity>_calibrated` in `leaves.csv`: the two-layer "
+        "slab with water and dry-matter K recalibrated for it) scored the way its coefficients were made, but "
+        "with each fold's coefficients calibrated on the other folds' species only, beside PROSPECT-D on the "
+        "same held-out leaves.  " + setup_markdown(cv, step_nm=step_nm, n_leaves=len(cv.leaves)).replace("\n", " ").strip(),
+        "",
+        "Pooled over every held-out leaf, RMSE (R^2):",
+        "",
+        pooled_markdown(cv),
+        "Per fold, RMSE slab-calibrated / slab-prospect-d / prospect-d:",
+        "",
+        fold_markdown(cv),
+        "Scores per fold and pooled: `retrieval_cv.csv`.  Per held-out leaf, and the calibration passes: "
+        "`python -m harness calibrate` (`results/retrieval-species-cv/`).",
+        "",
+    ]
+
+
 def markdown(outcomes, stability, tabs, *, config: LoopConfig, command: str, seed: int, wall_seconds: float,
-             workers: int, stability_source: str) -> str:
+             workers: int, stability_source: str, retrieval_cv: SpeciesCV | None = None,
+             cv_step_nm: float | None = None) -> str:
     """The report.md text."""
     lines = [
         "# The closed loop on leaves it was not developed on",
@@ -157,14 +182,18 @@ def markdown(outcomes, stability, tabs, *, config: LoopConfig, command: str, see
         markdown_table(*tabs["retrieval.csv"]),
         "",
     ]
+    if retrieval_cv is not None:
+        lines += _retrieval_cv_markdown(retrieval_cv, cv_step_nm)
     return "\n".join(lines)
 
 
 def write_generalisation(folder, outcomes: Mapping[str, Sequence[CaseOutcome]],
                          stability: Mapping[str, Sequence[tuple[str, LeafLoop]]], *, config: LoopConfig,
                          argv: list[str], seed: int, wall_seconds: float, workers: int,
-                         stability_source: str) -> list[str]:
-    """cases.csv, rates.csv, stability.csv, retrieval.csv, report.md, manifest.json and index.html into ``folder``.
+                         stability_source: str, retrieval_cv: SpeciesCV | None = None,
+                         cv_step_nm: float | None = None) -> list[str]:
+    """cases.csv, rates.csv, stability.csv, retrieval.csv, report.md, manifest.json and index.html into ``folder``;
+    with ``retrieval_cv`` (its wavelength step ``cv_step_nm``) also retrieval_cv.csv and its section.
 
     Returns
     -------
@@ -174,17 +203,27 @@ def write_generalisation(folder, outcomes: Mapping[str, Sequence[CaseOutcome]],
     folder = Path(folder)
     tabs = {"cases.csv": case_rows(outcomes), "rates.csv": rate_rows(outcomes),
             "stability.csv": stability_rows(stability), "retrieval.csv": retrieval_rows(outcomes)}
+    if retrieval_cv is not None:
+        if cv_step_nm is None:
+            raise ValueError("retrieval_cv needs its cv_step_nm")
+        tabs["retrieval_cv.csv"] = fold_rows(retrieval_cv)
     outputs = write_tables(folder, tabs) + ["report.md", "manifest.json"]
     command = "python -m harness " + " ".join(argv)
     (folder / "report.md").write_text(markdown(outcomes, stability, tabs, config=config, command=command, seed=seed,
                                                wall_seconds=wall_seconds, workers=workers,
-                                               stability_source=stability_source))
+                                               stability_source=stability_source, retrieval_cv=retrieval_cv,
+                                               cv_step_nm=cv_step_nm))
     manifest = build_manifest(argv, None, MediaQuality(),
                               ForwardResult(np.zeros(0), np.zeros(0)), outputs)
     manifest.update(note="synthetic leaves from independent engines through the closed loop; no renders unless "
                     "the engine is povray", loop_config=asdict(config), seed=seed, wall_seconds=round(wall_seconds, 1),
                     jobs=workers, stability_source=stability_source,
                     packages_loop=package_versions(("prosail", "iadpython")))
+    if retrieval_cv is not None:
+        manifest.update(retrieval_cv={"step_nm": cv_step_nm, "iterations": retrieval_cv.iterations,
+                                      "leaves": len(retrieval_cv.leaves),
+                                      "folds": [{"name": o.fold.name, "species": list(o.fold.species),
+                                                 "leaves": len(o.fold)} for o in retrieval_cv.folds]})
     write_manifest(folder / "manifest.json", manifest)
     write_index_html(folder)
     return outputs + ["index.html"]

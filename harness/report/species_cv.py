@@ -30,8 +30,8 @@ from harness.report.manifest import build_manifest, package_versions, write_mani
 from harness.report.tables import markdown_table, write_tables
 from harness.scene.batch import MediaQuality
 
-__all__ = ["calibration_rows", "coefficient_table_text", "fold_rows", "pooled_scores", "retrieval_rows",
-           "write_species_cv"]
+__all__ = ["calibration_rows", "coefficient_table_text", "fold_markdown", "fold_rows", "pooled_markdown",
+           "pooled_scores", "retrieval_rows", "setup_markdown", "write_species_cv"]
 
 #: A slab field's quantity name in the prose.
 _NAMES = {field: q for q, (field, _, _) in QUANTITIES.items()}
@@ -188,8 +188,9 @@ def _coefficient_figure(cal: Calibration):
     return fig
 
 
-def markdown(cv: SpeciesCV, *, command: str, step_nm: float, n_leaves: int) -> str:
-    """report.md: the pooled table beside PROSPECT-D, the goal met or missed, per-fold scores, caveats."""
+def pooled_markdown(cv: SpeciesCV) -> str:
+    """The pooled scores beside PROSPECT-D: what the models are, the table, the goal met or missed,
+    the whole-spectrum EWT and LMA, and the caveat (markdown; report.md and the generalisation report)."""
     pooled = pooled_scores(cv)
     rows, verdicts = [], []
     for q, (_, _, unit) in QUANTITIES.items():
@@ -206,35 +207,10 @@ def markdown(cv: SpeciesCV, *, command: str, step_nm: float, n_leaves: int) -> s
         whole_rows.append([q, shown, *(f"{(w := _scores(cv.leaves, m, q, whole=True))['rmse'] * scale:.3g} "
                                        f"({w['r2']:.2f})" for m in MODELS)])
     lo, hi = WATER_DRY_MATTER_DOMAIN_NM
-    fold_lines = []
-    for o in cv.folds:
-        leaves = [leaf for leaf in cv.leaves if leaf.fold == o.fold.name]
-        cells = []
-        for q in QUANTITIES:
-            scale, _ = _SHOWN[q]
-            cells.append(" / ".join(f"{_scores(leaves, m, q)['rmse'] * scale:.3g}" for m in MODELS))
-        fold_lines.append([o.fold.name, len(leaves), len(o.fold.species), len(o.calibration.training), *cells])
-    cal_rows = calibration_rows(cv)[1]
     met = [q for q, ok, _ in verdicts if ok]
     missed = [q for q, ok, _ in verdicts if not ok]
     missed_plain = [q for q, _, ok in verdicts if not ok]
-    folds_md = "\n".join(f"- `{o.fold.name}` ({len(o.fold)} leaves): {', '.join(o.fold.species)}" for o in cv.folds)
-    pigment_r = float(np.corrcoef([leaf.measured["Cab"] for leaf in cv.leaves],
-                                  [leaf.measured["Car"] for leaf in cv.leaves])[0, 1])
-    return f"""# Leave-species-out retrieval with coefficients recalibrated for the slab
-
-{n_leaves} ANGERS leaves, {step_nm:g} nm steps in 400-2450 nm. Folds: *Acer pseudoplatanus* on its own,
-the other species dealt to {len(cv.folds) - 1} folds by species (`harness.validate.species_cv`; no
-species in two folds). Per fold the specific absorption coefficients of {' and '.join(c.replace('_', ' ') for c in CALIBRATED)}
-are recalibrated for the slab model on the other folds' leaves (`harness.loop.calibration`,
-{cv.iterations} pass{'' if cv.iterations == 1 else 'es'}; the pigments keep PROSPECT-D's: chlorophyll and carotenoids covary across
-these leaves, r = {pigment_r:.2f}, and their K cannot be told apart), then the held-out leaves are fitted with them.
-
-Rerun: `{command}`
-
-## Pooled over every held-out leaf: RMSE (R^2)
-
-Models: **slab-calibrated** = the slab ({' + '.join(STRUCTURE_EFFECTS)}; fitted: {', '.join(RETRIEVAL_FREE)},
+    return f"""Models: **slab-calibrated** = the slab ({' + '.join(STRUCTURE_EFFECTS)}; fitted: {', '.join(RETRIEVAL_FREE)},
 the surface's half-angle and the layers' shares) with the fold's recalibrated coefficients; **slab-prospect-d** = the same fit
 with PROSPECT-D's coefficients; **prospect-d** = a PROSPECT-D inversion (prosail) on the same points.
 PROSPECT-D takes {' and '.join(WHOLE_SPECTRUM_QUANTITIES)} from a second fit on {lo:g}-{hi:g} nm alone (N, EWT and LMA
@@ -254,14 +230,55 @@ The same fits' {' and '.join(WHOLE_SPECTRUM_QUANTITIES)} from the whole spectrum
 **Caveat: PROSPECT-D is not held out.** Its coefficients were calibrated by Féret et al. (2017) on
 data sets that include ANGERS, so both PROSPECT-D columns have seen these leaves (and species);
 only the slab-calibrated column is a held-out score.
+"""
 
-## Per fold: RMSE slab-calibrated / slab-prospect-d / prospect-d
 
-{markdown_table(["fold", "leaves", "species", "training leaves", *(f"{q} [{_SHOWN[q][1]}]" for q in QUANTITIES)],
-                fold_lines)}
+def fold_markdown(cv: SpeciesCV) -> str:
+    """The per-fold RMSE table, slab-calibrated / slab-prospect-d / prospect-d, and the folds' species."""
+    fold_lines = []
+    for o in cv.folds:
+        leaves = [leaf for leaf in cv.leaves if leaf.fold == o.fold.name]
+        cells = []
+        for q in QUANTITIES:
+            scale, _ = _SHOWN[q]
+            cells.append(" / ".join(f"{_scores(leaves, m, q)['rmse'] * scale:.3g}" for m in MODELS))
+        fold_lines.append([o.fold.name, len(leaves), len(o.fold.species), len(o.calibration.training), *cells])
+    folds_md = "\n".join(f"- `{o.fold.name}` ({len(o.fold)} leaves): {', '.join(o.fold.species)}" for o in cv.folds)
+    table = markdown_table(["fold", "leaves", "species", "training leaves",
+                            *(f"{q} [{_SHOWN[q][1]}]" for q in QUANTITIES)], fold_lines)
+    return f"""{table}
 Folds:
 {folds_md}
+"""
 
+
+def setup_markdown(cv: SpeciesCV, *, step_nm: float, n_leaves: int) -> str:
+    """How the folds were made and what is recalibrated (a paragraph)."""
+    pigment_r = float(np.corrcoef([leaf.measured["Cab"] for leaf in cv.leaves],
+                                  [leaf.measured["Car"] for leaf in cv.leaves])[0, 1])
+    return f"""{n_leaves} ANGERS leaves, {step_nm:g} nm steps in 400-2450 nm. Folds: *Acer pseudoplatanus* on its own,
+the other species dealt to {len(cv.folds) - 1} folds by species (`harness.validate.species_cv`; no
+species in two folds). Per fold the specific absorption coefficients of {' and '.join(c.replace('_', ' ') for c in CALIBRATED)}
+are recalibrated for the slab model on the other folds' leaves (`harness.loop.calibration`,
+{cv.iterations} pass{'' if cv.iterations == 1 else 'es'}; the pigments keep PROSPECT-D's: chlorophyll and carotenoids covary across
+these leaves, r = {pigment_r:.2f}, and their K cannot be told apart), then the held-out leaves are fitted with them.
+"""
+
+
+def markdown(cv: SpeciesCV, *, command: str, step_nm: float, n_leaves: int) -> str:
+    """report.md: the pooled table beside PROSPECT-D, the goal met or missed, per-fold scores, caveats."""
+    cal_rows = calibration_rows(cv)[1]
+    return f"""# Leave-species-out retrieval with coefficients recalibrated for the slab
+
+{setup_markdown(cv, step_nm=step_nm, n_leaves=n_leaves)}
+Rerun: `{command}`
+
+## Pooled over every held-out leaf: RMSE (R^2)
+
+{pooled_markdown(cv)}
+## Per fold: RMSE slab-calibrated / slab-prospect-d / prospect-d
+
+{fold_markdown(cv)}
 ## Calibration passes
 
 structure_rmse: median over the training leaves of the RMSE of R and T with the measured

@@ -63,3 +63,26 @@ def test_grid_read_is_the_weighted_sum_of_the_node_engines():
             slow = sum(w * getattr(table(LeafParams((1 - omega) * tau, omega * tau, G_NODES[j], 1.0)), name)
                        for j, w in zip(idx, weights))
             np.testing.assert_allclose(getattr(fast, name), slow, rtol=0, atol=1e-14)
+
+
+def test_mixed_asymmetries_and_a_pickled_engine_read_the_same_values():
+    # slabs of several g in one call read as each g alone; an engine sent to a worker process
+    # leaves its per-g cache behind and reads the same numbers
+    import pickle
+
+    from harness.physics.slab_table import AddingDoublingTable
+
+    table = AddingDoublingTable(n_tau=12, n_albedo=12, quad_pts=8)
+    engine = AsymmetryInterpolated({g: table for g in G_NODES})
+    rng = np.random.default_rng(5)
+    tau = np.exp(rng.uniform(np.log(0.02), np.log(19.0), 40))
+    omega = rng.uniform(0.0, 0.999, 40)
+    g = np.where(np.arange(40) % 2 == 0, 0.31, 0.72)
+    mixed = engine(LeafParams((1 - omega) * tau, omega * tau, g, 1.0))
+    copy = pickle.loads(pickle.dumps(engine))
+    assert copy._grids == {}
+    for value in (0.31, 0.72):
+        sel = g == value
+        alone = copy(LeafParams((1 - omega[sel]) * tau[sel], omega[sel] * tau[sel], value, 1.0))
+        for name in ("reflectance", "transmittance", "diffuse_reflectance", "diffuse_transmittance"):
+            np.testing.assert_array_equal(getattr(mixed, name)[sel], getattr(alone, name))

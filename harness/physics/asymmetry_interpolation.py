@@ -34,6 +34,9 @@ G_NODES = (0.0, 0.2, 0.4, 0.5, 0.6, 0.7, 0.78, 0.85, 0.9, 0.93, 0.95)
 #: Largest g the interpolation covers (the fit's bound; extrapolation is refused).
 G_MAX = G_NODES[-1]
 
+#: Asymmetries whose node weights and grids an engine keeps (a fit evaluates a few g many times).
+_GRID_CACHE_SIZE = 256
+
 _FIELDS = ("reflectance", "transmittance", "unscattered_transmittance", "diffuse_reflectance",
            "diffuse_transmittance")
 
@@ -89,6 +92,14 @@ class AsymmetryInterpolated:
         self.nodes = tuple(sorted(float(g) for g in engines))
         self.engines = {float(g): e for g, e in engines.items()}
         lagrange_weights(self.nodes[0], self.nodes)  # checks the nodes
+        self._grids: dict[float, tuple] = {}  # g -> (weight, fine grid) pairs: a fit asks for one g many times
+
+    def __getstate__(self):  # the grids are rebuilt where the engine is unpickled, not shipped to workers
+        return {k: v for k, v in self.__dict__.items() if k != "_grids"}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._grids = {}
 
     def __call__(self, params: LeafParams) -> SlabOptics:
         if all(hasattr(e, "fine_of") for e in self.engines.values()):
@@ -109,8 +120,14 @@ class AsymmetryInterpolated:
         """Tables read on fine grids (``engine.fine_of``): one bilinear read per node, the
         slab's grid position computed once (the same sum as calling each node's engine)."""
         def grids_of(g):
-            idx, weights = lagrange_weights(g, self.nodes)
-            return [(w, self.engines[self.nodes[j]].fine_of(self.nodes[j])) for j, w in zip(idx, weights)]
+            pairs = self._grids.get(g)
+            if pairs is None:
+                if len(self._grids) >= _GRID_CACHE_SIZE:
+                    self._grids.clear()
+                idx, weights = lagrange_weights(g, self.nodes)
+                pairs = self._grids[g] = tuple((w, self.engines[self.nodes[j]].fine_of(self.nodes[j]))
+                                               for j, w in zip(idx, weights))
+            return pairs
         return weighted_lookup(grids_of, params)
 
     def __repr__(self) -> str:

@@ -143,34 +143,37 @@ def weighted_lookup(grids_of: Callable[[float], Sequence[tuple[float, np.ndarray
     direct = np.exp(-tau)
     empty = tau <= 0
     out = np.zeros((4, tau.size))
-    for g in np.unique(params.g):
-        sel = params.g == g
+    asymmetries = np.unique(params.g)
+    for g in asymmetries:
+        # one g (a fit's every call): whole arrays, not boolean-mask copies; the same numbers
+        sel = slice(None) if asymmetries.size == 1 else params.g == g
         corners = _corners(fx[sel], fu[sel])
+        none_empty = not empty[sel].any()
         for weight, fine in grids_of(float(g)):
             values = _bilinear(fine, *corners)
-            values[:, empty[sel]] = np.array([[0.0], [0.0], [0.0], [1.0]])
+            if not none_empty:
+                values[:, empty[sel]] = np.array([[0.0], [0.0], [0.0], [1.0]])
             out[:, sel] += weight * np.clip(values, 0.0, 1.0)
     return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3])
 
 
 def _corners(fx: np.ndarray, fu: np.ndarray):
-    """Flat index of the lower corner in a (F, F) grid and the fractions along each axis."""
+    """Flat indices of the four corners in a (F, F) grid, the fractions along each axis and
+    their complements (computed once for every grid read at these points)."""
     last = FINE_NODES - 2
     i = np.minimum(fx.astype(np.intp), last)
     j = np.minimum(fu.astype(np.intp), last)
-    return i * FINE_NODES + j, (fx - i)[:, None], (fu - j)[:, None]
+    flat = i * FINE_NODES + j
+    a, b = (fx - i)[:, None], (fu - j)[:, None]
+    return (flat, flat + 1, flat + FINE_NODES, flat + FINE_NODES + 1), a, b, 1 - a, 1 - b
 
 
-def _bilinear(fine: np.ndarray, flat: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _bilinear(fine: np.ndarray, corners, a: np.ndarray, b: np.ndarray, ma: np.ndarray, mb: np.ndarray) -> np.ndarray:
     """(4, N) values of ``fine`` (F, F, 4) at the corners of :func:`_corners`."""
     grid = fine.reshape(-1, 4)
-    step = fine.shape[1]
-
-    def rows(k):  # np.take: the same rows as grid[k], a third faster for the loop's 400-800 slabs
-        return np.take(grid, k, axis=0)
-
-    return ((1 - a) * ((1 - b) * rows(flat) + b * rows(flat + 1))
-            + a * ((1 - b) * rows(flat + step) + b * rows(flat + step + 1))).T
+    # np.take: the same rows as grid[k], a third faster for the loop's 400-800 slabs
+    r00, r01, r10, r11 = (np.take(grid, k, axis=0) for k in corners)
+    return (ma * (mb * r00 + b * r01) + a * (mb * r10 + b * r11)).T
 
 
 @functools.lru_cache(maxsize=16)  # every g node of harness.physics.asymmetry_interpolation

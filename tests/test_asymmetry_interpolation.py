@@ -46,15 +46,20 @@ def test_interpolated_fluxes_match_adding_doubling_between_nodes():
     assert worst < 2e-4
 
 
-def test_grid_read_is_the_weighted_sum_of_the_node_engines():
-    # the fast path (one grid position, a bilinear read per node) against each node's own lookup
+def _coarse_engine_and_slabs(seed: int, n: int):
+    """A small adding-doubling table at every g node, its interpolating engine, and n random slabs
+    (tau 0.02-19, albedo 0-0.999)."""
     from harness.physics.slab_table import AddingDoublingTable
 
     table = AddingDoublingTable(n_tau=12, n_albedo=12, quad_pts=8)
-    engine = AsymmetryInterpolated({g: table for g in G_NODES})
-    rng = np.random.default_rng(3)
-    tau = np.exp(rng.uniform(np.log(0.02), np.log(19.0), 50))
-    omega = rng.uniform(0.0, 0.999, 50)
+    rng = np.random.default_rng(seed)
+    tau = np.exp(rng.uniform(np.log(0.02), np.log(19.0), n))
+    return table, AsymmetryInterpolated({g: table for g in G_NODES}), tau, rng.uniform(0.0, 0.999, n)
+
+
+def test_grid_read_is_the_weighted_sum_of_the_node_engines():
+    # the fast path (one grid position, a bilinear read per node) against each node's own lookup
+    table, engine, tau, omega = _coarse_engine_and_slabs(seed=3, n=50)
     for g in (0.13, 0.5, 0.88):
         params = LeafParams((1 - omega) * tau, omega * tau, g, 1.0)
         fast = engine(params)
@@ -70,13 +75,7 @@ def test_mixed_asymmetries_and_a_pickled_engine_read_the_same_values():
     # leaves its per-g cache behind and reads the same numbers
     import pickle
 
-    from harness.physics.slab_table import AddingDoublingTable
-
-    table = AddingDoublingTable(n_tau=12, n_albedo=12, quad_pts=8)
-    engine = AsymmetryInterpolated({g: table for g in G_NODES})
-    rng = np.random.default_rng(5)
-    tau = np.exp(rng.uniform(np.log(0.02), np.log(19.0), 40))
-    omega = rng.uniform(0.0, 0.999, 40)
+    _, engine, tau, omega = _coarse_engine_and_slabs(seed=5, n=40)
     g = np.where(np.arange(40) % 2 == 0, 0.31, 0.72)
     mixed = engine(LeafParams((1 - omega) * tau, omega * tau, g, 1.0))
     copy = pickle.loads(pickle.dumps(engine))

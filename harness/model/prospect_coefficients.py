@@ -49,6 +49,7 @@ __all__ = [
     "SLAB_TABLE",
     "SLAB_TABLE_VERSION",
     "TABLE_NAME",
+    "WRITTEN_RTOL",
     "format_table",
     "on_finer_grid",
     "parse_table",

@@ -148,10 +148,10 @@ def weighted_lookup(grids_of: Callable[[float], Sequence[tuple[float, np.ndarray
         # one g (a fit's every call): whole arrays, not boolean-mask copies; the same numbers
         sel = slice(None) if asymmetries.size == 1 else params.g == g
         corners = _corners(fx[sel], fu[sel])
-        none_empty = not empty[sel].any()
+        any_empty = empty[sel].any()
         for weight, fine in grids_of(float(g)):
             values = _bilinear(fine, *corners)
-            if not none_empty:
+            if any_empty:
                 values[:, empty[sel]] = np.array([[0.0], [0.0], [0.0], [1.0]])
             out[:, sel] += weight * np.clip(values, 0.0, 1.0)
     return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3])

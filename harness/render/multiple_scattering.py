@@ -69,6 +69,7 @@ __all__ = [
     "OrdersQuality",
     "SuccessiveOrdersResult",
     "TILES_PER_RENDER",
+    "extrapolate_orders",
     "height_nodes",
     "pack_orders_tiles",
     "successive_orders",
@@ -162,7 +163,7 @@ class SuccessiveOrdersResult:
     krylov : with ``keep_orders``, (N, orders + 1, orders + 1): per slab the R
         factor of the QR decomposition of its weighted sources ``[S_1 .. S_{n+1}]``
         (n its orders; zero beyond), the coordinates in which the tail's
-        least-squares problem is solved (:func:`_extrapolate`); with
+        least-squares problem is solved (:func:`extrapolate_orders`); with
         ``order_exits`` it redoes the extrapolation for any albedo
         (:mod:`harness.render.order_table`).
     """
@@ -392,7 +393,7 @@ def _successive_orders(
             for t in np.flatnonzero(active):
                 previous = estimate[t].copy()
                 for c in np.flatnonzero(filled[t]):
-                    estimate[t, c] = _extrapolate(
+                    estimate[t, c] = extrapolate_orders(
                         [s[t, :, c] for s in sources] + [following[t, :, c]],
                         np.array([e[t, c] for e in exits_per_order]),
                     )
@@ -446,7 +447,7 @@ def _successive_orders(
     )
 
 
-def _extrapolate(sources: list[np.ndarray], exits: np.ndarray) -> np.ndarray:
+def extrapolate_orders(sources: list[np.ndarray], exits: np.ndarray) -> np.ndarray:
     """Sum of all orders from the first N: minimal polynomial extrapolation.
 
     ``sources`` are S_1 .. S_{N+1} (weighted), ``exits`` the (N, k) detector

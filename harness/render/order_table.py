@@ -31,7 +31,7 @@ gives any albedo without a render:
 * orders rendered: ``sum_k (omega*)**k A*_k(tau*)``;
 * tail: the sources of the omega* problem are ``(omega*)**k S_k``, so the
   minimal polynomial extrapolation that the renders of that slab would have
-  made (:func:`harness.render.multiple_scattering._extrapolate`, Cabay and
+  made (:func:`harness.render.multiple_scattering.extrapolate_orders`, Cabay and
   Jackson 1976) is solved again in the stored Krylov coordinates, with the
   conservative slab's K orders (at least as many as that slab itself needs):
   minimise ``|(V - omega* KV) z - S_1|`` over z, total ``omega* z . A*``.  The

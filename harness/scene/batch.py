@@ -133,11 +133,12 @@ def image_size(tiles: Tiles) -> tuple[int, int]:
     return 2 * (tiles.tile_count + 2), 1
 
 
-def scene_files_digest(scene_dir: Path = SCENE_DIR) -> dict[str, str]:
-    """SHA-256 of every scene file, by name: part of each render's cache key."""
-    if not (scene_dir / BATCH_SCENE).is_file():
+def scene_files_digest(scene_dir: Path = SCENE_DIR, required: str = BATCH_SCENE) -> dict[str, str]:
+    """SHA-256 of every scene file in ``scene_dir`` (not its sub-folders), by name: part of each
+    render's cache key.  ``required`` is the file whose absence means a wrong folder."""
+    if not (scene_dir / required).is_file():
         raise FileNotFoundError(
-            f"scene {BATCH_SCENE} not found in {scene_dir}: run from a checkout with the package "
+            f"scene {required} not found in {scene_dir}: run from a checkout with the package "
             "installed editable (pip install -e .), or set POVLEAF_SCENES to the povscenes folder"
         )
     return {

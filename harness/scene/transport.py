@@ -17,7 +17,7 @@ import numpy as np
 from harness.model.params import ParameterError
 from harness.scene.batch import MediaQuality, number
 
-__all__ = ["RAY_GAP", "TRANSPORT_SCENE", "TransportBatch", "transport_include"]
+__all__ = ["RAY_GAP", "TRANSPORT_SCENE", "TransportBatch", "declare_floats", "declare_per_tile_vectors", "declare_vectors", "transport_include"]
 
 TRANSPORT_SCENE = "ms_transport.pov"
 #: Scene units between a detector ray's origin and the face of its slab.
@@ -60,16 +60,8 @@ class TransportBatch:
 def transport_include(batch: TransportBatch, quality: MediaQuality) -> str:
     """Text of ``transport.inc``: only ``#declare`` lines of numbers."""
     tiles, nodes = batch.source.shape[:2]
-
-    def floats(name, values):
-        body = ", ".join(number(v) for v in values)
-        return f"#declare {name} = array[{len(values)}] {{ {body} }};"
-
-    def vectors(name, rows):
-        body = ",\n  ".join(_vector(row) for row in rows)
-        return f"#declare {name} = array[{len(rows)}] {{\n  {body}\n}};"
-
-    source_rows = ",\n  ".join("{" + ", ".join(_vector(v) for v in tile) + "}" for tile in batch.source)
+    floats, vectors = declare_floats, declare_vectors
+    source_rows = declare_per_tile_vectors("Source", batch.source)
     lines = [
         "// transport.inc -- written by harness.scene.transport from validated numbers; do not edit.",
         f"#declare TileCount = {tiles};",
@@ -77,7 +69,7 @@ def transport_include(batch: TransportBatch, quality: MediaQuality) -> str:
         f"#declare MediaSamples = {quality.samples};",
         floats("SourceHeight", batch.heights),
         vectors("Extinction", batch.extinction),
-        f"#declare Source = array[{tiles}][{nodes}] {{\n  {source_rows}\n}};",
+        source_rows,
         f"#declare RayCount = {batch.ray_count};",
         "#declare RayTile = array[%d] { %s };" % (batch.ray_count, ", ".join(str(int(t)) for t in batch.ray_tile)),
         floats("RayBottom", batch.ray_bottom),
@@ -87,6 +79,25 @@ def transport_include(batch: TransportBatch, quality: MediaQuality) -> str:
         vectors("RayDirection", batch.ray_direction),
     ]
     return "\n".join(lines) + "\n"
+
+
+def declare_floats(name: str, values) -> str:
+    """``#declare name = array[n] { ... };`` of validated floats."""
+    body = ", ".join(number(v) for v in values)
+    return f"#declare {name} = array[{len(values)}] {{ {body} }};"
+
+
+def declare_vectors(name: str, rows) -> str:
+    """``#declare name = array[n] { <...>, ... };`` of validated float vectors."""
+    body = ",\n  ".join(_vector(row) for row in rows)
+    return f"#declare {name} = array[{len(rows)}] {{\n  {body}\n}};"
+
+
+def declare_per_tile_vectors(name: str, table) -> str:
+    """``#declare name = array[tiles][nodes] { {<...>, ...}, ... };`` of validated float vectors."""
+    tiles, nodes = len(table), len(table[0])
+    rows = ",\n  ".join("{" + ", ".join(_vector(v) for v in tile) + "}" for tile in table)
+    return f"#declare {name} = array[{tiles}][{nodes}] {{\n  {rows}\n}};"
 
 
 def _vector(values) -> str:

@@ -51,6 +51,13 @@ background { rgb 0 }
   pigment { rgbt 1 }
   finish { ambient 0 diffuse 0 specular 0 reflection { 0, 1 fresnel on } conserve_energy }
 }
+// The slab copy's ends along x, at the ray's path limit: black, so that the ray
+// stops there (a clear end would send near-vertical rays back by total internal
+// reflection, for up to MaxTraceLevel more legs of negligible light).
+#declare EndTexture = texture {
+  pigment { rgb 0 }
+  finish { ambient 0 diffuse 0 specular 0 }
+}
 // The cavity's wall: clear and not reflecting, crossed along its normal.
 #declare CavityTexture = texture {
   pigment { rgbt 1 }
@@ -101,19 +108,21 @@ background { rgb 0 }
 #declare Ray = 0;
 #while (Ray < RayCount)
   #declare Z = Ray * RayPitch;
-  #declare SlabCopy = box {
-    <RayXMin[Ray], 0, Z - EmissionSlabDepth / 2>, <RayXMax[Ray], 1, Z + EmissionSlabDepth / 2>
+  #declare SlabCopy = intersection {
+    plane { y, 1 texture { FaceTexture } }   // the top face
+    plane { -y, 0 texture { FaceTexture } }  // the bottom face
+    box { <RayXMin[Ray], -1, Z - EmissionSlabDepth / 2>, <RayXMax[Ray], 2, Z + EmissionSlabDepth / 2>
+          texture { EndTexture } }
   }
   #if (RayInside[Ray])
     difference {
       object { SlabCopy }
       sphere { RayOrigin[Ray] + <0, 0, Z>, CavityRadius texture { CavityTexture } }
-      texture { FaceTexture }
       hollow
       interior { TileInterior[RayTile[Ray]] }
     }
   #else
-    object { SlabCopy texture { FaceTexture } hollow interior { TileInterior[RayTile[Ray]] } }
+    object { SlabCopy hollow interior { TileInterior[RayTile[Ray]] } }
   #end
   #declare Ray = Ray + 1;
 #end

@@ -134,7 +134,8 @@ def dielectric_successive_orders(
         :data:`INDEX_RANGE`; 1 is an index-matched slab.
     quality : OrdersQuality
         ``streams`` (``forward_streams`` for g >= ``forward_g``) directions per
-        hemisphere, split evenly between the escape and the trapped cone;
+        hemisphere, split evenly between the escape and the trapped cone (all in
+        the escape cone for n = 1);
         ``depth_nodes`` and ``media`` (``thick_*`` beyond ``thick_optical_depth``);
         orders, tolerance and ``path_limit`` as for the index-matched slab.
     cache, timeout_s, workers, backend
@@ -193,7 +194,8 @@ def _orders_of_group(
 ) -> dict:
     """The successive orders of slabs that share g, the face index and the discretisation."""
     n_slabs = len(params)
-    quad = dielectric_hemisphere_quadrature(streams - streams // 2, max(streams // 2, 1), n)
+    escaping = streams if n == 1.0 else streams - streams // 2  # n = 1 traps nothing
+    quad = dielectric_hemisphere_quadrature(escaping, max(streams - escaping, 1), n)
     m = quad.mu.size
     dirs_mu = np.concatenate([quad.mu, -quad.mu])  # propagation cosines: + up, - down
     wq = np.concatenate([quad.weight, quad.weight])

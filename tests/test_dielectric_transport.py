@@ -59,12 +59,13 @@ def one_direction_batch(index, k, mu, heights, up_source, down_source, at):
     """Tile 0: light travelling up in |mu|; tile 1: down.  Inside rays at ``at``, then the
     exits through the top and the bottom face when |mu| escapes (as the driver places them)."""
     sin, tan = np.sqrt(1 - mu**2), np.sqrt(1 - mu**2) / mu
-    origins, directions, tiles, inside = [], [], [], []
+    origins, directions, tiles, inside, start = [], [], [], [], []
     for tile, sign in ((0, 1.0), (1, -1.0)):
         for h in at:
             camera = np.array([sin, -sign * mu, 0.0])
             first_leg = h if sign > 0 else 1 - h
             origins.append(np.array([(2 - first_leg) * tan, h, 0.0]) - CAVITY_RADIUS * camera)
+            start.append((2 - first_leg) * tan)
             directions.append(camera)
             tiles.append(tile)
             inside.append(True)
@@ -73,6 +74,7 @@ def one_direction_batch(index, k, mu, heights, up_source, down_source, at):
         sin_out = index * sin
         for tile, sign in ((0, 1.0), (1, -1.0)):
             origins.append([tan - OUTSIDE_GAP * sin_out / mu_out, 1 + OUTSIDE_GAP if sign > 0 else -OUTSIDE_GAP, 0])
+            start.append(tan)
             directions.append([sin_out, -sign * mu_out, 0])
             tiles.append(tile)
             inside.append(False)
@@ -81,7 +83,7 @@ def one_direction_batch(index, k, mu, heights, up_source, down_source, at):
     return DielectricTransportBatch(
         face_index=index, heights=heights, extinction=np.full((2, 3), k), leg_width=np.full(2, tan),
         source_odd=sources, source_even=sources[::-1], ray_tile=np.array(tiles), ray_inside=np.array(inside),
-        ray_x_min=np.full(rays, 0.5 * tan), ray_x_max=np.full(rays, 3 * tan + 25 / k * sin + 1),
+        ray_x_min=np.full(rays, 0.5 * tan), ray_x_max=np.array(start) + 20 / k * sin + 1e-3,  # 20 mean free paths, as the driver
         ray_origin=np.array(origins, float), ray_direction=np.array(directions, float))
 
 
@@ -90,6 +92,7 @@ def one_direction_batch(index, k, mu, heights, up_source, down_source, at):
     (1.45, 0.7, 0.85),  # escapes: Fresnel reflection 0.05 at each face
     (1.45, 0.7, 0.5),   # trapped: totally reflected at both faces
     (1.45, 0.05, 0.3),  # trapped in a nearly clear slab: about 50 reflections
+    (1.0, 4.0, 0.02),   # index-matched, grazing through a dense slab
     (1.33, 3.0, 0.2),   # trapped, dense
     (1.55, 0.2, 0.95),  # escapes, nearly normal
 ])

@@ -334,6 +334,7 @@ def _render_order(
     exit_origin = np.stack([tan[exit_dir] - OUTSIDE_GAP * sin_out / mu_out,
                             np.where(up_exit, 1.0 + OUTSIDE_GAP, -OUTSIDE_GAP), 0 * mu_out], axis=1)
     all_dir = np.concatenate([ray_dir, exit_dir])
+    start_x = np.concatenate([node_x, tan[exit_dir]])  # where each ray's path in the slab begins
     lightest = np.where(extinction[live] > 0, extinction[live], np.inf).min(axis=1)
     reach = np.minimum(np.where(np.isinf(lightest), 1e4, path_limit / lightest), 1e5)  # path length, per tile
     chunks = [slice(i, i + TILES_PER_RENDER) for i in range(0, live.size, TILES_PER_RENDER)]
@@ -341,7 +342,9 @@ def _render_order(
     def render(chunk: slice) -> np.ndarray:
         tiles_here = live[chunk]
         count = tiles_here.size
-        x_max = 2.0 * tan[all_dir][None, :] + reach[chunk, None] * sin[all_dir][None, :] + 1e-3
+        # the copy ends (black) after path_limit mean free paths: on a grazing first leg too, so that
+        # POV-Ray's intervals along it stay a fraction of a mean free path
+        x_max = start_x[None, :] + reach[chunk, None] * sin[all_dir][None, :] + 1e-3
         batch = DielectricTransportBatch(
             face_index=n,
             heights=heights,

@@ -81,7 +81,7 @@ def one_direction_batch(index, k, mu, heights, up_source, down_source, at):
     rays = len(tiles)
     sources = np.stack([up_source, down_source])[:, :, None] * np.ones(3)
     return DielectricTransportBatch(
-        face_index=index, heights=heights, extinction=np.full((2, 3), k), leg_width=np.full(2, tan),
+        face_index=index, heights=heights, extinction=np.full((2, heights.size, 3), k), leg_width=np.full(2, tan),
         source_odd=sources, source_even=sources[::-1], ray_tile=np.array(tiles), ray_inside=np.array(inside),
         ray_x_min=np.full(rays, 0.5 * tan), ray_x_max=np.array(start) + 20 / k * sin + 1e-3,  # 20 mean free paths, as the driver
         ray_origin=np.array(origins, float), ray_direction=np.array(directions, float))
@@ -120,7 +120,7 @@ def test_include_holds_numbers_only_and_refuses_bad_batches():
     with pytest.raises(ParameterError, match="face index"):
         DielectricTransportBatch(**{**fields, "face_index": 0.5})
     with pytest.raises(ParameterError, match="non-finite"):
-        DielectricTransportBatch(**{**fields, "extinction": np.full((2, 3), np.nan)})
+        DielectricTransportBatch(**{**fields, "extinction": np.full((2, 6, 3), np.nan)})
     with pytest.raises(ParameterError, match="leg width"):
         DielectricTransportBatch(**{**fields, "leg_width": np.zeros(2)})
     with pytest.raises(ParameterError, match="x_min < x_max"):

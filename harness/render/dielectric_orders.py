@@ -73,6 +73,7 @@ __all__ = [
     "DielectricOrdersResult",
     "dielectric_successive_orders",
     "interior_heights",
+    "layer_heights",
 ]
 
 #: Refractive indices accepted (relative to the air outside, unitless).
@@ -118,6 +119,7 @@ def dielectric_successive_orders(
     index,
     quality: OrdersQuality = OrdersQuality(),
     *,
+    lower_layer: LeafParams | None = None,
     cache: RenderCache | None = None,
     timeout_s: float = 600.0,
     workers: int | None = None,
@@ -129,6 +131,7 @@ def dielectric_successive_orders(
     ----------
     params : LeafParams
         The slabs (absorption and scattering coefficients, thickness, g).
+        With ``lower_layer``, the upper layer of each leaf.
     index : float or array_like, shape (N,)
         Refractive index of each slab relative to the air on both sides, in
         :data:`INDEX_RANGE`; 1 is an index-matched slab.
@@ -138,6 +141,11 @@ def dielectric_successive_orders(
         the escape cone for n = 1);
         ``depth_nodes`` and ``media`` (``thick_*`` beyond ``thick_optical_depth``);
         orders, tolerance and ``path_limit`` as for the index-matched slab.
+    lower_layer : LeafParams, optional
+        A second layer under each slab, of the same g: the leaf is then the two
+        layers stacked with no index step between them (each drawn over half the
+        thickness; only optical depths matter), POV-Ray carrying the light across
+        the interface with its angular distribution.
     cache, timeout_s, workers, backend
         As :func:`harness.render.multiple_scattering.successive_orders`.
 
@@ -149,7 +157,7 @@ def dielectric_successive_orders(
     ------
     harness.model.params.ParameterError
         If an index is not a finite number in :data:`INDEX_RANGE`, or its shape does
-        not match ``params``.
+        not match ``params``; if ``lower_layer`` has another length or g.
     """
     n_slabs = len(params)
     index = np.broadcast_to(np.asarray(index, dtype=float), (n_slabs,)) if np.ndim(index) == 0 \
@@ -158,6 +166,8 @@ def dielectric_successive_orders(
         raise ParameterError(f"need one refractive index per slab ({n_slabs}), got shape {index.shape}")
     if not (np.isfinite(index).all() and ((index >= INDEX_RANGE[0]) & (index <= INDEX_RANGE[1])).all()):
         raise ParameterError(f"refractive indices must lie in [{INDEX_RANGE[0]}, {INDEX_RANGE[1]}]")
+    if lower_layer is not None and (len(lower_layer) != n_slabs or not np.array_equal(lower_layer.g, params.g)):
+        raise ParameterError("the lower layer needs one slab per upper slab, with the same g")
     cache = cache if cache is not None else RenderCache(default_cache_dir())
     if backend is None:
         backend = InProcessBackend(RENDERS_PER_WORKER * (workers or os.cpu_count() or 1))
@@ -165,7 +175,8 @@ def dielectric_successive_orders(
            ("reflectance", "transmittance", "unscattered_transmittance", "collimated_reflectance", "truncation")}
     orders = np.zeros(n_slabs, dtype=int)
     renders = 0
-    thick = params.optical_thickness > quality.thick_optical_depth
+    total_tau = params.optical_thickness + (0.0 if lower_layer is None else lower_layer.optical_thickness)
+    thick = total_tau > quality.thick_optical_depth
     keys = np.stack([params.g, index, thick], axis=1)
     for key in np.unique(keys, axis=0):
         members = np.flatnonzero((keys == key).all(axis=1))
@@ -173,7 +184,8 @@ def dielectric_successive_orders(
         streams = quality.forward_streams if g >= quality.forward_g else quality.streams
         nodes = quality.thick_depth_nodes if is_thick else quality.depth_nodes
         media = quality.thick_media if is_thick else quality.media
-        group = _orders_of_group(params[members], n, streams, nodes, media, quality, cache, timeout_s, backend)
+        layers = [params[members]] + ([] if lower_layer is None else [lower_layer[members]])
+        group = _orders_of_group(layers, n, streams, nodes, media, quality, cache, timeout_s, backend)
         for name in out:
             out[name][members] = group[name]
         orders[members] = group["orders"]
@@ -181,8 +193,23 @@ def dielectric_successive_orders(
     return DielectricOrdersResult(orders=orders, renders=renders, **out)
 
 
+def layer_heights(count: int, layers: int) -> tuple[np.ndarray, np.ndarray]:
+    """Depth nodes of a slab of ``layers`` equal-height layers, and the layer of each (0 = top).
+
+    Each layer gets ``count // layers`` Chebyshev-spaced nodes; an interface is a height
+    given twice (the node below it and the node above it), so that the sources may jump.
+    """
+    if layers == 1:
+        return interior_heights(count), np.zeros(count, dtype=int)
+    per_layer = count // layers
+    edges = np.linspace(0.0, 1.0, layers + 1)
+    edges[0], edges[-1] = FACE_CLEARANCE, 1.0 - FACE_CLEARANCE
+    heights = np.concatenate([lo + (hi - lo) * height_nodes(per_layer) for lo, hi in zip(edges[:-1], edges[1:])])
+    return heights, np.repeat(np.arange(layers)[::-1], per_layer)
+
+
 def _orders_of_group(
-    params: LeafParams,
+    layers: list[LeafParams],
     n: float,
     streams: int,
     depth_nodes: int,
@@ -192,41 +219,52 @@ def _orders_of_group(
     timeout_s: float,
     backend: Backend,
 ) -> dict:
-    """The successive orders of slabs that share g, the face index and the discretisation."""
-    n_slabs = len(params)
+    """The successive orders of slabs (one or two layers each, top first) that share g, the
+    face index and the discretisation."""
+    n_slabs = len(layers[0])
     escaping = streams if n == 1.0 else streams - streams // 2  # n = 1 traps nothing
     quad = dielectric_hemisphere_quadrature(escaping, max(streams - escaping, 1), n)
     m = quad.mu.size
     dirs_mu = np.concatenate([quad.mu, -quad.mu])  # propagation cosines: + up, - down
     wq = np.concatenate([quad.weight, quad.weight])
-    heights = interior_heights(depth_nodes)
+    heights, node_layer = layer_heights(depth_nodes, len(layers))
 
-    tau = params.optical_thickness
-    omega = np.divide(params.sigma_s * params.thickness, tau, out=np.zeros(n_slabs), where=tau > 0)
-    g = float(params.g[0])
+    g = float(layers[0].g[0])
     f = delta_m_fraction(g, 2 * m)
-    ext = delta_m_scaling(omega, tau, f)[1]  # sigma_t* per unit thickness
-    sca = tau * omega * (1.0 - f)
+    # per layer, per unit height of the scene (a layer spans 1 / len(layers) of it): delta-M's
+    # sigma_t* and sigma_s*, and the true optical depth
+    ext_l, sca_l, tau_l = [], [], []
+    for layer in layers:
+        tau = layer.optical_thickness
+        omega = np.divide(layer.sigma_s * layer.thickness, tau, out=np.zeros(n_slabs), where=tau > 0)
+        ext_l.append(len(layers) * delta_m_scaling(omega, tau, f)[1])
+        sca_l.append(len(layers) * tau * omega * (1.0 - f))
+        tau_l.append(tau)
+    ext_nodes = np.stack(ext_l)[node_layer].T  # (N, K)
+    sca_nodes = np.stack(sca_l)[node_layer].T
     moments = delta_m_moments(g, 2 * m)[1]
     phase = phase_matrix(moments, dirs_mu, dirs_mu)
     phase *= 2.0 / (phase @ wq)[:, None]  # (1/2) sum_j w_j p(mu_i, mu_j) = 1 on the split rule
     beam_phase = phase_matrix(moments, dirs_mu, [-1.0, 1.0])  # from the down and the up beam
 
-    layout = pack_orders_tiles(params.g, ext, quality.max_channel_ratio)
+    total_ext = np.sum(ext_l, axis=0) / len(layers)  # tau* of the whole leaf
+    layout = pack_orders_tiles(layers[0].g, total_ext, quality.max_channel_ratio)
     tiles = layout.index.shape[0]
     filled = layout.index >= 0
     leaf = np.where(filled, layout.index, 0)
-    t_ext = np.where(filled, ext[leaf], 0.0)  # (tiles, 3)
-    t_sca = np.where(filled, sca[leaf], 0.0)
-    t_tau = np.where(filled, tau[leaf], 0.0)
+    t_ext = np.where(filled[:, None, :], ext_nodes[leaf].transpose(0, 2, 1), 0.0)  # (tiles, K, 3)
+    t_sca = np.where(filled[:, None, :], sca_nodes[leaf].transpose(0, 2, 1), 0.0)
+    t_tau = np.where(filled, np.sum(tau_l, axis=0)[leaf], 0.0)  # (tiles, 3)
 
     # the sun's beam inside, its reflections between the faces summed (delta-M extinction)
+    below = _depth_below(heights, t_ext)  # (tiles, K, 3) tau* under each node
+    t_total = below[:, -1] + t_ext[:, -1] * (1.0 - heights[-1])
     r0 = float(normal_fresnel_reflectance(n))
-    e_star = np.exp(-t_ext)
+    e_star = np.exp(-t_total)
     bounce = 1.0 / (1.0 - r0**2 * e_star**2)
-    down = (1.0 - r0) * bounce[:, None, :] * np.exp(-t_ext[:, None, :] * (1.0 - heights)[None, :, None])
-    up = (1.0 - r0) * r0 * (e_star * bounce)[:, None, :] * np.exp(-t_ext[:, None, :] * heights[None, :, None])
-    source = (t_sca[:, None, None, :] / (4 * np.pi)) * (
+    down = (1.0 - r0) * bounce[:, None, :] * np.exp(-(t_total[:, None, :] - below))
+    up = (1.0 - r0) * r0 * (e_star * bounce)[:, None, :] * np.exp(-below)
+    source = (t_sca[:, None] / (4 * np.pi)) * (
         beam_phase[None, :, 0, None, None] * down[:, None] + beam_phase[None, :, 1, None, None] * up[:, None]
     )  # (tiles, dirs, nodes, 3)
 
@@ -246,7 +284,7 @@ def _orders_of_group(
         orders[active] = order
         exits_per_order.append(np.stack([np.einsum("e,tec->tc", outside_flux, top),
                                          np.einsum("e,tec->tc", outside_flux, bottom)], axis=-1))
-        source = 0.5 * t_sca[:, None, None, :] * np.einsum("ij,tjkc->tikc", phase * wq[None, :], inside)
+        source = 0.5 * t_sca[:, None] * np.einsum("ij,tjkc->tikc", phase * wq[None, :], inside)
         last_order = order == quality.max_orders
         if order >= quality.min_orders and ((order - quality.min_orders) % quality.check_every == 0 or last_order):
             following = source.reshape(tiles, -1, CHANNELS) * node_weight[None, :, None]
@@ -261,7 +299,7 @@ def _orders_of_group(
             if not active.any():
                 break
 
-    collimated_r = r0 + (1.0 - r0) ** 2 * r0 * e_star**2 * bounce
+    collimated_r = r0 + (1.0 - r0) ** 2 * r0 * e_star**2 * bounce  # (tiles, 3)
     collimated_t = (1.0 - r0) ** 2 * e_star * bounce
     e_true = np.exp(-t_tau)
     unscattered = (1.0 - r0) ** 2 * e_true / (1.0 - r0**2 * e_true**2)
@@ -282,6 +320,14 @@ def _orders_of_group(
     }
 
 
+def _depth_below(heights: np.ndarray, extinction: np.ndarray) -> np.ndarray:
+    """Optical depth from the bottom face up to each node, (tiles, K, 3), for an extinction
+    (tiles, K, 3) linear between nodes, a step at a repeated height, constant next to the faces."""
+    steps = 0.5 * (extinction[:, 1:] + extinction[:, :-1]) * np.diff(heights)[None, :, None]
+    start = extinction[:, :1] * heights[0]
+    return np.concatenate([start, start + np.cumsum(steps, axis=1)], axis=1)
+
+
 def _render_order(
     source: np.ndarray,
     extinction: np.ndarray,
@@ -296,7 +342,8 @@ def _render_order(
     backend: Backend,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One order's radiance: inside (tiles, dirs, nodes, 3), and what POV-Ray carries out
-    through the top and the bottom face at the outside nodes (tiles, escaping, 3)."""
+    through the top and the bottom face at the outside nodes (tiles, escaping, 3).
+    ``extinction`` is (tiles, nodes, 3)."""
     tiles, dirs, nodes, _ = source.shape
     m = dirs // 2
     inside = np.zeros_like(source)
@@ -335,7 +382,7 @@ def _render_order(
                             np.where(up_exit, 1.0 + OUTSIDE_GAP, -OUTSIDE_GAP), 0 * mu_out], axis=1)
     all_dir = np.concatenate([ray_dir, exit_dir])
     start_x = np.concatenate([node_x, tan[exit_dir]])  # where each ray's path in the slab begins
-    lightest = np.where(extinction[live] > 0, extinction[live], np.inf).min(axis=1)
+    lightest = np.where(extinction[live] > 0, extinction[live], np.inf).min(axis=(1, 2))
     reach = np.minimum(np.where(np.isinf(lightest), 1e4, path_limit / lightest), 1e5)  # path length, per tile
     chunks = [slice(i, i + TILES_PER_RENDER) for i in range(0, live.size, TILES_PER_RENDER)]
 

@@ -40,14 +40,15 @@ CAVITY_RADIUS = 5e-4
 class DielectricTransportBatch:
     """Everything one transport render needs, as arrays of validated numbers.
 
-    Heights are in units of the slab thickness (0 = bottom, 1 = top), extinction in
-    1/thickness, sources in radiance per unit thickness of path, ``leg_width`` the
-    tangent of each tile's direction (scene units along x per unit of height).
+    Heights are in units of the slab thickness (0 = bottom, 1 = top; a height given
+    twice is the interface of two layers), extinction in 1/thickness at every height,
+    sources in radiance per unit thickness of path, ``leg_width`` the tangent of each
+    tile's direction (scene units along x per unit of height).
     """
 
     face_index: float
-    heights: np.ndarray  # (K,) increasing, within (0, 1)
-    extinction: np.ndarray  # (tiles, 3)
+    heights: np.ndarray  # (K,) non-decreasing, within (0, 1)
+    extinction: np.ndarray  # (tiles, K, 3)
     leg_width: np.ndarray  # (tiles,)
     source_odd: np.ndarray  # (tiles, K, 3)
     source_even: np.ndarray  # (tiles, K, 3)
@@ -65,6 +66,8 @@ class DielectricTransportBatch:
                 raise ParameterError(f"dielectric transport batch {name} has non-finite values")
         if not 1.0 <= self.face_index <= 3.0:
             raise ParameterError(f"face index must lie in [1, 3], got {self.face_index}")
+        if np.any(np.diff(self.heights) < 0) or np.any(np.diff(self.heights)[1:] + np.diff(self.heights)[:-1] == 0):
+            raise ParameterError("heights must not decrease, and no height may appear three times")
         if (self.extinction < 0).any() or (self.leg_width <= 0).any():
             raise ParameterError("extinction must be >= 0 and every leg width > 0")
         if not (self.ray_x_min < self.ray_x_max).all():
@@ -86,7 +89,7 @@ def dielectric_transport_include(batch: DielectricTransportBatch, quality: Media
         f"#declare MediaIntervals = {quality.intervals};",
         f"#declare MediaSamples = {quality.samples};",
         declare_floats("SourceHeight", batch.heights),
-        declare_vectors("Extinction", batch.extinction),
+        declare_per_tile_vectors("Extinction", batch.extinction),
         declare_floats("LegWidth", batch.leg_width),
         declare_per_tile_vectors("SourceOdd", batch.source_odd),
         declare_per_tile_vectors("SourceEven", batch.source_even),

@@ -27,7 +27,7 @@
 #version 3.7;
 
 #ifndef (TransportInclude) #declare TransportInclude = "transport.inc"; #end
-#include TransportInclude  // TileCount, FaceIndex, SourceHeight[], Extinction[], LegWidth[], SourceOdd[][], SourceEven[][], Ray*[]
+#include TransportInclude  // TileCount, FaceIndex, SourceHeight[], Extinction[][], LegWidth[], SourceOdd[][], SourceEven[][], Ray*[]
 
 #ifndef (RayPitch)          #declare RayPitch = 1.0;          #end  // scene units between the rays' slabs, along z
 #ifndef (EmissionSlabDepth) #declare EmissionSlabDepth = 0.5; #end  // scene units, a slab copy along z
@@ -64,15 +64,18 @@ background { rgb 0 }
   finish { ambient 0 diffuse 0 specular 0 }
 }
 
-// Emission over height: entry k holds the rgb source at SourceHeight[k] (the
-// gradient is scaled by 2 so that the top face, y = 1, maps to 0.5).
-#macro HeightProfile(Source, Tile)
+// A value over height (an emission, or the extinction): entry k holds the rgb
+// value at SourceHeight[k], linear between entries and a step where a height
+// repeats (the interface of two layers); constant beyond the first and the last
+// node, next to the faces.  The gradient is scaled by 2 so that the top face,
+// y = 1, maps to 0.5.
+#macro HeightProfile(Values, Tile)
   density {
     gradient y scale 2
     density_map {
       #local K = 0;
       #while (K < dimension_size(SourceHeight, 1))
-        [SourceHeight[K] / 2 rgb Source[Tile][K]]
+        [SourceHeight[K] / 2 rgb Values[Tile][K]]
         #local K = K + 1;
       #end
     }
@@ -84,10 +87,10 @@ background { rgb 0 }
 #while (Tile < TileCount)
   #declare TileInterior[Tile] = interior {
     ior FaceIndex
-    media {
+    media {  // extinction over height: one value for a slab, a step between two layers
       method 2 intervals MediaIntervals samples MediaSamples, MediaSamples jitter 0
-      absorption rgb Extinction[Tile]
-      density { rgb 1 }  // explicit, as in emission_slab.inc
+      absorption rgb 1
+      HeightProfile(Extinction, Tile)
     }
     media {  // the odd legs: light travelling in the tile's direction
       method 2 intervals MediaIntervals samples MediaSamples, MediaSamples jitter 0

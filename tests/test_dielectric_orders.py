@@ -8,9 +8,15 @@ import numpy as np
 import pytest
 
 from harness.model.params import LeafParams, ParameterError
+from harness.physics.adding_doubling import stacked_slabs_fluxes
 from harness.physics.dielectric_slab import dielectric_slab, unscattered_transmittance
 from harness.render.cache import RenderCache
-from harness.render.dielectric_orders import FACE_CLEARANCE, dielectric_successive_orders, interior_heights
+from harness.render.dielectric_orders import (
+    FACE_CLEARANCE,
+    dielectric_successive_orders,
+    interior_heights,
+    layer_heights,
+)
 from harness.render.multiple_scattering import OrdersQuality
 
 #: What a leaf model needs: POV-Ray within 0.005 of the exact R and T.
@@ -36,6 +42,14 @@ def test_depth_nodes_leave_room_for_the_cavities():
     assert np.all(np.diff(y) > 0)
 
 
+def test_two_layers_meet_at_a_repeated_node():
+    y, layer = layer_heights(48, 2)
+    assert y.size == 48 and np.all(np.diff(y) >= 0)
+    assert np.count_nonzero(np.diff(y) == 0) == 1 and y[23] == y[24] == 0.5
+    assert (layer[:24] == 1).all() and (layer[24:] == 0).all()  # the lower layer first, from the bottom
+    assert y[0] == pytest.approx(FACE_CLEARANCE) and y[-1] == pytest.approx(1 - FACE_CLEARANCE)
+
+
 def test_refuses_bad_indices_before_rendering(tmp_path):
     leaves = slabs([1.0, 2.0], [0.9, 0.9], 0.5)
     for bad in (0.9, 2.5, float("nan")):
@@ -43,6 +57,9 @@ def test_refuses_bad_indices_before_rendering(tmp_path):
             dielectric_successive_orders(leaves, bad, cache=RenderCache(tmp_path))
     with pytest.raises(ParameterError, match="one refractive index per slab"):
         dielectric_successive_orders(leaves, [1.4, 1.4, 1.4], cache=RenderCache(tmp_path))
+    with pytest.raises(ParameterError, match="lower layer"):
+        dielectric_successive_orders(leaves, 1.4, lower_layer=slabs([1.0, 2.0], [0.9, 0.9], 0.3),
+                                     cache=RenderCache(tmp_path))
     assert not any(tmp_path.iterdir())  # nothing rendered
 
 
@@ -71,5 +88,44 @@ def test_orders_match_adding_doubling_with_fresnel_faces(tmp_path, g, index):
     albedo = np.array([0.9, 0.9, 0.99, 0.95, 0.5, 0.999])
     got = dielectric_successive_orders(slabs(tau, albedo, g), index, cache=RenderCache(tmp_path))
     r, t = exact(tau, albedo, g, index)
+    np.testing.assert_allclose(got.reflectance, r, atol=TARGET)
+    np.testing.assert_allclose(got.transmittance, t, atol=TARGET)
+
+
+def two_layer_leaves(g):
+    """Whole-leaf optical depths and the upper layer's shares: absorption on top or below,
+    scattering split unevenly, and two equal halves of a bright thick leaf."""
+    tau_a, tau_s = np.array([0.05, 0.3, 1.0, 0.02]), np.array([3.0, 3.0, 2.0, 6.0])
+    fa, fs = np.array([0.8, 0.2, 0.5, 0.5]), np.array([0.3, 0.7, 0.5, 0.5])
+    top = LeafParams(sigma_a=fa * tau_a, sigma_s=fs * tau_s, g=np.full(4, g))
+    low = LeafParams(sigma_a=(1 - fa) * tau_a, sigma_s=(1 - fs) * tau_s, g=np.full(4, g))
+    return top, low
+
+
+@pytest.mark.requires_povray
+def test_two_equal_layers_are_the_slab_with_its_faces(tmp_path):
+    """The layered path with faces: two equal halves at n 1.45 against iadpython's one slab
+    (coarse: 8 streams, 24 nodes).  Measured |dR| <= 3e-5, |dT| <= 1.2e-4."""
+    half = slabs([0.6], [0.9], 0.5)
+    quality = OrdersQuality(streams=8, depth_nodes=24)
+    got = dielectric_successive_orders(half, 1.45, quality, lower_layer=half, cache=RenderCache(tmp_path))
+    r, t = exact([1.2], [0.9], 0.5, 1.45)
+    np.testing.assert_allclose(got.reflectance, r, atol=COARSE_TOLERANCE)
+    np.testing.assert_allclose(got.transmittance, t, atol=COARSE_TOLERANCE)
+
+
+@pytest.mark.requires_povray
+@pytest.mark.slow
+@pytest.mark.parametrize("g", [0.5, 0.85])
+def test_two_layers_match_the_exact_adding_of_their_matrices(tmp_path, g):
+    """Two index-matched layers against adding-doubling's matrix adding of the same layers
+    (harness.physics.adding_doubling.stacked_slabs_fluxes), where the loop's two_layer effect
+    (diffuse light between the layers) misses by up to 0.012 at g 0.5 and 0.051 at g 0.85.
+    Measured: |dR| <= 0.0035, |dT| <= 0.0017 at g 0.5 (the bright thick leaf, both low)."""
+    top, low = two_layer_leaves(g)
+    got = dielectric_successive_orders(top, 1.0, lower_layer=low, cache=RenderCache(tmp_path))
+    tau = np.stack([top.optical_thickness, low.optical_thickness], axis=1)
+    albedo = np.stack([top.sigma_s, low.sigma_s], axis=1) / tau
+    r, t = stacked_slabs_fluxes(g, tau, albedo).T
     np.testing.assert_allclose(got.reflectance, r, atol=TARGET)
     np.testing.assert_allclose(got.transmittance, t, atol=TARGET)

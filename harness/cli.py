@@ -556,6 +556,9 @@ def _export_commands(sub) -> None:
     ren.add_argument("folder", type=Path, help="an exported leaf folder")
     ren.add_argument("--out", type=Path, default=None, help="CSV to write (default FOLDER/rt.csv)")
     ren.add_argument("--cache", type=Path, default=None, help=f"render cache (default: {default_cache_dir()})")
+    ren.add_argument("--geometry", action="store_true",
+                     help="draw the faces (surface, dielectric_faces) and the layers (two_layer) as POV-Ray geometry "
+                     "instead of the loop's formulas after the slab; writes FOLDER/rt_geometry.csv")
     ren.set_defaults(run=_render_scene, default_run_id=None)
 
 
@@ -598,17 +601,20 @@ def _export(args, argv) -> int:
 
 def _render_scene(args, argv) -> int:
     """``render-scene``: an exported folder in full (every order, the effects), rt.csv."""
-    from harness.loop.scene_render import render_scene
+    from harness.loop.scene_render import render_scene, render_scene_geometry
     from harness.render.slab_table import PovraySlabModel
     from harness.report.tables import write_csv
     from harness.scene.export import ExportError
 
-    engine = PovraySlabModel(forward_kwargs={"cache": RenderCache(args.cache)} if args.cache else {})
     try:
-        rendering = render_scene(args.folder, engine=engine)
+        if args.geometry:
+            rendering = render_scene_geometry(args.folder, cache=RenderCache(args.cache) if args.cache else None)
+        else:
+            engine = PovraySlabModel(forward_kwargs={"cache": RenderCache(args.cache)} if args.cache else {})
+            rendering = render_scene(args.folder, engine=engine)
     except ExportError as err:
         raise InputError(str(err)) from err
-    out = args.out or args.folder / "rt.csv"
+    out = args.out or args.folder / ("rt_geometry.csv" if args.geometry else "rt.csv")
     write_csv(out, ["wavelength_nm", "R", "T"], [[float(w), float(r), float(t)] for w, r, t in zip(
         rendering.wavelength_nm, rendering.reflectance, rendering.transmittance)])
     diff = rendering.model_difference()

@@ -207,3 +207,36 @@ def test_the_loop_report_exports_the_leaves_it_names(tmp_path):
     assert np.abs(rounded.transmittance - exported.model_t).max() < 2e-5
     assert main(["export", str(run), "leaf"]) == 0  # the report's folder has a manifest: replaced
     assert "leaves.csv" in read_leaf_folder(run / "exports" / "leaf").source
+
+
+# --------------------------------------------------------------------------- faces and layers as geometry
+
+
+@pytest.mark.requires_povray
+def test_geometry_render_of_a_two_layer_leaf_is_the_exact_stack(tmp_path):
+    """``render_scene_geometry``: the folder's two layers rendered as one POV-Ray slab of two
+    layers, against adding-doubling's matrix adding of the same layers (about 8 s).
+    Measured (2026-12-21) at 800 and 1200 nm: |dR| <= 5.8e-4, |dT| <= 5.6e-4, both low; the
+    loop's diffuse adding in leaf.json: R +0.0100, T -0.0099."""
+    from harness.loop.scene_render import render_scene_geometry
+    from harness.physics.adding_doubling import stacked_slabs_fluxes
+    from harness.render.cache import RenderCache
+
+    effects = ("multiple_scattering", "sphere_detection", "two_layer")
+    params = {k: v for k, v in PARAMS.items() if k.startswith("two_layer.")}
+    folder = _export(tmp_path / "leaf", [800.0, 1200.0], effects, params)
+    got = render_scene_geometry(folder, cache=RenderCache(tmp_path / "c"))
+    bands = read_leaf_folder(folder).bands
+    tau = bands.absorption_depth + bands.scattering_depth
+    exact_r, exact_t = stacked_slabs_fluxes(LEAF.g, tau, bands.scattering_depth / tau).T
+    np.testing.assert_allclose(got.reflectance, exact_r, atol=2e-3)
+    np.testing.assert_allclose(got.transmittance, exact_t, atol=2e-3)
+    # the loop's diffuse adding of the same layers, in leaf.json, is further off
+    assert np.abs(got.reflectance - got.leaf.model_r).max() > 2 * np.abs(got.reflectance - exact_r).max()
+
+
+def test_geometry_render_refuses_effects_it_cannot_draw(tmp_path, capsys):
+    folder = _export(tmp_path / "leaf", [800.0], ("multiple_scattering", "surface"), {"surface.alpha_deg": 40.0})
+    assert main(["render-scene", str(folder), "--geometry"]) == 2  # no integrating sphere
+    assert "needs sphere_detection" in capsys.readouterr().err
+    assert not (folder / "rt_geometry.csv").exists()

@@ -10,6 +10,8 @@
   scattering (:class:`harness.render.slab_table.PovraySlabModel`), then the effects after the
   slab (interfaces, layer adding, sphere, bandpass) applied by the same
   :func:`harness.loop.effects.simulate` the loop fits with.
+* :func:`render_scene_geometry` -- the same folder with its faces and layers as POV-Ray geometry
+  (:mod:`harness.render.dielectric_orders`), only the instrument applied after the render.
 * :func:`fitted_leaf_from_row` -- a leaf of a loop run's ``leaves.csv`` (``added`` and
   ``final_params`` columns, :func:`harness.report.loop.leaf_rows`).
 """
@@ -32,8 +34,8 @@ from harness.model.result import SlabOptics
 from harness.physics.single_scattering import single_scattering_optics
 from harness.scene.export import ExportedLeaf, ExportError, SceneBands, read_leaf_folder, write_leaf_folder
 
-__all__ = ["BAND_TOLERANCE", "BandPlan", "DEFAULT_MODEL_ENGINE", "EXAMPLE_LEAF", "SceneRendering", "export_leaf",
-           "fitted_leaf_from_row", "plan_bands", "render_scene"]
+__all__ = ["BAND_TOLERANCE", "BandPlan", "DEFAULT_MODEL_ENGINE", "EXAMPLE_LEAF", "GEOMETRY_EFFECTS", "SceneRendering",
+           "export_leaf", "fitted_leaf_from_row", "plan_bands", "render_scene", "render_scene_geometry"]
 
 #: Relative difference allowed between a folder's band optical thicknesses and the ones its
 #: biochemistry gives now (float rounding of the same sums on another machine is ~1e-16).
@@ -216,17 +218,8 @@ def render_scene(folder, engine: Callable[[LeafParams], SlabOptics] | None = Non
     """
     from harness.render.slab_table import PovraySlabModel
 
-    exported = read_leaf_folder(folder)
-    try:
-        plan = plan_bands(exported.biochemistry, exported.wavelength_nm, exported.effects, exported.effect_params)
-    except ValueError as err:
-        raise ExportError(f"{folder}: {err}") from None
-    held, now = exported.bands, plan.bands
-    if (held.wavelength_nm.shape != now.wavelength_nm.shape or not np.array_equal(held.wavelength_nm, now.wavelength_nm)
-            or not np.allclose(held.absorption_depth, now.absorption_depth, rtol=BAND_TOLERANCE, atol=0)
-            or not np.allclose(held.scattering_depth, now.scattering_depth, rtol=BAND_TOLERANCE, atol=0)):
-        raise ExportError(f"{folder}: the bands in leaf.json are not the ones its biochemistry and effects give; "
-                          "export the leaf again")
+    exported, plan = _checked_folder(folder)
+    held = exported.bands
     engine = engine or PovraySlabModel()
     d = held.thickness
     slabs = LeafParams(held.absorption_depth.T.ravel() / d, held.scattering_depth.T.ravel() / d, held.g, d)
@@ -243,6 +236,103 @@ def render_scene(folder, engine: Callable[[LeafParams], SlabOptics] | None = Non
         t.append(sim.transmittance)
     return SceneRendering(exported, exported.wavelength_nm, np.concatenate(r), np.concatenate(t), len(slabs),
                           seconds)
+
+
+def _checked_folder(folder) -> tuple[ExportedLeaf, BandPlan]:
+    """The folder's leaf and its band plan, refused if its bands are not its biochemistry's."""
+    exported = read_leaf_folder(folder)
+    try:
+        plan = plan_bands(exported.biochemistry, exported.wavelength_nm, exported.effects, exported.effect_params)
+    except ValueError as err:
+        raise ExportError(f"{folder}: {err}") from None
+    held, now = exported.bands, plan.bands
+    if (held.wavelength_nm.shape != now.wavelength_nm.shape or not np.array_equal(held.wavelength_nm, now.wavelength_nm)
+            or not np.allclose(held.absorption_depth, now.absorption_depth, rtol=BAND_TOLERANCE, atol=0)
+            or not np.allclose(held.scattering_depth, now.scattering_depth, rtol=BAND_TOLERANCE, atol=0)):
+        raise ExportError(f"{folder}: the bands in leaf.json are not the ones its biochemistry and effects give; "
+                          "export the leaf again")
+    return exported, plan
+
+
+#: Effects :func:`render_scene_geometry` draws as geometry (faces, layers) or applies after it.
+GEOMETRY_EFFECTS = frozenset({"multiple_scattering", "sphere_detection", "surface", "dielectric_faces",
+                              "two_layer", "bandpass"})
+
+
+def render_scene_geometry(folder, quality=None, *, cache=None,
+                          coefficients: ProspectCoefficients | None = None) -> SceneRendering:
+    """Render an exported folder with its faces and layers as POV-Ray geometry.
+
+    Unlike :func:`render_scene`, which renders index-matched slabs and applies the loop's
+    effects after them, here :func:`harness.render.dielectric_orders.dielectric_successive_orders`
+    renders each band's leaf whole: ``surface`` becomes two smooth dielectric faces of
+    index ``n_scale * n(lambda)`` (PROSPECT-D's n; the plate model's cone half-angle
+    ``alpha`` has no counterpart on a smooth face), ``dielectric_faces`` its faces'
+    index, ``two_layer`` two stacked layers that POV-Ray carries the light across with
+    its angular distribution.  Only the instrument (``bandpass``) acts after the render.
+    The difference from the folder's modelled spectrum is then what the loop's analytic
+    effects leave out of the same leaf.
+
+    Parameters
+    ----------
+    folder : path
+        An exported leaf folder (:func:`export_leaf`).
+    quality : harness.render.multiple_scattering.OrdersQuality, optional
+        The orders' discretisation (default: the module's).
+    cache : harness.render.cache.RenderCache, optional
+    coefficients : ProspectCoefficients, optional
+        The table whose n(lambda) the faces take (default PROSPECT-D's, as the loop).
+
+    Returns
+    -------
+    SceneRendering
+
+    Raises
+    ------
+    harness.scene.export.ExportError
+        For a folder whose bands are not its biochemistry's, and for effects with no
+        geometry here (``plate_stack``) or a leaf without ``sphere_detection`` (the
+        geometry render is the integrating sphere's).
+    """
+    from harness.loop.effects import FACES_REFERENCE_NM, bandpass, faces_index
+    from harness.render.dielectric_orders import dielectric_successive_orders
+    from harness.render.multiple_scattering import OrdersQuality
+
+    exported, plan = _checked_folder(folder)
+    effects, values = exported.effects, {**effect_parameters(exported.effects), **exported.effect_params}
+    unknown = set(effects) - GEOMETRY_EFFECTS
+    if unknown or "sphere_detection" not in effects:
+        raise ExportError(f"{folder}: the geometry render draws {sorted(GEOMETRY_EFFECTS)} and needs "
+                          f"sphere_detection; this leaf has {sorted(effects)}")
+    held = exported.bands
+    table = coefficients or read_prospect_d()
+    n_band = table.at(held.wavelength_nm).refractive_index
+    if "surface" in effects:
+        index = values["surface.n_scale"] * n_band
+    elif "dielectric_faces" in effects:
+        reference = float(np.interp(FACES_REFERENCE_NM, table.wavelength_nm, table.refractive_index))
+        index = faces_index(n_band, reference, values["dielectric_faces.index_shift"],
+                            values["dielectric_faces.dispersion"])
+    else:
+        index = np.ones(len(held))
+    d = held.thickness
+    layers = [LeafParams(held.absorption_depth[:, k] / d, held.scattering_depth[:, k] / d, held.g, d)
+              for k in range(held.layers)]
+    start = time.perf_counter()
+    result = dielectric_successive_orders(layers[0], index, quality or OrdersQuality(),
+                                          lower_layer=layers[1] if held.layers == 2 else None, cache=cache)
+    seconds = time.perf_counter() - start
+    r, t = [], []
+    for chunk, rows in plan.chunks:
+        if "bandpass" in effects:
+            fwhm, offset = values["bandpass.fwhm_nm"], values["bandpass.offset_nm"]
+            r.append(bandpass(result.reflectance[rows], held.wavelength_nm[rows], chunk, fwhm, offset))
+            t.append(bandpass(result.transmittance[rows], held.wavelength_nm[rows], chunk, fwhm, offset))
+        else:
+            r.append(result.reflectance[rows])
+            t.append(result.transmittance[rows])
+    return SceneRendering(exported, exported.wavelength_nm, np.concatenate(r), np.concatenate(t),
+                          len(held) * held.layers, seconds)
 
 
 # --------------------------------------------------------------------------- a loop run's leaves.csv

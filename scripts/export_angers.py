@@ -7,8 +7,10 @@ Each leaf (every k-th by id) goes through ``python -m harness loop``'s closed lo
 engine, candidates surface, bandpass and two_layer, no PROSPECT-D anchor), is
 exported at 400-2400 nm every 100 nm (:func:`harness.report.export.write_export`) and
 rendered from its folder with POV-Ray's successive orders
-(:func:`harness.loop.scene_render.render_scene`).  Writes ``results/export-angers/``:
-``report.md``, ``comparison.csv`` (model and re-render per leaf and wavelength, no
+(:func:`harness.loop.scene_render.render_scene`), and once more with its faces and
+layers as POV-Ray geometry (:func:`harness.loop.scene_render.render_scene_geometry`,
+``render-scene --geometry``).  Writes ``results/export-angers/``: ``report.md``,
+``comparison.csv`` (model, re-render and geometry render per leaf and wavelength, no
 measured spectra), one folder per leaf, ``manifest.json``; the wall times go to the
 untracked ``run.json``.  The folder is replaced whole at the end (a temporary folder
 renamed into place).
@@ -32,7 +34,7 @@ import numpy as np  # noqa: E402
 from harness import __version__  # noqa: E402
 from harness.io.spectra import read_angers  # noqa: E402
 from harness.loop.runner import LeafInput, LoopConfig, every_kth, run_leaves  # noqa: E402
-from harness.loop.scene_render import render_scene  # noqa: E402
+from harness.loop.scene_render import render_scene, render_scene_geometry  # noqa: E402
 from harness.report.export import EXPORT_WAVELENGTHS_NM, write_export  # noqa: E402
 from harness.report.manifest import package_versions  # noqa: E402
 from harness.report.tables import markdown_table, write_csv  # noqa: E402
@@ -59,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     loop_s = time.perf_counter() - start
     args.out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".export-angers-", dir=args.out.parent))
-    rows, summary, timings = [], [], {}
+    rows, summary, timings, geometry_rows = [], [], {}, []
     try:
         for r in results:
             fit, leaf_id = r.loop.final, r.leaf.sample_id
@@ -70,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
                          source=f"ANGERS leaf {leaf_id}, the final fit of the closed loop (adding-doubling, 5 nm)",
                          command=command)
             rendering = render_scene(folder)
+            geometry = render_scene_geometry(folder)
             exported = rendering.leaf
             on_grid = np.searchsorted(fit.wavelength_nm, wl)
             # leaf.json's model is the loop's own spectrum at these wavelengths
@@ -77,17 +80,23 @@ def main(argv: list[str] | None = None) -> int:
                              np.abs(exported.model_t - fit.model_t[on_grid]).max()))
             dr = rendering.reflectance - exported.model_r
             dt = rendering.transmittance - exported.model_t
+            gr = geometry.reflectance - exported.model_r
+            gt = geometry.transmittance - exported.model_t
             for k, w in enumerate(wl):
                 rows.append([leaf_id, float(w), float(exported.model_r[k]), float(exported.model_t[k]),
                              float(rendering.reflectance[k]), float(rendering.transmittance[k]), float(dr[k]),
-                             float(dt[k])])
+                             float(dt[k]), float(geometry.reflectance[k]), float(geometry.transmittance[k]),
+                             float(gr[k]), float(gt[k])])
+            geometry_rows.append([leaf_id, float(gr.mean()), float(np.abs(gr).max()), float(wl[np.abs(gr).argmax()]),
+                                  float(gt.mean()), float(np.abs(gt).max()), float(wl[np.abs(gt).argmax()])])
             summary.append([leaf_id, "+".join(fit.effects), wl.size, len(exported.bands), rendering.slabs,
                             float(np.abs(dr).max()), float(np.abs(dt).max()), same,
                             "yes" if max(np.abs(dr).max(), np.abs(dt).max()) <= TARGET else "no"])
-            timings[leaf_id] = {"render_s": round(rendering.seconds, 1), "slabs": rendering.slabs}
+            timings[leaf_id] = {"render_s": round(rendering.seconds, 1), "slabs": rendering.slabs,
+                                "geometry_s": round(geometry.seconds, 1)}
             print(f"{leaf_id}: {summary[-1][1]}; max |dR| {summary[-1][5]:.5f}, |dT| {summary[-1][6]:.5f}",
                   file=sys.stderr)
-        _write(staging, args, command, config, ids, rows, summary)
+        _write(staging, args, command, config, ids, rows, summary, geometry_rows)
         (staging / "run.json").write_text(json.dumps({"loop_s": round(loop_s, 1), "leaves": timings,
                                                       "wall_s": round(time.perf_counter() - start, 1)},
                                                      indent=2, sort_keys=True) + "\n")
@@ -103,8 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _write(folder: Path, args, command: str, config: LoopConfig, ids, rows, summary) -> None:
-    header = ["leaf", "wavelength_nm", "model_R", "model_T", "rendered_R", "rendered_T", "diff_R", "diff_T"]
+def _write(folder: Path, args, command: str, config: LoopConfig, ids, rows, summary, geometry_rows) -> None:
+    header = ["leaf", "wavelength_nm", "model_R", "model_T", "rendered_R", "rendered_T", "diff_R", "diff_T",
+              "geometry_R", "geometry_T", "geometry_diff_R", "geometry_diff_T"]
     write_csv(folder / "comparison.csv", header, rows)
     sum_header = ["leaf", "effects", "wavelengths", "bands", "slabs rendered", "max abs dR", "max abs dT",
                   "leaf.json model vs loop", f"within {TARGET:g}"]
@@ -137,6 +147,23 @@ def _write(folder: Path, args, command: str, config: LoopConfig, ids, rows, summ
         "Effects the loop chose: " + "; ".join(f"{s[0]}: {s[1]}" for s in summary) + ".  "
         + ("None of these leaves took the bandpass, whose folders carry the 1 nm grid around each wavelength "
            "(`tests/test_export.py` checks that path)." if not any("bandpass" in s[1] for s in summary) else ""),
+        "",
+        "## The same leaves with their faces and layers as POV-Ray geometry",
+        "",
+        "`python -m harness render-scene <leaf> --geometry` renders each band's leaf whole "
+        "(`harness.render.dielectric_orders`): the `surface` effect becomes two smooth dielectric faces of index "
+        "n_scale x PROSPECT-D's n(lambda), which POV-Ray refracts and reflects (Fresnel, total internal "
+        "reflection) inside its transport, and `two_layer` two stacked layers whose interface the light crosses "
+        "with its angular distribution.  The loop's model of the same leaf is PROSPECT's plate formulas for the "
+        "faces (isotropic light inside, a cone of incidence of half-angle alpha) and diffuse light between the "
+        "layers.  Geometry minus model, per leaf over the wavelengths above (`geometry_*` in `comparison.csv`):",
+        "",
+        markdown_table(["leaf", "mean dR", "max abs dR", "at nm", "mean dT", "max abs dT", "at nm"],
+                       geometry_rows, digits=4),
+        "This is not an error of either renderer (both are validated against exact solutions, README "
+        "\"Dielectric faces as POV-Ray geometry\"): it is what the loop's analytic effects leave out of the "
+        "physics of the leaf they describe, the measure of how far a fitted leaf's parameters would move if it "
+        "were fitted with exact faces and layers.",
         "",
     ]
     (folder / "report.md").write_text("\n".join(lines))

@@ -45,6 +45,7 @@ across an interface).
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -178,14 +179,22 @@ def dielectric_successive_orders(
     total_tau = params.optical_thickness + (0.0 if lower_layer is None else lower_layer.optical_thickness)
     thick = total_tau > quality.thick_optical_depth
     keys = np.stack([params.g, index, thick], axis=1)
-    for key in np.unique(keys, axis=0):
+
+    def iterate(key):
         members = np.flatnonzero((keys == key).all(axis=1))
         g, n, is_thick = float(key[0]), float(key[1]), bool(key[2])
         streams = quality.forward_streams if g >= quality.forward_g else quality.streams
         nodes = quality.thick_depth_nodes if is_thick else quality.depth_nodes
         media = quality.thick_media if is_thick else quality.media
         layers = [params[members]] + ([] if lower_layer is None else [lower_layer[members]])
-        group = _orders_of_group(layers, n, streams, nodes, media, quality, cache, timeout_s, backend)
+        return members, _orders_of_group(layers, n, streams, nodes, media, quality, cache, timeout_s, backend)
+
+    # the groups (each face index its own: a tile's three leaves share one POV-Ray interior)
+    # iterate side by side, their renders on the one backend
+    groups = np.unique(keys, axis=0)
+    with ThreadPoolExecutor(max_workers=max(1, min(len(groups), workers or os.cpu_count() or 1))) as pool:
+        done = list(pool.map(iterate, groups))
+    for members, group in done:
         for name in out:
             out[name][members] = group[name]
         orders[members] = group["orders"]

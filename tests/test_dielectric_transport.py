@@ -125,3 +125,13 @@ def test_include_holds_numbers_only_and_refuses_bad_batches():
         DielectricTransportBatch(**{**fields, "leg_width": np.zeros(2)})
     with pytest.raises(ParameterError, match="x_min < x_max"):
         DielectricTransportBatch(**{**fields, "ray_x_max": fields["ray_x_min"]})
+
+
+def test_the_dielectric_scene_keys_only_its_own_renders():
+    """Its files sit in a sub-folder: the index-matched scenes' cache keys (every file of
+    povscenes/ itself) do not change with it."""
+    from harness.scene.batch import SCENE_DIR, scene_files_digest
+    from harness.scene.dielectric_transport import DIELECTRIC_SCENE
+
+    assert DIELECTRIC_SCENE.name not in scene_files_digest(SCENE_DIR)
+    assert DIELECTRIC_SCENE.name in scene_files_digest(DIELECTRIC_SCENE.parent, required=DIELECTRIC_SCENE.name)

@@ -13,8 +13,6 @@ face into air (it starts outside).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
-
 import numpy as np
 
 from harness.model.params import ParameterError
@@ -103,7 +101,3 @@ def dielectric_transport_include(batch: DielectricTransportBatch, quality: Media
     ]
     return "\n".join(lines) + "\n"
 
-
-def scene_folder() -> Path:
-    """The folder of the scene's own files (part of its renders' cache keys)."""
-    return DIELECTRIC_SCENE.parent

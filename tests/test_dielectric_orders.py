@@ -82,8 +82,8 @@ def test_coarse_orders_match_adding_doubling_with_fresnel_faces(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("g, index", [(0.0, 1.33), (0.5, 1.45), (0.8, 1.55)])
 def test_orders_match_adding_doubling_with_fresnel_faces(tmp_path, g, index):
-    """Default quality, tau 0.5-4, albedo 0.5-0.999: measured |dR| <= 0.0019, |dT| <= 0.0018
-    (largest at tau 3, albedo 0.999, both low), each g about 2 min on one core."""
+    """Default quality, tau 0.5-4, albedo 0.5-0.999: measured (2026-12-21) |dR| <= 4.2e-4,
+    |dT| <= 2.4e-4 (largest at tau 3, albedo 0.999, low); 2-5 min on one core per case."""
     tau = np.array([0.5, 1.0, 2.0, 4.0, 1.0, 3.0])
     albedo = np.array([0.9, 0.9, 0.99, 0.95, 0.5, 0.999])
     got = dielectric_successive_orders(slabs(tau, albedo, g), index, cache=RenderCache(tmp_path))
@@ -121,7 +121,8 @@ def test_two_layers_match_the_exact_adding_of_their_matrices(tmp_path, g):
     """Two index-matched layers against adding-doubling's matrix adding of the same layers
     (harness.physics.adding_doubling.stacked_slabs_fluxes), where the loop's two_layer effect
     (diffuse light between the layers) misses by up to 0.012 at g 0.5 and 0.051 at g 0.85.
-    Measured: |dR| <= 0.0035, |dT| <= 0.0017 at g 0.5 (the bright thick leaf, both low)."""
+    Measured (2026-12-21): |dR| <= 0.0035, |dT| <= 0.0017 at g 0.5, 0.0013 at g 0.85 (the bright
+    thick leaf, both low)."""
     top, low = two_layer_leaves(g)
     got = dielectric_successive_orders(top, 1.0, lower_layer=low, cache=RenderCache(tmp_path))
     tau = np.stack([top.optical_thickness, low.optical_thickness], axis=1)

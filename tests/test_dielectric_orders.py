@@ -21,6 +21,8 @@ from harness.render.multiple_scattering import OrdersQuality
 
 #: What a leaf model needs: POV-Ray within 0.005 of the exact R and T.
 TARGET = 0.005
+#: The slabs' budget at default quality: measured 4.2e-4 over 18 slabs (below), with room.
+ORDERS_TOLERANCE = 1.5e-3
 #: The fast case's budget: measured |dR| <= 4.7e-5 and |dT| <= 1.1e-4, with room for
 #: another machine's POV-Ray build.
 COARSE_TOLERANCE = 3e-4
@@ -88,8 +90,8 @@ def test_orders_match_adding_doubling_with_fresnel_faces(tmp_path, g, index):
     albedo = np.array([0.9, 0.9, 0.99, 0.95, 0.5, 0.999])
     got = dielectric_successive_orders(slabs(tau, albedo, g), index, cache=RenderCache(tmp_path))
     r, t = exact(tau, albedo, g, index)
-    np.testing.assert_allclose(got.reflectance, r, atol=TARGET)
-    np.testing.assert_allclose(got.transmittance, t, atol=TARGET)
+    np.testing.assert_allclose(got.reflectance, r, atol=ORDERS_TOLERANCE)
+    np.testing.assert_allclose(got.transmittance, t, atol=ORDERS_TOLERANCE)
 
 
 def two_layer_leaves(g):

@@ -59,9 +59,9 @@ from harness.render.cache import RenderCache, default_cache_dir
 from harness.render.multiple_scattering import (
     TILES_PER_RENDER,
     OrdersQuality,
-    extrapolate_orders,
     height_nodes,
     pack_orders_tiles,
+    update_estimates,
 )
 from harness.render.transport import render_dielectric_transport
 from harness.scene.batch import CHANNELS, MediaQuality
@@ -298,11 +298,7 @@ def _orders_of_group(
         if order >= quality.min_orders and ((order - quality.min_orders) % quality.check_every == 0 or last_order):
             following = source.reshape(tiles, -1, CHANNELS) * node_weight[None, :, None]
             for t in np.flatnonzero(active):
-                previous = estimate[t].copy()
-                for c in np.flatnonzero(filled[t]):
-                    estimate[t, c] = extrapolate_orders([s[t, :, c] for s in sources] + [following[t, :, c]],
-                                                        np.array([e[t, c] for e in exits_per_order]))
-                change[t] = np.abs(estimate[t] - previous).max(axis=-1)
+                change[t] = update_estimates(t, estimate, filled, sources, following, exits_per_order)
                 if (change[t][filled[t]] < quality.tolerance).all():
                     active[t] = False
             if not active.any():

@@ -73,6 +73,7 @@ __all__ = [
     "height_nodes",
     "pack_orders_tiles",
     "successive_orders",
+    "update_estimates",
 ]
 
 _log = logging.getLogger(__name__)
@@ -391,13 +392,7 @@ def _successive_orders(
         if order >= quality.min_orders and ((order - quality.min_orders) % quality.check_every == 0 or last_order):
             following = source[:, : 2 * m].reshape(tiles, -1, CHANNELS) * node_weight[None, :, None]
             for t in np.flatnonzero(active):
-                previous = estimate[t].copy()
-                for c in np.flatnonzero(filled[t]):
-                    estimate[t, c] = extrapolate_orders(
-                        [s[t, :, c] for s in sources] + [following[t, :, c]],
-                        np.array([e[t, c] for e in exits_per_order]),
-                    )
-                change[t] = np.abs(estimate[t] - previous).max(axis=-1)  # NaN until two checks ran
+                change[t] = update_estimates(t, estimate, filled, sources, following, exits_per_order)
                 ratio = _geometric_ratio(sources[-1][t], following[t])
                 geometric[t] = np.sum([e[t] for e in exits_per_order], axis=0) \
                     + exits_per_order[-1][t] * (ratio / (1.0 - ratio))[:, None]
@@ -445,6 +440,21 @@ def _successive_orders(
         order_exits=order_exits,
         krylov=krylov,
     )
+
+
+def update_estimates(t: int, estimate: np.ndarray, filled: np.ndarray, sources: list[np.ndarray],
+                     following: np.ndarray, exits_per_order: list[np.ndarray]) -> np.ndarray:
+    """Extrapolate tile ``t``'s sum of all orders again, in place in ``estimate`` (tiles, 3, k),
+    for its filled channels; return each channel's largest change (NaN until two checks ran).
+
+    ``sources``: the weighted S_1 .. S_N (tiles, points, 3) so far, ``following`` S_{N+1},
+    ``exits_per_order``: the (tiles, 3, k) detector values of orders 1..N.
+    """
+    previous = estimate[t].copy()
+    for c in np.flatnonzero(filled[t]):
+        estimate[t, c] = extrapolate_orders([s[t, :, c] for s in sources] + [following[t, :, c]],
+                                            np.array([e[t, c] for e in exits_per_order]))
+    return np.abs(estimate[t] - previous).max(axis=-1)
 
 
 def extrapolate_orders(sources: list[np.ndarray], exits: np.ndarray) -> np.ndarray:

@@ -85,7 +85,7 @@ from harness.physics.dielectric_slab import DielectricSlabTable
 from harness.physics.slab_table import AddingDoublingTable
 from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
 
-__all__ = ["EFFECTS", "EXCLUSIVE", "HELD_PARAMETERS", "IDLE_FIELDS", "REQUIRES", "compatible", "fitted_fields", "Effect", "Simulation", "bandpass", "effect_parameters", "simulate"]
+__all__ = ["EFFECTS", "EXCLUSIVE", "HELD_PARAMETERS", "IDLE_FIELDS", "REQUIRES", "compatible", "fitted_fields", "Effect", "Simulation", "bandpass", "dielectric_faces_index", "effect_parameters", "simulate"]
 
 
 def bandpass(spectrum: np.ndarray, grid_nm: np.ndarray, wavelength_nm: np.ndarray,
@@ -185,6 +185,15 @@ def faces_index(refractive_index: np.ndarray, reference_index: float, index_shif
                 dispersion: float) -> np.ndarray:
     """The faces' index ``n_ref + index_shift + dispersion * (n - n_ref)`` (unitless)."""
     return reference_index + index_shift + dispersion * (np.asarray(refractive_index) - reference_index)
+
+
+def dielectric_faces_index(refractive_index: np.ndarray, table: ProspectCoefficients,
+                           values: Mapping[str, float]) -> np.ndarray:
+    """The ``dielectric_faces`` effect's index at wavelengths of index ``refractive_index``:
+    :func:`faces_index` about ``table``'s n at :data:`FACES_REFERENCE_NM` (unitless)."""
+    reference = float(np.interp(FACES_REFERENCE_NM, table.wavelength_nm, table.refractive_index))
+    return faces_index(refractive_index, reference, values["dielectric_faces.index_shift"],
+                       values["dielectric_faces.dispersion"])
 
 
 def effect_parameters(effects) -> dict[str, float]:
@@ -292,9 +301,7 @@ def _dielectric_faces(leaf, tau_a, tau_s, sub, table, values, effects, engine):
         raise ValueError("dielectric_faces is a multiple-scattering solution: switch multiple_scattering on")
     if engine is not None:
         raise ValueError(f"dielectric_faces is solved by adding-doubling; it cannot use the engine {engine!r}")
-    reference = float(np.interp(FACES_REFERENCE_NM, table.wavelength_nm, table.refractive_index))
-    n = faces_index(sub.refractive_index, reference, values["dielectric_faces.index_shift"],
-                    values["dielectric_faces.dispersion"])
+    n = dielectric_faces_index(sub.refractive_index, table, values)
     tau = tau_a + tau_s
     albedo = np.divide(tau_s, tau, out=np.zeros_like(tau), where=tau > 0)
     faces = _faces_table()(tau, albedo, float(leaf.g), n)

@@ -294,7 +294,7 @@ def render_scene_geometry(folder, quality=None, *, cache=None,
         geometry here (``plate_stack``) or a leaf without ``sphere_detection`` (the
         geometry render is the integrating sphere's).
     """
-    from harness.loop.effects import FACES_REFERENCE_NM, bandpass, faces_index
+    from harness.loop.effects import bandpass, dielectric_faces_index
     from harness.render.dielectric_orders import dielectric_successive_orders
     from harness.render.multiple_scattering import OrdersQuality
 
@@ -310,9 +310,7 @@ def render_scene_geometry(folder, quality=None, *, cache=None,
     if "surface" in effects:
         index = values["surface.n_scale"] * n_band
     elif "dielectric_faces" in effects:
-        reference = float(np.interp(FACES_REFERENCE_NM, table.wavelength_nm, table.refractive_index))
-        index = faces_index(n_band, reference, values["dielectric_faces.index_shift"],
-                            values["dielectric_faces.dispersion"])
+        index = dielectric_faces_index(n_band, table, values)
     else:
         index = np.ones(len(held))
     d = held.thickness

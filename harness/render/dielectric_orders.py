@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.model.params import LeafParams, ParameterError
+from harness.physics.dielectric_slab import unscattered_transmittance
 from harness.physics.phase import delta_m_fraction, delta_m_moments, delta_m_scaling, phase_matrix
 from harness.physics.plate import normal_fresnel_reflectance
 from harness.physics.quadrature import DielectricQuadrature, dielectric_hemisphere_quadrature
@@ -161,8 +162,9 @@ def dielectric_successive_orders(
         not match ``params``; if ``lower_layer`` has another length or g.
     """
     n_slabs = len(params)
-    index = np.broadcast_to(np.asarray(index, dtype=float), (n_slabs,)) if np.ndim(index) == 0 \
-        else np.asarray(index, dtype=float)
+    index = np.asarray(index, dtype=float)
+    if index.ndim == 0:
+        index = np.full(n_slabs, float(index))
     if index.shape != (n_slabs,):
         raise ParameterError(f"need one refractive index per slab ({n_slabs}), got shape {index.shape}")
     if not (np.isfinite(index).all() and ((index >= INDEX_RANGE[0]) & (index <= INDEX_RANGE[1])).all()):
@@ -304,10 +306,9 @@ def _orders_of_group(
             if not active.any():
                 break
 
-    collimated_r = r0 + (1.0 - r0) ** 2 * r0 * e_star**2 * bounce  # (tiles, 3)
-    collimated_t = (1.0 - r0) ** 2 * e_star * bounce
-    e_true = np.exp(-t_tau)
-    unscattered = (1.0 - r0) ** 2 * e_true / (1.0 - r0**2 * e_true**2)
+    collimated_t = unscattered_transmittance(t_total, n)  # (tiles, 3), delta-M's forward peak in it
+    collimated_r = r0 + r0 * e_star * collimated_t  # the face's own, and the beam back from the far face
+    unscattered = unscattered_transmittance(t_tau, n)
 
     def per_leaf(values):  # (tiles, 3) -> (N,)
         result = np.full(n_slabs, np.nan)

@@ -15,7 +15,8 @@ from harness.model.biochemistry import (
     slab_from_depths,
 )
 from harness.model.params import MAX_OPTICAL_THICKNESS
-from harness.model.prospect_coefficients import (CONSTITUENTS, format_table, on_finer_grid, parse_table,
+from harness.model.prospect_coefficients import (CONSTITUENTS, blend, format_table, on_finer_grid,
+                                                 parse_prospect5_table, parse_table, read_prospect_5,
                                                  read_prospect_d, table_path)
 
 
@@ -31,6 +32,48 @@ def test_table_is_prosails_own():
         np.testing.assert_array_equal(table.specific[name], ours)
     assert table.source == table_path()
     assert not table.wavelength_nm.flags.writeable
+
+
+def test_prospect5_table_is_prosails_own():
+    import prosail
+
+    table = read_prospect_5()
+    lib = prosail.spectral_lib.prospect5
+    np.testing.assert_array_equal(table.wavelength_nm, read_prospect_d().wavelength_nm)
+    np.testing.assert_array_equal(table.refractive_index, lib.nr)
+    for name, ours in zip(("chlorophyll", "carotenoids", "brown", "water", "dry_matter"),
+                          (lib.kab, lib.kcar, lib.kbrown, lib.kw, lib.km)):
+        np.testing.assert_array_equal(table.specific[name], ours)
+    assert not table.specific["anthocyanins"].any()  # PROSPECT-5 has none
+
+
+def test_parse_prospect5_table_refuses_bad_rows():
+    row = "1.5 0.1 0.1 0 0.001 10\n"
+    with pytest.raises(ValueError, match="6 columns"):
+        parse_prospect5_table("1.5 0.1 0.1 0 0.001\n")
+    with pytest.raises(ValueError, match="one per nm"):
+        parse_prospect5_table(row * 2100)
+    with pytest.raises(ValueError, match="below 1"):
+        parse_prospect5_table(row * 2100 + "0.9 0.1 0.1 0 0.001 10\n")
+    assert parse_prospect5_table(row * 2101).wavelength_nm[-1] == 2500.0
+
+
+def test_blend_is_linear_between_the_two_calibrations():
+    d, five = read_prospect_d(), read_prospect_5()
+    assert blend(d, five, 0.0) is d
+    whole = blend(d, five, 1.0)
+    np.testing.assert_array_equal(whole.refractive_index, five.refractive_index)
+    np.testing.assert_array_equal(whole.specific["chlorophyll"], five.specific["chlorophyll"])
+    np.testing.assert_array_equal(whole.specific["anthocyanins"], d.specific["anthocyanins"])  # kept
+    quarter = blend(d, five, 0.25)
+    np.testing.assert_allclose(quarter.specific["chlorophyll"],
+                               0.75 * d.specific["chlorophyll"] + 0.25 * five.specific["chlorophyll"], rtol=1e-12)
+    # another grid: the other table is read at the base's wavelengths
+    coarse = blend(d.at([450.0, 680.5]), five, 1.0)
+    np.testing.assert_allclose(coarse.refractive_index, five.at([450.0, 680.5]).refractive_index, rtol=1e-12)
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="weight"):
+            blend(d, five, bad)
 
 
 def test_table_values_have_their_physical_shape():

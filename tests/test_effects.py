@@ -163,6 +163,26 @@ def test_plate_stack_in_the_chain_is_prospect_d():
     assert np.array_equal(other.reflectance, sim.reflectance)
 
 
+def test_coefficient_blend_reaches_prospect_5():
+    # at weight 1 the pile of plates is prosail's PROSPECT-5 (an independent implementation);
+    # at weight 0 the chain is PROSPECT-D's, bit for bit
+    prosail = pytest.importorskip("prosail")
+    leaf = LeafBiochemistry(chlorophyll=45.0, carotenoids=9.0, anthocyanins=0.0, brown=0.1, water=0.015,
+                            dry_matter=0.006)
+    wl = np.arange(400.0, 2501.0, 7.0)
+    pile = ("multiple_scattering", "sphere_detection", "plate_stack", "coefficient_blend")
+    sim = simulate(leaf, wl, pile, {"plate_stack.plates": 1.8, "coefficient_blend.prospect5_weight": 1.0})
+    _, r, t = prosail.run_prospect(1.8, 45.0, 9.0, 0.1, 0.015, 0.006, prospect_version="5")
+    np.testing.assert_allclose(sim.reflectance, r[(wl - 400).astype(int)], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(sim.transmittance, t[(wl - 400).astype(int)], rtol=0, atol=1e-12)
+    slab = ("multiple_scattering", "sphere_detection", "surface", "bandpass")
+    plain = simulate(leaf, wl, slab)
+    zero = simulate(leaf, wl, slab + ("coefficient_blend",), {"coefficient_blend.prospect5_weight": 0.0})
+    assert np.array_equal(plain.reflectance, zero.reflectance) and np.array_equal(plain.transmittance, zero.transmittance)
+    half = simulate(leaf, wl, slab + ("coefficient_blend",), {"coefficient_blend.prospect5_weight": 0.5})
+    assert np.abs(half.reflectance - plain.reflectance).max() > 1e-3  # the calibrations differ beyond noise
+
+
 def test_plate_stack_excludes_the_slab_structures_and_needs_the_sphere():
     from harness.loop.effects import compatible, fitted_fields
 

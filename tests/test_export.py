@@ -177,6 +177,17 @@ def test_non_finite_parameters_never_reach_a_scene(tmp_path):
         SceneBands([500.0], [[np.nan, 0.1]], [[1.0, 1.0]], 0.5)
     with pytest.raises(ExportError, match="name=number"):
         fitted_leaf_from_row({"leaf": "a", "added": "-", "final_params": "chlorophyll=nan g=0.5"})
+
+
+def test_a_row_of_the_free_g_model_keeps_its_coefficient_blend():
+    # the free-g base fits coefficient_blend at every stage: the row holds its weight, not its name
+    row = {"leaf": "a", "added": "surface", "final_params":
+           "chlorophyll=40 g=0.7 coefficient_blend.prospect5_weight=0.9 surface.alpha_deg=40 surface.n_scale=1.02"}
+    _, leaf, effects, params = fitted_leaf_from_row(row)
+    assert effects == ("multiple_scattering", "sphere_detection", "coefficient_blend", "surface")
+    assert params["coefficient_blend.prospect5_weight"] == 0.9 and leaf.g == 0.7
+    with pytest.raises(ExportError, match="unknown effects"):
+        fitted_leaf_from_row({**row, "final_params": "g=0.7 lens.focus=2"})
     with pytest.raises(ExportError, match="multiple_scattering"):
         plan_bands(LEAF, [500.0], ("sphere_detection",))
 

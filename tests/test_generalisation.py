@@ -85,7 +85,7 @@ def _scored(engine, added, n=1.45):
     case = SimpleNamespace(name="c", engine=engine, effects=(), in_library=True, truth={"n": n, "g": 0.6})
     leaf = LeafBiochemistry()
     verdict = SimpleNamespace(label="explained within noise", ratio=1.0, where="-")
-    result = SimpleNamespace(loop=SimpleNamespace(added=added, final=SimpleNamespace(leaf=leaf), verdict=verdict,
+    result = SimpleNamespace(loop=SimpleNamespace(added=added, final=SimpleNamespace(leaf=leaf, effect_params={}), verdict=verdict,
                                                   branch_summary=lambda: "-"),
                              anchor=None, leaf=SimpleNamespace(truth={}), seconds=1.0)
     return score_case(case, result)
@@ -122,6 +122,23 @@ def test_prospect_d_null_gets_its_own_structure_and_nothing_else():
     (slab, slab_bic), (plates, plates_bic) = result.loop.branches
     assert "plate_stack" not in slab and plates[-1] == "plate_stack" and plates_bic < slab_bic
     assert outcome.branches == result.loop.branch_summary() and "plate_stack" in outcome.branches
+
+
+@pytest.mark.slow
+def test_prospect_5_null_is_explained_by_its_own_calibration_without_a_second_layer():
+    # PROSPECT-5's n(lambda) and pigment K are another calibration than PROSPECT-D's: with
+    # PROSPECT-D's alone, all 13 PROSPECT-5 nulls of the committed suite got a false two_layer at
+    # 3.3-3.9 x the noise.  The free-g base fits the blend of the two calibrations.
+    from harness.loop.generalisation import case_input, score_case
+    from harness.loop.runner import LoopConfig, analyse_leaf
+    from harness.validate.synthetic_leaves import suite
+
+    case = next(c for c in suite(seed=0, n_null=3, n_in_library=0, n_out_of_library=0) if c.engine == "prospect-5")
+    config = LoopConfig(model="free-g", engine="adding-doubling", anchor=False, calibrated_retrieval=False)
+    outcome = score_case(case, analyse_leaf(case_input(case), config))
+    assert outcome.false_claims == () and outcome.verdict == "explained within noise", outcome
+    assert "plate_stack" in outcome.added
+    assert outcome.prospect5_weight > 0.9, outcome  # measured: 1.000
 
 
 @pytest.mark.slow

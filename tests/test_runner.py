@@ -81,3 +81,13 @@ def test_a_leaf_in_micrometres_is_refused_with_the_hint():
     leaf = LeafInput("um", wl, np.full(wl.size, 0.3), np.full(wl.size, 0.3))
     with pytest.raises(ValueError, match="if the file is in micrometres"):
         analyse_leaf(leaf, FIVE)
+
+
+def test_the_free_g_base_also_fits_the_coefficient_calibration():
+    from harness.loop.runner import base_effects
+
+    assert base_effects("fixed-g") == ("multiple_scattering", "sphere_detection")
+    assert base_effects("free-g") == ("multiple_scattering", "sphere_detection", "coefficient_blend")
+    assert base_effects("free-g", baseline=True) == ("sphere_detection", "coefficient_blend")
+    with pytest.raises(ValueError, match="model"):
+        base_effects("free")

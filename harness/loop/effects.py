@@ -53,6 +53,12 @@ Effects (each off unless switched on)
     (:data:`IDLE_FIELDS`) are not fitted with it; it excludes ``surface``,
     ``dielectric_faces`` and ``two_layer``, and needs ``sphere_detection`` (its light
     inside is isotropic: no part of T is the unscattered beam).
+``coefficient_blend``  (``prospect5_weight``) -- the specific absorption coefficients and
+    n(lambda) are ``(1 - w) * PROSPECT-D's + w * PROSPECT-5's`` (anthocyanins PROSPECT-D's:
+    PROSPECT-5 has none; :func:`harness.model.prospect_coefficients.blend`).  The two published
+    calibrations differ by more than a spectrometer's noise (n by up to 0.054, chlorophyll's K
+    by a median 13%), so which one a leaf follows is fitted, not assumed; ``w`` 0 is
+    PROSPECT-D's table unchanged.  Every other effect then reads the blended table.
 ``two_layer``  (``absorption_share``, ``scattering_share``) -- the leaf is two
     slabs (palisade above, spongy below): the upper one holds those fractions of
     tau_a and tau_s, the lower the rest, combined by flux adding
@@ -76,7 +82,7 @@ from scipy.ndimage import gaussian_filter1d
 
 from harness.model.biochemistry import LeafBiochemistry, optical_depths, slab_from_depths
 from harness.model.params import LeafParams
-from harness.model.prospect_coefficients import ProspectCoefficients, read_prospect_d
+from harness.model.prospect_coefficients import ProspectCoefficients, blend, read_prospect_5, read_prospect_d
 from harness.model.result import SlabOptics
 from harness.physics.plate import Body, add_interfaces, add_layers
 from harness.physics.plate_stack import plate_stack
@@ -85,7 +91,7 @@ from harness.physics.dielectric_slab import DielectricSlabTable
 from harness.physics.slab_table import AddingDoublingTable
 from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
 
-__all__ = ["EFFECTS", "EXCLUSIVE", "HELD_PARAMETERS", "IDLE_FIELDS", "REQUIRES", "compatible", "fitted_fields", "Effect", "Simulation", "bandpass", "dielectric_faces_index", "effect_parameters", "simulate"]
+__all__ = ["EFFECTS", "EXCLUSIVE", "HELD_PARAMETERS", "IDLE_FIELDS", "REQUIRES", "compatible", "fitted_fields", "Effect", "Simulation", "bandpass", "coefficient_table", "dielectric_faces_index", "effect_parameters", "simulate"]
 
 
 def bandpass(spectrum: np.ndarray, grid_nm: np.ndarray, wavelength_nm: np.ndarray,
@@ -138,6 +144,9 @@ EFFECTS: Mapping[str, Effect] = MappingProxyType({
     "plate_stack": Effect(
         "plate_stack", "a pile of N absorbing plates separated by air, no volume scattering (PROSPECT's structure)",
         {"plates": 1.5}, {"plates": (1.0, 4.0)}, {"plates": 0.5}),
+    "coefficient_blend": Effect(
+        "coefficient_blend", "specific absorption coefficients and index blended between PROSPECT-D's and PROSPECT-5's",
+        {"prospect5_weight": 0.5}, {"prospect5_weight": (0.0, 1.0)}, {"prospect5_weight": 0.3}),
     "two_layer": Effect(
         "two_layer", "two slabs with different shares of absorption and scattering (leaf asymmetry)",
         {"absorption_share": 0.5, "scattering_share": 0.5},
@@ -196,6 +205,14 @@ def dielectric_faces_index(refractive_index: np.ndarray, table: ProspectCoeffici
                        values["dielectric_faces.dispersion"])
 
 
+def coefficient_table(table: ProspectCoefficients, effects, values: Mapping[str, float]) -> ProspectCoefficients:
+    """The coefficients the chain reads: ``table``, blended with PROSPECT-5's when
+    ``coefficient_blend`` is on (``values``: every switched-on parameter)."""
+    if "coefficient_blend" not in effects:
+        return table
+    return blend(table, read_prospect_5(), values["coefficient_blend.prospect5_weight"])
+
+
 def effect_parameters(effects) -> dict[str, float]:
     """Default parameters of the switched-on ``effects``, keyed ``effect.parameter``."""
     out = {}
@@ -245,7 +262,7 @@ def simulate(
         if key not in values:
             raise ValueError(f"parameter {key!r} belongs to no switched-on effect ({sorted(values)})")
         values[key] = float(value)
-    table = coefficients or read_prospect_d()
+    table = coefficient_table(coefficients or read_prospect_d(), effects, values)
     wl = np.asarray(wavelength_nm, dtype=float)
     if "bandpass" in effects:  # the 1 nm grid around the requested wavelengths
         margin = 5.0 * values["bandpass.fwhm_nm"] + abs(values["bandpass.offset_nm"]) + 2.0

@@ -127,6 +127,7 @@ class CaseOutcome:
     anchor: Mapping[str, float]
     seconds: float
     branches: str = "-"  # LoopResult.branch_summary: each structure's final effects and BIC
+    prospect5_weight: float = float("nan")  # the final fit's coefficient_blend weight (NaN: not fitted)
 
     @property
     def null(self) -> bool:
@@ -148,7 +149,8 @@ def score_case(case, result: LeafLoop) -> CaseOutcome:
         tuple(e for e in added if e not in allowed), tuple(e for e in expected if e not in added),
         v.label, float(v.ratio), v.where, float(case.truth.get("g", float("nan"))), float(leaf.g),
         dict(result.leaf.truth), {q: float(getattr(leaf, f)) for q, f in _TRUTH_FIELDS.items()}, anchor,
-        float(result.seconds), result.loop.branch_summary())
+        float(result.seconds), result.loop.branch_summary(),
+        float(result.loop.final.effect_params.get("coefficient_blend.prospect5_weight", float("nan"))))
 
 
 def rates(outcomes: Sequence[CaseOutcome]) -> dict[str, float]:

@@ -42,7 +42,7 @@ from harness.progress import NO_PROGRESS, Progress
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["BASE_EFFECTS", "BASELINE_EFFECTS", "ENGINES", "default_candidates", "MODELS", "QUANTITIES", "LeafInput", "LeafLoop", "LoopConfig",
+__all__ = ["BASE_EFFECTS", "BASELINE_EFFECTS", "ENGINES", "base_effects", "default_candidates", "MODELS", "QUANTITIES", "LeafInput", "LeafLoop", "LoopConfig",
            "analyse_leaf", "every_kth", "loop_engine", "run_leaves", "select_wavelengths"]
 
 #: Retrieved quantity -> (LeafBiochemistry field, PROSPECT parameter, ANGERS column, unit).
@@ -65,6 +65,18 @@ ENGINES = ("povray", "adding-doubling")
 #: cross-validated in BIC order until one passes, and the search goes on down to
 #: :data:`harness.loop.closed_loop.STOP_RATIO` x the noise.
 MODELS = ("fixed-g", "free-g")
+#: What the free-g model fits at every stage beside the base: which published calibration of the
+#: coefficients the leaf follows (:mod:`harness.loop.effects`, ``coefficient_blend``).
+ADAPTIVE_BASE = ("coefficient_blend",)
+
+
+def base_effects(model: str, baseline: bool = False) -> tuple[str, ...]:
+    """The effects ``model`` fits before the loop adds any: the declared base (``baseline``:
+    its single-scattering baseline), and for "free-g" also :data:`ADAPTIVE_BASE`."""
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+    declared = BASELINE_EFFECTS if baseline else BASE_EFFECTS
+    return declared + ADAPTIVE_BASE if model == "free-g" else declared
 
 
 def default_candidates(model: str, engine: str) -> tuple[str, ...]:
@@ -246,8 +258,8 @@ def _analyse_leaf(leaf: LeafInput, config: LoopConfig, engine) -> LeafLoop:
     adaptive = config.model == "free-g"
     free = ADAPTIVE_FREE if adaptive else DEFAULT_FREE
     length = CORRELATION_LENGTH_NM if adaptive else None
-    baseline = fit_leaf(wl, r, t, BASELINE_EFFECTS, free=FREE_G if adaptive else DEFAULT_FREE)
-    loop = closed_loop(wl, r, t, base_effects=BASE_EFFECTS, candidates=config.candidates,
+    baseline = fit_leaf(wl, r, t, base_effects(config.model, baseline=True), free=FREE_G if adaptive else DEFAULT_FREE)
+    loop = closed_loop(wl, r, t, base_effects=base_effects(config.model), candidates=config.candidates,
                        bic_threshold=config.bic_threshold, cv_blocks=config.cv_blocks,
                        cv_min_gain=config.cv_min_gain, max_steps=config.max_steps, engine=engine,
                        free=free, noise=noise, correlation_length_nm=length, cv_all=not adaptive,

@@ -25,7 +25,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from harness.loop.effects import effect_parameters, simulate
+from harness.loop.effects import EFFECTS, effect_parameters, simulate
 from harness.loop.runner import BASE_EFFECTS
 from harness.model.biochemistry import REFERENCE_WAVELENGTH_NM, LeafBiochemistry
 from harness.model.params import LeafParams
@@ -256,7 +256,7 @@ def _checked_folder(folder) -> tuple[ExportedLeaf, BandPlan]:
 
 #: Effects :func:`render_scene_geometry` draws as geometry (faces, layers) or applies after it.
 GEOMETRY_EFFECTS = frozenset({"multiple_scattering", "sphere_detection", "surface", "dielectric_faces",
-                              "two_layer", "bandpass"})
+                              "two_layer", "bandpass", "coefficient_blend"})
 
 
 def render_scene_geometry(folder, quality=None, *, cache=None,
@@ -294,7 +294,7 @@ def render_scene_geometry(folder, quality=None, *, cache=None,
         geometry here (``plate_stack``) or a leaf without ``sphere_detection`` (the
         geometry render is the integrating sphere's).
     """
-    from harness.loop.effects import bandpass, dielectric_faces_index
+    from harness.loop.effects import bandpass, coefficient_table, dielectric_faces_index
     from harness.render.dielectric_orders import dielectric_successive_orders
     from harness.render.multiple_scattering import OrdersQuality
 
@@ -305,7 +305,7 @@ def render_scene_geometry(folder, quality=None, *, cache=None,
         raise ExportError(f"{folder}: the geometry render draws {sorted(GEOMETRY_EFFECTS)} and needs "
                           f"sphere_detection; this leaf has {sorted(effects)}")
     held = exported.bands
-    table = coefficients or read_prospect_d()
+    table = coefficient_table(coefficients or read_prospect_d(), effects, values)
     n_band = table.at(held.wavelength_nm).refractive_index
     if "surface" in effects:
         index = values["surface.n_scale"] * n_band
@@ -342,19 +342,25 @@ def fitted_leaf_from_row(row: Mapping[str, str]) -> tuple[str, LeafBiochemistry,
     """(leaf id, biochemistry, effects, effect parameters) of one ``leaves.csv`` row.
 
     ``final_params`` holds the biochemistry rounded to 6 decimals and the effect
-    parameters to 4; the effects are the loop's base plus the ``added`` column.
+    parameters to 4; the effects are the loop's base, any other effect whose parameters
+    it holds (the free-g model's base adds ``coefficient_blend``), and the ``added`` column.
     """
     try:
         leaf_id, added, text = row["leaf"], row["added"], row["final_params"]
     except KeyError as err:
         raise ExportError(f"leaves.csv lacks the column {err}") from None
-    effects = BASE_EFFECTS + tuple(e for e in added.split("+") if e and e != "-")
+    named = tuple(e for e in added.split("+") if e and e != "-")
     bio, params = {}, {}
     for token in text.split():
         key, sep, value = token.partition("=")
         if not sep or not _NUMBER.match(value):
             raise ExportError(f"leaf {leaf_id}: final_params entry {token!r} is not name=number")
         (params if "." in key else bio)[key] = float(value)
+    held = tuple(dict.fromkeys(k.split(".")[0] for k in params if k.split(".")[0] not in BASE_EFFECTS + named))
+    unknown = sorted(set(held + named) - set(EFFECTS))
+    if unknown:
+        raise ExportError(f"leaf {leaf_id}: unknown effects {unknown}; known: {sorted(EFFECTS)}")
+    effects = BASE_EFFECTS + held + named
     try:
         leaf = LeafBiochemistry(**bio)
     except (TypeError, ValueError) as err:

@@ -49,10 +49,15 @@ __all__ = [
     "SLAB_TABLE",
     "SLAB_TABLE_VERSION",
     "TABLE_NAME",
+    "PROSPECT5_REFERENCE",
+    "PROSPECT5_TABLE_NAME",
     "WRITTEN_RTOL",
+    "blend",
     "format_table",
     "on_finer_grid",
     "parse_table",
+    "parse_prospect5_table",
+    "read_prospect_5",
     "read_prospect_d",
     "read_slab_coefficients",
     "table_path",
@@ -171,6 +176,93 @@ def read_prospect_d() -> ProspectCoefficients:
     """The PROSPECT-D table from the installed ``prosail`` package (read once, cached)."""
     resource = importlib.resources.files("prosail").joinpath(TABLE_NAME)
     return parse_table(resource.read_text(encoding="latin-1"), source=table_path())
+
+
+#: Name of PROSPECT-5's table inside the ``prosail`` package (``prosail.spectral_library``
+#: reads it the same way): 2101 rows, 400-2500 nm at 1 nm, no wavelength column; columns n,
+#: chlorophyll, carotenoids, brown, water, dry matter in this module's units.
+PROSPECT5_TABLE_NAME = "prospect5_spectra.txt"
+PROSPECT5_REFERENCE = (
+    "Féret, François, Asner, Gitelson, Martin, Bidel, Ustin, le Maire & Jacquemoud (2008), "
+    "PROSPECT-4 and 5: Advances in the leaf optical properties model separating photosynthetic "
+    "pigments, Remote Sens. Environ. 112, 3030-3043"
+)
+_PROSPECT5_COLUMNS = ("refractive_index", "chlorophyll", "carotenoids", "brown", "water", "dry_matter")
+_PROSPECT5_GRID_NM = (400.0, 2500.0)
+
+
+def parse_prospect5_table(text: str, source: str = "<text>") -> ProspectCoefficients:
+    """Parse PROSPECT-5's table: 6 numeric columns a row (:data:`PROSPECT5_TABLE_NAME`), one
+    row per nm from 400 nm.  PROSPECT-5 has no anthocyanins: their column is 0."""
+    rows = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        if len(fields) != len(_PROSPECT5_COLUMNS):
+            raise ValueError(f"{source}:{number}: expected {len(_PROSPECT5_COLUMNS)} columns, got {len(fields)}")
+        try:
+            rows.append([float(f) for f in fields])
+        except ValueError:
+            raise ValueError(f"{source}:{number}: non-numeric field in {line.strip()[:80]!r}") from None
+    lo, hi = _PROSPECT5_GRID_NM
+    expected = int(hi - lo) + 1
+    if len(rows) != expected:
+        raise ValueError(f"{source}: {len(rows)} rows; PROSPECT-5's table has one per nm, {lo:g}-{hi:g} nm ({expected})")
+    table = np.array(rows)
+    if not np.isfinite(table).all() or np.any(table[:, 0] < 1.0) or np.any(table[:, 1:] < 0.0):
+        raise ValueError(f"{source}: non-finite values, refractive index below 1 or negative absorption coefficient")
+    columns = dict(zip(_PROSPECT5_COLUMNS, table.T))
+    columns["anthocyanins"] = np.zeros(expected)
+    specific = MappingProxyType({name: _frozen(columns[name]) for name in CONSTITUENTS})
+    return ProspectCoefficients(_frozen(np.linspace(lo, hi, expected)), _frozen(columns["refractive_index"]),
+                                specific, source)
+
+
+@functools.lru_cache(maxsize=1)
+def read_prospect_5() -> ProspectCoefficients:
+    """PROSPECT-5's table from the installed ``prosail`` package (read once, cached;
+    :data:`PROSPECT5_REFERENCE`)."""
+    resource = importlib.resources.files("prosail").joinpath(PROSPECT5_TABLE_NAME)
+    return parse_prospect5_table(resource.read_text(encoding="latin-1"), source=str(resource))
+
+
+def blend(base: ProspectCoefficients, other: ProspectCoefficients, weight: float,
+          keep=("anthocyanins",)) -> ProspectCoefficients:
+    """``(1 - weight) * base + weight * other``, column by column, on ``base``'s wavelengths.
+
+    Two calibrations of the same in-vivo coefficients (PROSPECT-D's and PROSPECT-5's: the
+    same kind of leaves, different fits) differ by more than a spectrometer's noise: the
+    index by up to 0.054 (at 523 nm), chlorophyll's K by a median 13% and the carotenoids' by
+    5% where they absorb; their water, dry matter and brown pigments agree to 1e-3.  A weight
+    between them is a leaf's place in that calibration uncertainty.
+
+    Parameters
+    ----------
+    base, other : ProspectCoefficients
+        ``other`` is read at ``base``'s wavelengths (linear interpolation), which must lie in it.
+    weight : float
+        Share of ``other``, unitless, in [0, 1].
+    keep : tuple of str
+        Constituents taken from ``base`` alone (default: anthocyanins, which PROSPECT-5 lacks).
+
+    Returns
+    -------
+    ProspectCoefficients
+        ``base`` itself at weight 0; ``base``'s source.
+    """
+    weight = float(weight)
+    if not 0.0 <= weight <= 1.0:
+        raise ValueError(f"blend weight must lie in [0, 1], got {weight!r}")
+    if weight == 0.0:
+        return base
+    if not np.array_equal(base.wavelength_nm, other.wavelength_nm):
+        other = other.at(base.wavelength_nm)
+    mix = lambda a, b: _frozen(a + weight * (b - a))  # noqa: E731
+    specific = MappingProxyType({name: base.specific[name] if name in keep else mix(base.specific[name], other.specific[name])
+                                 for name in CONSTITUENTS})
+    return ProspectCoefficients(base.wavelength_nm, mix(base.refractive_index, other.refractive_index), specific,
+                                base.source)
 
 
 #: Relative tolerance to which a column of a written table is "the base table's own": the

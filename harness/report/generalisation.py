@@ -31,14 +31,14 @@ _RATE_COLUMNS = ("cases", "nulls", "false_claim_nulls", "false_claim_all", "fals
 def case_rows(outcomes: Mapping[str, Sequence[CaseOutcome]]) -> tuple[list[str], list[list]]:
     """One row per model and case: what it had, what the loop added, the verdict."""
     header = ["model", "case", "engine", "effects", "in_library", "expected", "added", "false_claims", "missed",
-              "verdict", "noise_ratio", "where", "g_true", "g_fit", "branches", "seconds"]
+              "verdict", "noise_ratio", "where", "g_true", "g_fit", "prospect5_weight", "branches", "seconds"]
     rows = []
     for model, items in outcomes.items():
         for o in items:
             rows.append([model, o.name, o.engine, "+".join(o.effects) or "-", o.in_library,
                          "+".join(o.expected) or "-", "+".join(o.added) or "-", "+".join(o.false_claims) or "-",
                          "+".join(o.missed) or "-", o.verdict, o.ratio, o.where or "-", o.g_true, o.g_fit,
-                         o.branches, o.seconds])
+                         o.prospect5_weight, o.branches, o.seconds])
     return header, rows
 
 

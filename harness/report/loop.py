@@ -121,9 +121,9 @@ def before_after_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list
         values = np.array([_region_values(d) for d in region_dicts])
         rows.append([label, effects_text, len(region_dicts), *np.nanmedian(values, axis=0)])
 
-    row("baseline: single scattering", "+".join(BASELINE_EFFECTS),
+    row("baseline: single scattering", "+".join(results[0].baseline.effects),
         [region_rmse(r.wavelength_nm, *_residuals_of(r, r.baseline)) for r in results])
-    row("declared base: + multiple_scattering", "+".join(BASE_EFFECTS),
+    row("declared base: + multiple_scattering", "+".join(results[0].base.effects),
         [region_rmse(r.wavelength_nm, *_residuals_of(r, r.base)) for r in results])
     for k in range(1, n_steps + 1):
         fits, added = [], Counter()

@@ -20,7 +20,7 @@ import numpy as np
 from harness.loop.closed_loop import CORRELATION_LENGTH_NM, FitResult, effective_points, lag1_autocorrelation, \
     retrieval_summary
 from harness.loop.verdict import EXPLAINED, UNEXPLAINED, VERDICT_RATIO
-from harness.loop.runner import BASE_EFFECTS, BASELINE_EFFECTS, QUANTITIES, LeafLoop, LoopConfig
+from harness.loop.runner import QUANTITIES, LeafLoop, LoopConfig
 from harness.model.biochemistry import leaf_params
 from harness.model.params import PARAM_COLUMNS, LeafParams
 from harness.model.prospect_coefficients import read_prospect_d
@@ -150,7 +150,7 @@ def step_rows(results: Sequence[LeafLoop]) -> tuple[list[str], list[list]]:
               "accepted", "rmse_R_after", "rmse_T_after"]
     rows = []
     for r in results:
-        rows.append([r.leaf.sample_id, 0, "+".join(BASELINE_EFFECTS), "multiple_scattering",
+        rows.append([r.leaf.sample_id, 0, "+".join(r.baseline.effects), "multiple_scattering",
                      r.multiple_scattering_delta_bic(), float("nan"), float("nan"), float("nan"),
                      "declared", r.base.rmse_r, r.base.rmse_t])
         for k, step in enumerate(r.loop.steps, start=1):

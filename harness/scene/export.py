@@ -391,6 +391,10 @@ _EFFECT_PLACES = {
     "bandpass": (
         "after", "the spectrometer's Gaussian slit function (fwhm_nm) and wavelength shift (offset_nm), an "
         "instrument effect applied to the rendered spectrum; the scene carries the 1 nm bands it averages"),
+    "coefficient_blend": (
+        "scene", "the specific absorption coefficients (and the faces' n(lambda)) blended between PROSPECT-D's "
+        "and PROSPECT-5's calibrations with prospect5_weight (`harness.model.prospect_coefficients.blend`): "
+        "already in each band's optical thicknesses in `bands.inc`"),
     "two_layer": (
         "scene", "two stacked media boxes (`leaf_two_layer.inc`), the upper with absorption_share and "
         "scattering_share of the leaf's optical thicknesses, the lower with the rest.  The plain render is the "

@@ -143,20 +143,26 @@ def table_path() -> str:
     return str(importlib.resources.files("prosail").joinpath(TABLE_NAME))
 
 
-def parse_table(text: str, source: str = "<text>") -> ProspectCoefficients:
-    """Parse the PROSPECT-D table: ``#`` comment lines, then 8 numeric columns per row."""
+def _numeric_rows(text: str, source: str, columns: int) -> list[list[float]]:
+    """The rows of a whitespace table of ``columns`` numbers, skipping blank and ``#`` lines."""
     rows = []
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
         if not stripped or stripped.startswith("#"):
             continue
         fields = stripped.split()
-        if len(fields) != 8:
-            raise ValueError(f"{source}:{number}: expected 8 columns, got {len(fields)}")
+        if len(fields) != columns:
+            raise ValueError(f"{source}:{number}: expected {columns} columns, got {len(fields)}")
         try:
             rows.append([float(f) for f in fields])
         except ValueError:
             raise ValueError(f"{source}:{number}: non-numeric field in {stripped[:80]!r}") from None
+    return rows
+
+
+def parse_table(text: str, source: str = "<text>") -> ProspectCoefficients:
+    """Parse the PROSPECT-D table: ``#`` comment lines, then 8 numeric columns per row."""
+    rows = _numeric_rows(text, source, 8)
     if not rows:
         raise ValueError(f"{source}: no data rows")
     table = np.array(rows)
@@ -194,17 +200,7 @@ _PROSPECT5_GRID_NM = (400.0, 2500.0)
 def parse_prospect5_table(text: str, source: str = "<text>") -> ProspectCoefficients:
     """Parse PROSPECT-5's table: 6 numeric columns a row (:data:`PROSPECT5_TABLE_NAME`), one
     row per nm from 400 nm.  PROSPECT-5 has no anthocyanins: their column is 0."""
-    rows = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        fields = line.split()
-        if not fields or fields[0].startswith("#"):
-            continue
-        if len(fields) != len(_PROSPECT5_COLUMNS):
-            raise ValueError(f"{source}:{number}: expected {len(_PROSPECT5_COLUMNS)} columns, got {len(fields)}")
-        try:
-            rows.append([float(f) for f in fields])
-        except ValueError:
-            raise ValueError(f"{source}:{number}: non-numeric field in {line.strip()[:80]!r}") from None
+    rows = _numeric_rows(text, source, len(_PROSPECT5_COLUMNS))
     lo, hi = _PROSPECT5_GRID_NM
     expected = int(hi - lo) + 1
     if len(rows) != expected:

@@ -50,7 +50,9 @@ from harness.model.biochemistry import BOUNDS, DEFAULT_FREE, FREE_G, SCALES, Lea
 from harness.model.prospect_coefficients import ProspectCoefficients
 from harness.model.regions import region_masks
 from harness.tools import rmse
-from harness.loop.effects import EFFECTS, HELD_PARAMETERS, compatible, effect_parameters, fitted_fields, simulate
+from harness.loop.effects import (EFFECTS, HELD_PARAMETERS, compatible, effect_parameters, fitted_fields, run_chain,
+                                  simulate)
+from harness.loop.jacobian import chain_jacobian, chain_runs
 from harness.loop.noise import NoiseEstimate, estimate_noise
 from harness.loop.verdict import VERDICT_RATIO, Verdict, judge
 
@@ -81,6 +83,8 @@ __all__ = [
 
 #: What the adaptive model fits: the biochemistry, g, and the surface's refractive-index scale.
 ADAPTIVE_FREE = FREE_G + ("surface.n_scale",)
+#: Relative step of the fits' forward differences, in the scaled variables (scipy's ``diff_step``).
+DIFF_STEP = 1e-4
 #: Noise ratio at which the adaptive model stops looking for effects (unitless).  A fit by the
 #: right model leaves white noise: ratio sqrt(1 - p / n), 0.96-1.03 on the free-g model's 14
 #: iadpython nulls (results/loop-generalisation, 5 nm, 822 points), whose
@@ -103,7 +107,8 @@ class FitResult:
     ``residual_t``: model minus measurement (NaN where the measurement is, or
     where the point was left out).  ``rmse_r``, ``rmse_t``: over the points fitted.
     ``rss``: sum of squared residuals; ``n_points``: residuals fitted (R and T);
-    ``n_params``: free parameters.  ``seconds``: wall time; ``evaluations``: model runs.
+    ``n_params``: free parameters.  ``seconds``: wall time; ``evaluations``: model runs (the residual's, and the
+    Jacobians' whole or partial reruns of the chain).
     """
 
     effects: tuple[str, ...]
@@ -210,7 +215,9 @@ def fit_leaf(
     ``coefficients``: the specific absorption coefficients (default PROSPECT-D's; e.g. the
     slab's own, :func:`harness.model.prospect_coefficients.read_slab_coefficients`).
     Bounded trust-region reflective least squares (scipy), variables scaled by
-    :data:`harness.model.biochemistry.SCALES`, forward-difference Jacobian.
+    :data:`harness.model.biochemistry.SCALES`, forward-difference Jacobian taken stage by stage
+    (:func:`harness.loop.jacobian.chain_jacobian`: the depth fields by the chain rule through
+    the optical depths, each other parameter from the first stage of the chain it reaches).
     """
     start_time = time.perf_counter()
     wl, r, t, use = _measurement(wavelength_nm, reflectance, transmittance, mask)
@@ -219,15 +226,28 @@ def fit_leaf(
     problem = _Problem(effects, free, start or LeafBiochemistry(), effect_start or {})
     wl_fit = wl[use]
     counter = [0]
+    last = {}  # the chain at the last evaluated x: scipy asks for the Jacobian where it just evaluated
+
+    def stages_at(x):
+        key = x.tobytes()
+        if key not in last:
+            leaf, ep = problem.unpack(x)
+            last.clear()
+            last[key] = run_chain(leaf, wl_fit, problem.effects, ep, engine=engine, coefficients=coefficients)
+        return last[key]
 
     def residuals(x):
         counter[0] += 1
-        leaf, ep = problem.unpack(x)
-        sim = simulate(leaf, wl_fit, problem.effects, ep, engine=engine, coefficients=coefficients)
+        sim = stages_at(x).simulation
         return np.concatenate([sim.reflectance - r[use], sim.transmittance - t[use]])
 
-    solution = least_squares(residuals, problem.x0, bounds=(problem.lower, problem.upper),
-                             method="trf", diff_step=1e-4, max_nfev=max_nfev, x_scale=1.0)
+    def jacobian(x):
+        counter[0] += chain_runs(problem.names)
+        return chain_jacobian(stages_at(x), x, problem.names, problem.scale, problem.lower, problem.upper, problem.unpack,
+                              rel_step=DIFF_STEP)
+
+    solution = least_squares(residuals, problem.x0, jac=jacobian, bounds=(problem.lower, problem.upper),
+                             method="trf", max_nfev=max_nfev, x_scale=1.0)
     leaf, ep = problem.unpack(solution.x)
     sim = simulate(leaf, wl, problem.effects, ep, engine=engine, coefficients=coefficients)
     res_r = np.where(use, sim.reflectance - r, np.nan)

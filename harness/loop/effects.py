@@ -91,7 +91,10 @@ from harness.physics.dielectric_slab import DielectricSlabTable
 from harness.physics.slab_table import AddingDoublingTable
 from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
 
-__all__ = ["EFFECTS", "EXCLUSIVE", "HELD_PARAMETERS", "IDLE_FIELDS", "REQUIRES", "compatible", "fitted_fields", "Effect", "Simulation", "bandpass", "coefficient_table", "dielectric_faces_index", "effect_parameters", "simulate"]
+__all__ = ["EFFECTS", "EXCLUSIVE", "FACES_STAGE_PARAMETERS", "HELD_PARAMETERS", "IDLE_FIELDS", "INSTRUMENT_STAGE_PARAMETERS",
+           "REQUIRES", "ChainStages", "Effect", "Simulation", "bandpass", "coefficient_table", "compatible",
+           "detected_on_grid", "dielectric_faces_index", "effect_parameters", "fitted_fields", "instrument",
+           "rerun_chain", "run_chain", "simulate"]
 
 
 def bandpass(spectrum: np.ndarray, grid_nm: np.ndarray, wavelength_nm: np.ndarray,
@@ -252,6 +255,47 @@ def simulate(
     :class:`harness.render.slab_table.RenderedSlabTable`, :class:`harness.render.slab_table.PovraySlabModel`);
     with it off the slab is :func:`harness.physics.single_scattering.single_scattering_optics`.
     """
+    return run_chain(leaf, wavelength_nm, effects, effect_params, engine=engine,
+                     coefficients=coefficients).simulation
+
+
+@dataclass(frozen=True)
+class ChainStages:
+    """One run of :func:`simulate`'s chain, kept stage by stage.
+
+    A Jacobian (:mod:`harness.loop.jacobian`) reruns only the stages a parameter reaches
+    (:func:`rerun_chain`).  ``coefficients``: the table as given; ``table``: the one the
+    chain reads (:func:`coefficient_table`); ``sub``: it on the chain's wavelength grid
+    (``sub.wavelength_nm``: the requested wavelengths, or the 1 nm grid around them with
+    ``bandpass``); ``tau_a``, ``tau_s``: the optical depths there (unitless); ``body``: the
+    index-matched slab(s) before the faces (None for ``plate_stack`` and ``dielectric_faces``,
+    which have no separate faces stage); ``optics``: (R, T, unscattered T) on the grid before
+    the detector and the instrument; ``simulation``: what :func:`simulate` returns.
+    """
+
+    leaf: LeafBiochemistry
+    effects: tuple[str, ...]
+    values: Mapping[str, float]
+    engine: Callable | None
+    coefficients: ProspectCoefficients
+    table: ProspectCoefficients
+    sub: ProspectCoefficients
+    tau_a: np.ndarray
+    tau_s: np.ndarray
+    body: Body | None
+    optics: tuple[np.ndarray, np.ndarray, np.ndarray]
+    simulation: Simulation
+
+
+#: Effect parameters that reach only the faces stage of the index-matched slab chain,
+#: and those that reach only the instrument stage (:func:`rerun_chain`).
+FACES_STAGE_PARAMETERS = frozenset({"surface.alpha_deg", "surface.n_scale"})
+INSTRUMENT_STAGE_PARAMETERS = frozenset({"bandpass.fwhm_nm", "bandpass.offset_nm"})
+
+
+def run_chain(leaf: LeafBiochemistry, wavelength_nm, effects=(), effect_params: Mapping[str, float] | None = None,
+              *, engine: Callable | None = None, coefficients: ProspectCoefficients | None = None) -> ChainStages:
+    """:func:`simulate`, returning every stage (:class:`ChainStages`); the same arguments."""
     effects = tuple(effects)
     if not compatible(effects):
         raise ValueError(f"effects {sorted(effects)} cannot be on together: "
@@ -262,27 +306,104 @@ def simulate(
         if key not in values:
             raise ValueError(f"parameter {key!r} belongs to no switched-on effect ({sorted(values)})")
         values[key] = float(value)
-    table = coefficient_table(coefficients or read_prospect_d(), effects, values)
+    coefficients = coefficients or read_prospect_d()
+    table = coefficient_table(coefficients, effects, values)
     wl = np.asarray(wavelength_nm, dtype=float)
     if "bandpass" in effects:  # the 1 nm grid around the requested wavelengths
-        margin = 5.0 * values["bandpass.fwhm_nm"] + abs(values["bandpass.offset_nm"]) + 2.0
-        keep = (table.wavelength_nm >= wl.min() - margin) & (table.wavelength_nm <= wl.max() + margin)
-        sub = _subtable(table, keep)
+        sub = _subtable(table, _bandpass_grid(table, wl, values))
     else:  # the requested wavelengths only (coefficients interpolated linearly between nm)
         sub = table.at(wl)
-    grid = sub.wavelength_nm
     tau_a, tau_s = optical_depths(leaf, sub)
+    return _from_depths(leaf, wl, effects, MappingProxyType(values), engine, coefficients, table, sub, tau_a, tau_s)
+
+
+def rerun_chain(stages: ChainStages, *, leaf: LeafBiochemistry | None = None,
+                effect_params: Mapping[str, float] | None = None, depths=None) -> ChainStages:
+    """``stages`` with a changed ``leaf``, changed effect parameters or changed optical depths
+    ``depths = (tau_a, tau_s)`` on the chain's grid, rerun from the first stage they reach.
+
+    A new leaf or an effect parameter outside :data:`FACES_STAGE_PARAMETERS` and
+    :data:`INSTRUMENT_STAGE_PARAMETERS` reruns the whole chain; new depths rerun the slab
+    onwards; the surface's parameters rerun the faces onwards; the bandpass's only the
+    instrument (the whole chain where a wider bandpass needs a wider grid).  Each gives the same
+    numbers as :func:`run_chain` with those inputs.
+    """
+    values = dict(stages.values)
+    values.update({k: float(v) for k, v in (effect_params or {}).items()})
+    changed = {k for k in values if values[k] != stages.values.get(k)}
+    if leaf is not None and leaf != stages.leaf:
+        if depths is not None:
+            raise ValueError("give new depths or a new leaf, not both")
+        return run_chain(leaf, stages.simulation.wavelength_nm, stages.effects, values, engine=stages.engine,
+                         coefficients=stages.coefficients)
+    if not changed <= FACES_STAGE_PARAMETERS | INSTRUMENT_STAGE_PARAMETERS:
+        if depths is not None:
+            raise ValueError(f"new depths cannot be combined with new {sorted(changed)}")
+        return run_chain(stages.leaf, stages.simulation.wavelength_nm, stages.effects, values,
+                         engine=stages.engine, coefficients=stages.coefficients)
+    wl = stages.simulation.wavelength_nm
+    if changed & INSTRUMENT_STAGE_PARAMETERS and not np.array_equal(
+            _bandpass_grid(stages.table, wl, values), _bandpass_grid(stages.table, wl, stages.values)):
+        if depths is not None:  # the kernel reaches past the chain's grid
+            raise ValueError("new depths cannot be combined with a bandpass that needs a wider grid")
+        return run_chain(stages.leaf, wl, stages.effects, values, engine=stages.engine,
+                         coefficients=stages.coefficients)
+    values = MappingProxyType(values)
+    if depths is not None or (changed & FACES_STAGE_PARAMETERS and stages.body is None):
+        tau_a, tau_s = depths if depths is not None else (stages.tau_a, stages.tau_s)
+        return _from_depths(stages.leaf, stages.simulation.wavelength_nm, stages.effects, values, stages.engine,
+                            stages.coefficients, stages.table, stages.sub, np.asarray(tau_a, dtype=float),
+                            np.asarray(tau_s, dtype=float))
+    body, optics = stages.body, stages.optics
+    if changed & FACES_STAGE_PARAMETERS:
+        optics = _faces(body, stages.sub, values, stages.effects)
+    return ChainStages(stages.leaf, stages.effects, values, stages.engine, stages.coefficients, stages.table,
+                       stages.sub, stages.tau_a, stages.tau_s, body, optics,
+                       _detected(optics, stages.sub.wavelength_nm, stages.simulation.wavelength_nm, values,
+                                 stages.effects))
+
+
+def _bandpass_grid(table: ProspectCoefficients, wl: np.ndarray, values: Mapping[str, float]) -> np.ndarray:
+    """Which of ``table``'s 1 nm rows the bandpass reads: 5 FWHM and the offset beyond each end."""
+    margin = 5.0 * values["bandpass.fwhm_nm"] + abs(values["bandpass.offset_nm"]) + 2.0
+    return (table.wavelength_nm >= wl.min() - margin) & (table.wavelength_nm <= wl.max() + margin)
+
+
+def detected_on_grid(stages: ChainStages) -> tuple[np.ndarray, np.ndarray]:
+    """(R, T) on the chain's grid after the detector, before the instrument (unitless)."""
+    r, t, t_unscattered = stages.optics
+    return r, (t if "sphere_detection" in stages.effects else t - t_unscattered)
+
+
+def instrument(spectrum: np.ndarray, stages: ChainStages) -> np.ndarray:
+    """A spectrum on the chain's grid seen through the chain's instrument at its wavelengths
+    (linear in ``spectrum``: the identity without ``bandpass``)."""
+    if "bandpass" not in stages.effects:
+        return np.asarray(spectrum)
+    return bandpass(spectrum, stages.sub.wavelength_nm, stages.simulation.wavelength_nm,
+                    stages.values["bandpass.fwhm_nm"], stages.values["bandpass.offset_nm"])
+
+
+def _from_depths(leaf, wl, effects, values, engine, coefficients, table, sub, tau_a, tau_s) -> ChainStages:
+    body = None
     if "plate_stack" in effects:
         stack = plate_stack(tau_a, sub.refractive_index, values["plate_stack.plates"], PLATE_ALPHA_DEG)
-        r, t, t_unscattered = stack.reflectance, stack.transmittance, stack.unscattered_transmittance
+        optics = (stack.reflectance, stack.transmittance, stack.unscattered_transmittance)
     elif "dielectric_faces" in effects:
-        r, t, t_unscattered = _dielectric_faces(leaf, tau_a, tau_s, sub, table, values, effects, engine)
+        optics = _dielectric_faces(leaf, tau_a, tau_s, sub, table, values, effects, engine)
     else:
         if "multiple_scattering" not in effects:
-            engine = single_scattering_optics
-        elif engine is None:
-            engine = _default_engine()
-        r, t, t_unscattered = _slab_chain(leaf, tau_a, tau_s, sub, values, effects, engine)
+            slab_engine = single_scattering_optics
+        else:
+            slab_engine = engine if engine is not None else _default_engine()
+        body = _body(leaf, tau_a, tau_s, values, effects, slab_engine)
+        optics = _faces(body, sub, values, effects)
+    return ChainStages(leaf, effects, values, engine, coefficients, table, sub, tau_a, tau_s, body, optics,
+                       _detected(optics, sub.wavelength_nm, wl, values, effects))
+
+
+def _detected(optics, grid, wl, values, effects) -> Simulation:
+    r, t, t_unscattered = optics
     if "sphere_detection" not in effects:
         t = t - t_unscattered
     if "bandpass" in effects:
@@ -292,8 +413,8 @@ def simulate(
     return Simulation(wl, np.asarray(r), np.asarray(t), effects)
 
 
-def _slab_chain(leaf, tau_a, tau_s, sub, values, effects, engine):
-    """(R, T, unscattered T) of the index-matched slab(s) from ``engine``, with PROSPECT's interfaces."""
+def _body(leaf, tau_a, tau_s, values, effects, engine) -> Body:
+    """The index-matched slab(s) from ``engine``: one, or two added (``two_layer``)."""
     if "two_layer" in effects:
         fa, fs = values["two_layer.absorption_share"], values["two_layer.scattering_share"]
         top = slab_from_depths(fa * tau_a, fs * tau_s, leaf.g, leaf.thickness)
@@ -304,9 +425,12 @@ def _slab_chain(leaf, tau_a, tau_s, sub, values, effects, engine):
         halves = [SlabOptics(*(getattr(both, a)[s] for a in (
             "reflectance", "transmittance", "unscattered_transmittance", "diffuse_reflectance",
             "diffuse_transmittance"))) for s in (slice(0, n), slice(n, None))]
-        body = add_layers(Body.from_slab(halves[0]), Body.from_slab(halves[1]))
-    else:
-        body = Body.from_slab(engine(slab_from_depths(tau_a, tau_s, leaf.g, leaf.thickness)))
+        return add_layers(Body.from_slab(halves[0]), Body.from_slab(halves[1]))
+    return Body.from_slab(engine(slab_from_depths(tau_a, tau_s, leaf.g, leaf.thickness)))
+
+
+def _faces(body: Body, sub, values, effects):
+    """(R, T, unscattered T) of ``body`` with PROSPECT's interfaces when ``surface`` is on."""
     if "surface" in effects:
         return add_interfaces(body, values["surface.n_scale"] * sub.refractive_index, values["surface.alpha_deg"])
     return body.r, body.t_diffuse + body.t_direct, body.t_direct

@@ -59,7 +59,8 @@ def test_other_columns_are_scipys_forward_differences(effects):
     scipy_jac = approx_derivative(_residual_of(problem), x, method="2-point", rel_step=DIFF_STEP,
                                   bounds=(problem.lower, problem.upper))
     ours = _jacobian(problem, x)
-    others = [j for j, n in enumerate(problem.names) if not _is_depth(n)]
+    chained = ("coefficient_blend.prospect5_weight",) if "dielectric_faces" not in effects else ()
+    others = [j for j, n in enumerate(problem.names) if not _is_depth(n) and n not in chained]
     assert others
     np.testing.assert_array_equal(ours[:, others], scipy_jac[:, others])
 
@@ -92,6 +93,23 @@ def test_depth_columns_on_the_slab_tables(effects):
         if _is_depth(name):
             scale = np.abs(scipy_jac[:, j]).max()
             assert np.abs(ours[:, j] - scipy_jac[:, j]).max() < 2e-2 * scale, name
+
+
+@pytest.mark.parametrize("effects", [MS + ("coefficient_blend",), MS + ("coefficient_blend", "surface"),
+                                     MS + ("coefficient_blend", "plate_stack"), ("sphere_detection", "coefficient_blend", "surface")],
+                         ids=lambda e: "+".join(e))
+def test_blend_column_follows_the_chain_rule(effects):
+    # the weight's column is the tau_a chain rule plus a difference of the faces in n; measured
+    # against scipy's forward difference in w (step 3e-5): within 2.3e-6 to 4.5e-6 of the
+    # column's largest value (and within 3e-7 to 2.4e-6 of central differences, scipy's 2.6e-6 to 5.4e-6)
+    problem = _problem(effects)
+    x = problem.x0
+    j = problem.names.index("coefficient_blend.prospect5_weight")
+    scipy_jac = approx_derivative(_residual_of(problem), x, method="2-point", rel_step=DIFF_STEP,
+                                  bounds=(problem.lower, problem.upper))
+    ours = _jacobian(problem, x)
+    scale = np.abs(scipy_jac[:, j]).max()
+    assert np.abs(ours[:, j] - scipy_jac[:, j]).max() < 2e-5 * scale
 
 
 @pytest.mark.parametrize("change", [
@@ -130,10 +148,30 @@ def test_rerun_refuses_depths_with_anything_that_changes_them():
 
 
 def test_chain_runs_counts_one_run_per_depth_group_and_per_other_parameter():
-    names = _problem(MS + ("surface", "two_layer")).names
-    assert chain_runs(names) == 2 + sum(not _is_depth(n) for n in names)
-    assert chain_runs(("chlorophyll", "water")) == 1
-    assert chain_runs(("g", "surface.alpha_deg")) == 2
+    effects = MS + ("coefficient_blend", "surface", "two_layer")
+    names = _problem(effects).names
+    # the blend's weight: through tau_a (no run of its own) and one run of the faces
+    assert chain_runs(names, effects) == 2 + sum(not _is_depth(n) for n in names)
+    assert chain_runs(names, MS + ("coefficient_blend", "two_layer")) == 1 + sum(not _is_depth(n) for n in names)
+    assert chain_runs(("chlorophyll", "water"), MS) == 1
+    assert chain_runs(("g", "surface.alpha_deg"), MS + ("surface",)) == 2
+    assert chain_runs(("g", "coefficient_blend.prospect5_weight"), MS + ("dielectric_faces",)) == 2
+
+
+def test_new_index_equals_a_table_of_that_index():
+    from harness.model.prospect_coefficients import ProspectCoefficients, read_prospect_d
+
+    for effects in (MS + ("surface",), MS + ("plate_stack",)):
+        start = run_chain(LEAF, WL, effects)
+        index = start.sub.refractive_index * 1.01
+        table = read_prospect_d().at(WL)
+        own = ProspectCoefficients(table.wavelength_nm, index, table.specific, table.source)
+        fresh = run_chain(LEAF, WL, effects, coefficients=own).simulation
+        rerun = rerun_chain(start, index=index).simulation
+        np.testing.assert_array_equal(rerun.reflectance, fresh.reflectance)
+        np.testing.assert_array_equal(rerun.transmittance, fresh.transmittance)
+    with pytest.raises(ValueError, match="dielectric_faces"):
+        rerun_chain(run_chain(LEAF, WL, MS + ("dielectric_faces",)), index=start.sub.refractive_index)
 
 
 def test_fit_recovers_a_leaf_of_its_own_model():

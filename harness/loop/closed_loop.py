@@ -242,7 +242,7 @@ def fit_leaf(
         return np.concatenate([sim.reflectance - r[use], sim.transmittance - t[use]])
 
     def jacobian(x):
-        counter[0] += chain_runs(problem.names)
+        counter[0] += chain_runs(problem.names, problem.effects)
         return chain_jacobian(stages_at(x), x, problem.names, problem.scale, problem.lower, problem.upper, problem.unpack,
                               rel_step=DIFF_STEP)
 

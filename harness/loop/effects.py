@@ -92,7 +92,7 @@ from harness.physics.slab_table import AddingDoublingTable
 from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
 
 __all__ = ["EFFECTS", "EXCLUSIVE", "FACES_STAGE_PARAMETERS", "HELD_PARAMETERS", "IDLE_FIELDS", "INSTRUMENT_STAGE_PARAMETERS",
-           "REQUIRES", "ChainStages", "Effect", "Simulation", "bandpass", "coefficient_table", "compatible",
+           "REQUIRES", "ChainStages", "Effect", "Simulation", "bandpass", "blend_derivative", "coefficient_table", "compatible",
            "detected_on_grid", "dielectric_faces_index", "effect_parameters", "fitted_fields", "instrument",
            "rerun_chain", "run_chain", "simulate"]
 
@@ -318,16 +318,33 @@ def run_chain(leaf: LeafBiochemistry, wavelength_nm, effects=(), effect_params: 
 
 
 def rerun_chain(stages: ChainStages, *, leaf: LeafBiochemistry | None = None,
-                effect_params: Mapping[str, float] | None = None, depths=None) -> ChainStages:
-    """``stages`` with a changed ``leaf``, changed effect parameters or changed optical depths
-    ``depths = (tau_a, tau_s)`` on the chain's grid, rerun from the first stage they reach.
+                effect_params: Mapping[str, float] | None = None, depths=None, index=None) -> ChainStages:
+    """``stages`` with a changed ``leaf``, changed effect parameters, changed optical depths
+    ``depths = (tau_a, tau_s)`` or a changed refractive ``index`` on the chain's grid, rerun
+    from the first stage they reach.
 
     A new leaf or an effect parameter outside :data:`FACES_STAGE_PARAMETERS` and
     :data:`INSTRUMENT_STAGE_PARAMETERS` reruns the whole chain; new depths rerun the slab
-    onwards; the surface's parameters rerun the faces onwards; the bandpass's only the
-    instrument (the whole chain where a wider bandpass needs a wider grid).  Each gives the same
-    numbers as :func:`run_chain` with those inputs.
+    onwards; a new index and the surface's parameters rerun the faces onwards (the pile of
+    plates, whose faces are its slab, from its depths); the bandpass's only the instrument (the
+    whole chain where a wider bandpass needs a wider grid).  Each gives the same numbers as
+    :func:`run_chain` with those inputs (a new index: with a table of that index).
     """
+    if index is not None:
+        if leaf is not None or effect_params or depths is not None:
+            raise ValueError("a new index is rerun alone")
+        if "dielectric_faces" in stages.effects:  # its index also reads the table's n at 800 nm
+            raise ValueError("dielectric_faces reads the whole table's index: rerun it with a new table")
+        sub = ProspectCoefficients(stages.sub.wavelength_nm, np.asarray(index, dtype=float), stages.sub.specific,
+                                   stages.sub.source)
+        if stages.body is None:
+            return _from_depths(stages.leaf, stages.simulation.wavelength_nm, stages.effects, stages.values,
+                                stages.engine, stages.coefficients, stages.table, sub, stages.tau_a, stages.tau_s)
+        optics = _faces(stages.body, sub, stages.values, stages.effects)
+        return ChainStages(stages.leaf, stages.effects, stages.values, stages.engine, stages.coefficients,
+                           stages.table, sub, stages.tau_a, stages.tau_s, stages.body, optics,
+                           _detected(optics, sub.wavelength_nm, stages.simulation.wavelength_nm, stages.values,
+                                     stages.effects))
     values = dict(stages.values)
     values.update({k: float(v) for k, v in (effect_params or {}).items()})
     changed = {k for k in values if values[k] != stages.values.get(k)}
@@ -367,6 +384,18 @@ def _bandpass_grid(table: ProspectCoefficients, wl: np.ndarray, values: Mapping[
     """Which of ``table``'s 1 nm rows the bandpass reads: 5 FWHM and the offset beyond each end."""
     margin = 5.0 * values["bandpass.fwhm_nm"] + abs(values["bandpass.offset_nm"]) + 2.0
     return (table.wavelength_nm >= wl.min() - margin) & (table.wavelength_nm <= wl.max() + margin)
+
+
+def blend_derivative(stages: ChainStages) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """d/dw of the specific absorption coefficients and of n(lambda) on the chain's grid, w the
+    ``coefficient_blend`` weight (:func:`harness.model.prospect_coefficients.blend` is linear in
+    w: PROSPECT-5's minus PROSPECT-D's; 0 for the constituents it keeps)."""
+    base = stages.coefficients
+    full = blend(base, read_prospect_5(), 1.0)
+    grid = stages.sub.wavelength_nm
+    on_grid = lambda a, b: np.interp(grid, base.wavelength_nm, b - a)  # noqa: E731
+    return ({name: on_grid(base.specific[name], full.specific[name]) for name in base.specific},
+            on_grid(base.refractive_index, full.refractive_index))
 
 
 def detected_on_grid(stages: ChainStages) -> tuple[np.ndarray, np.ndarray]:

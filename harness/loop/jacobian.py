@@ -12,7 +12,11 @@ the chain rule,
 
 with B the instrument, and the two partial derivatives at every wavelength come from two
 forward differences of the chain in tau_a and in tau_s, whatever the number of fitted
-depth fields (eight in the loop's fits).  Every other parameter is a forward difference
+depth fields (eight in the loop's fits).  The coefficient blend's weight w moves both K
+and n(lambda) linearly (:func:`harness.loop.effects.blend_derivative`), so
+dR/dw = B[ dR/dtau_a * sum_i C_i dK_i/dw ] + a forward difference of the faces alone in n
+(none without faces; the whole chain with ``dielectric_faces``, whose index also reads the
+table's n at 800 nm).  Every other parameter is a forward difference
 of the chain from the first stage it reaches (:func:`harness.loop.effects.rerun_chain`):
 the surface's from the faces, the bandpass's from the instrument, the rest (g, the
 effects' structure parameters, the coefficient blend) from the start, with scipy's
@@ -34,12 +38,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from harness.loop.effects import ChainStages, detected_on_grid, instrument, rerun_chain
+from harness.loop.effects import ChainStages, blend_derivative, detected_on_grid, instrument, rerun_chain
 from harness.model.biochemistry import REFERENCE_WAVELENGTH_NM
 from harness.model.prospect_coefficients import CONSTITUENTS
 
-__all__ = ["DEPTH_REL_STEP", "DEPTH_STEP_FLOOR", "SCATTERING_FIELDS", "chain_jacobian", "chain_runs"]
+__all__ = ["BLEND_WEIGHT", "DEPTH_REL_STEP", "DEPTH_STEP_FLOOR", "SCATTERING_FIELDS", "chain_jacobian", "chain_runs"]
 
+#: The coefficient blend's weight: it reaches the chain through tau_a and n(lambda).
+BLEND_WEIGHT = "coefficient_blend.prospect5_weight"
 #: The leaf fields that reach the chain through tau_s.
 SCATTERING_FIELDS = ("scattering", "scattering_exponent")
 #: Relative step of the differences in tau_a and tau_s (unitless).  Every bilinear cell of the
@@ -86,6 +92,8 @@ def chain_jacobian(stages: ChainStages, x: np.ndarray, names: Sequence[str], sca
         columns.update(_absorption_columns(stages, r0, t0, [n for n in depth_names if n in CONSTITUENTS]))
     if any(n in SCATTERING_FIELDS for n in depth_names):
         columns.update(_scattering_columns(stages, r0, t0, [n for n in depth_names if n in SCATTERING_FIELDS]))
+    if BLEND_WEIGHT in names and "dielectric_faces" not in stages.effects:
+        columns[BLEND_WEIGHT] = _blend_column(stages, r0, t0, columns.get("_absorption"))
     jac = np.empty((2 * base.wavelength_nm.size, len(names)))
     for j, name in enumerate(names):
         if name in columns:
@@ -106,11 +114,20 @@ def chain_jacobian(stages: ChainStages, x: np.ndarray, names: Sequence[str], sca
     return jac
 
 
-def chain_runs(names: Sequence[str]) -> int:
-    """How many (whole or partial) runs of the chain :func:`chain_jacobian` makes for ``names``."""
+def chain_runs(names: Sequence[str], effects: Sequence[str]) -> int:
+    """How many (whole or partial) runs of the chain :func:`chain_jacobian` makes for ``names``
+    with ``effects`` on."""
     absorption = any(n in CONSTITUENTS for n in names)
     scattering = any(n in SCATTERING_FIELDS for n in names)
-    return int(absorption) + int(scattering) + sum(n not in CONSTITUENTS and n not in SCATTERING_FIELDS for n in names)
+    runs = int(absorption) + int(scattering)
+    for name in names:
+        if name in CONSTITUENTS or name in SCATTERING_FIELDS:
+            continue
+        if name == BLEND_WEIGHT and "dielectric_faces" not in effects:
+            runs += int("surface" in effects or "plate_stack" in effects) + int(not absorption)
+        else:
+            runs += 1
+    return runs
 
 
 def _step(x: float, lower: float, upper: float, rel_step: float) -> float:
@@ -135,10 +152,27 @@ def _depth_derivative(stages, r0, t0, tau_a, tau_s, delta):
 
 
 def _absorption_columns(stages, r0, t0, fields):
-    """{field: (dR/dC, dT/dC) on the grid} for the concentrations ``fields``."""
+    """{field: (dR/dC, dT/dC) on the grid} for the concentrations ``fields``, and under
+    ``"_absorption"`` (dR/dtau_a, dT/dtau_a) itself."""
     delta = DEPTH_REL_STEP * np.maximum(stages.tau_a, DEPTH_STEP_FLOOR)
     dr, dt = _depth_derivative(stages, r0, t0, stages.tau_a + delta, stages.tau_s, delta)
-    return {f: (dr * stages.sub.specific[f], dt * stages.sub.specific[f]) for f in fields}
+    return {"_absorption": (dr, dt), **{f: (dr * stages.sub.specific[f], dt * stages.sub.specific[f]) for f in fields}}
+
+
+def _blend_column(stages, r0, t0, absorption):
+    """(dR/dw, dT/dw) on the grid for the coefficient blend's weight w: through tau_a (the
+    chain rule, with ``absorption`` = (dR/dtau_a, dT/dtau_a) or None to take it here) and
+    through n(lambda) (a forward difference of the faces, or of the pile of plates)."""
+    dk, dn = blend_derivative(stages)
+    dtau = sum(getattr(stages.leaf, name) * dk[name] for name in CONSTITUENTS)
+    if absorption is None:
+        absorption = _absorption_columns(stages, r0, t0, ())["_absorption"]
+    dr, dt = absorption[0] * dtau, absorption[1] * dtau
+    if "surface" in stages.effects or "plate_stack" in stages.effects:
+        step = DEPTH_REL_STEP
+        r1, t1 = detected_on_grid(rerun_chain(stages, index=stages.sub.refractive_index + step * dn))
+        dr, dt = dr + (r1 - r0) / step, dt + (t1 - t0) / step
+    return dr, dt
 
 
 def _scattering_columns(stages, r0, t0, fields):

@@ -116,11 +116,15 @@ def test_blend_column_follows_the_chain_rule(effects):
     {"effect_params": {"surface.alpha_deg": 51.0}},
     {"effect_params": {"surface.n_scale": 1.03}},
     {"effect_params": {"bandpass.fwhm_nm": 7.5, "bandpass.offset_nm": 1.2}},
+    {"effect_params": {"bandpass.fwhm_nm": 3.0 + 1e-4}},
     {"effect_params": {"two_layer.absorption_share": 0.3}},
+    {"effect_params": {"coefficient_blend.prospect5_weight": 0.7}},
     {"leaf": LEAF.replace(g=0.7)},
-], ids=["alpha", "n_scale", "bandpass", "two_layer", "leaf"])
+    {"leaf": LEAF.replace(water=0.02, scattering_exponent=0.4)},
+    {"leaf": LEAF.replace(g=0.7), "effect_params": {"surface.alpha_deg": 51.0}},
+], ids=["alpha", "n_scale", "bandpass", "bandpass-step", "two_layer", "blend", "g", "depths", "g+alpha"])
 def test_partial_rerun_equals_a_fresh_run(change):
-    effects = MS + ("surface", "two_layer", "bandpass")
+    effects = MS + ("surface", "two_layer", "bandpass", "coefficient_blend")
     start = run_chain(LEAF, WL, effects)
     rerun = rerun_chain(start, **change).simulation
     params = dict(start.values)
@@ -140,11 +144,11 @@ def test_new_depths_equal_a_leaf_with_those_depths():
 
 
 def test_rerun_refuses_depths_with_anything_that_changes_them():
-    start = run_chain(LEAF, WL, MS + ("two_layer",))
+    start = run_chain(LEAF, WL, MS + ("two_layer", "coefficient_blend"))
     with pytest.raises(ValueError, match="not both"):
-        rerun_chain(start, leaf=LEAF.replace(g=0.3), depths=(start.tau_a, start.tau_s))
+        rerun_chain(start, leaf=LEAF.replace(water=0.02), depths=(start.tau_a, start.tau_s))
     with pytest.raises(ValueError, match="cannot be combined"):
-        rerun_chain(start, effect_params={"two_layer.absorption_share": 0.2}, depths=(start.tau_a, start.tau_s))
+        rerun_chain(start, effect_params={"coefficient_blend.prospect5_weight": 0.2}, depths=(start.tau_a, start.tau_s))
 
 
 def test_chain_runs_counts_one_run_per_depth_group_and_per_other_parameter():

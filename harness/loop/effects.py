@@ -73,7 +73,7 @@ All R and T are unitless fractions of the incident flux.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Callable, Mapping
 
@@ -82,7 +82,8 @@ from scipy.ndimage import gaussian_filter1d
 
 from harness.model.biochemistry import LeafBiochemistry, optical_depths, slab_from_depths
 from harness.model.params import LeafParams
-from harness.model.prospect_coefficients import ProspectCoefficients, blend, read_prospect_5, read_prospect_d
+from harness.model.prospect_coefficients import (CONSTITUENTS, ProspectCoefficients, blend, read_prospect_5,
+                                                 read_prospect_d)
 from harness.model.result import SlabOptics
 from harness.physics.plate import Body, add_interfaces, add_layers
 from harness.physics.plate_stack import plate_stack
@@ -92,7 +93,7 @@ from harness.physics.slab_table import AddingDoublingTable
 from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
 
 __all__ = ["EFFECTS", "EXCLUSIVE", "FACES_STAGE_PARAMETERS", "HELD_PARAMETERS", "IDLE_FIELDS", "INSTRUMENT_STAGE_PARAMETERS",
-           "REQUIRES", "ChainStages", "Effect", "Simulation", "bandpass", "blend_derivative", "coefficient_table", "compatible",
+           "REQUIRES", "DEPTH_FIELDS", "TABLE_STAGE_PARAMETERS", "ChainStages", "Effect", "Simulation", "bandpass", "blend_derivative", "coefficient_table", "compatible",
            "detected_on_grid", "dielectric_faces_index", "effect_parameters", "fitted_fields", "instrument",
            "rerun_chain", "run_chain", "simulate"]
 
@@ -287,8 +288,12 @@ class ChainStages:
     simulation: Simulation
 
 
-#: Effect parameters that reach only the faces stage of the index-matched slab chain,
-#: and those that reach only the instrument stage (:func:`rerun_chain`).
+#: Stages of the chain (:func:`rerun_chain`): the effect parameters that change the coefficient
+#: table; the leaf fields that change the optical depths; the effect parameters that reach only
+#: the faces of the index-matched slab chain, and those that reach only the instrument.  Every
+#: other leaf field (g, thickness) and effect parameter reaches the chain at the slab.
+TABLE_STAGE_PARAMETERS = frozenset({"coefficient_blend.prospect5_weight"})
+DEPTH_FIELDS = frozenset(CONSTITUENTS) | {"scattering", "scattering_exponent"}
 FACES_STAGE_PARAMETERS = frozenset({"surface.alpha_deg", "surface.n_scale"})
 INSTRUMENT_STAGE_PARAMETERS = frozenset({"bandpass.fwhm_nm", "bandpass.offset_nm"})
 
@@ -323,12 +328,12 @@ def rerun_chain(stages: ChainStages, *, leaf: LeafBiochemistry | None = None,
     ``depths = (tau_a, tau_s)`` or a changed refractive ``index`` on the chain's grid, rerun
     from the first stage they reach.
 
-    A new leaf or an effect parameter outside :data:`FACES_STAGE_PARAMETERS` and
-    :data:`INSTRUMENT_STAGE_PARAMETERS` reruns the whole chain; new depths rerun the slab
-    onwards; a new index and the surface's parameters rerun the faces onwards (the pile of
-    plates, whose faces are its slab, from its depths); the bandpass's only the instrument (the
-    whole chain where a wider bandpass needs a wider grid).  Each gives the same numbers as
-    :func:`run_chain` with those inputs (a new index: with a table of that index).
+    The blend's weight (:data:`TABLE_STAGE_PARAMETERS`) reruns the whole chain, and so does a
+    bandpass that needs a wider grid; new concentrations or scattering (:data:`DEPTH_FIELDS`)
+    rerun it from the optical depths; new depths, g and the slab's effect parameters from the
+    slab; a new index and the surface's parameters from the faces (the pile of plates, whose
+    faces are its slab, from the slab); the bandpass's only the instrument.  Each gives the same
+    numbers as :func:`run_chain` with those inputs (a new index: with a table of that index).
     """
     if index is not None:
         if leaf is not None or effect_params or depths is not None:
@@ -348,36 +353,31 @@ def rerun_chain(stages: ChainStages, *, leaf: LeafBiochemistry | None = None,
     values = dict(stages.values)
     values.update({k: float(v) for k, v in (effect_params or {}).items()})
     changed = {k for k in values if values[k] != stages.values.get(k)}
-    if leaf is not None and leaf != stages.leaf:
+    leaf = stages.leaf if leaf is None else leaf
+    moved = {f.name for f in fields(LeafBiochemistry) if getattr(leaf, f.name) != getattr(stages.leaf, f.name)}
+    wl = stages.simulation.wavelength_nm
+    if changed & TABLE_STAGE_PARAMETERS or ("bandpass" in stages.effects and not np.array_equal(
+            _bandpass_grid(stages.table, wl, values), _bandpass_grid(stages.table, wl, stages.values))):
+        if depths is not None:  # the coefficients, or the grid the kernel needs, change
+            raise ValueError(f"new depths cannot be combined with new {sorted(changed & TABLE_STAGE_PARAMETERS)} "
+                             "or a bandpass that needs a wider grid")
+        return run_chain(leaf, wl, stages.effects, values, engine=stages.engine, coefficients=stages.coefficients)
+    values = MappingProxyType(values)
+    if moved & DEPTH_FIELDS:
         if depths is not None:
             raise ValueError("give new depths or a new leaf, not both")
-        return run_chain(leaf, stages.simulation.wavelength_nm, stages.effects, values, engine=stages.engine,
-                         coefficients=stages.coefficients)
-    if not changed <= FACES_STAGE_PARAMETERS | INSTRUMENT_STAGE_PARAMETERS:
-        if depths is not None:
-            raise ValueError(f"new depths cannot be combined with new {sorted(changed)}")
-        return run_chain(stages.leaf, stages.simulation.wavelength_nm, stages.effects, values,
-                         engine=stages.engine, coefficients=stages.coefficients)
-    wl = stages.simulation.wavelength_nm
-    if changed & INSTRUMENT_STAGE_PARAMETERS and not np.array_equal(
-            _bandpass_grid(stages.table, wl, values), _bandpass_grid(stages.table, wl, stages.values)):
-        if depths is not None:  # the kernel reaches past the chain's grid
-            raise ValueError("new depths cannot be combined with a bandpass that needs a wider grid")
-        return run_chain(stages.leaf, wl, stages.effects, values, engine=stages.engine,
-                         coefficients=stages.coefficients)
-    values = MappingProxyType(values)
-    if depths is not None or (changed & FACES_STAGE_PARAMETERS and stages.body is None):
+        depths = optical_depths(leaf, stages.sub)
+    if depths is not None or moved or not changed <= FACES_STAGE_PARAMETERS | INSTRUMENT_STAGE_PARAMETERS or (
+            changed & FACES_STAGE_PARAMETERS and stages.body is None):
         tau_a, tau_s = depths if depths is not None else (stages.tau_a, stages.tau_s)
-        return _from_depths(stages.leaf, stages.simulation.wavelength_nm, stages.effects, values, stages.engine,
-                            stages.coefficients, stages.table, stages.sub, np.asarray(tau_a, dtype=float),
-                            np.asarray(tau_s, dtype=float))
+        return _from_depths(leaf, wl, stages.effects, values, stages.engine, stages.coefficients, stages.table,
+                            stages.sub, np.asarray(tau_a, dtype=float), np.asarray(tau_s, dtype=float))
     body, optics = stages.body, stages.optics
     if changed & FACES_STAGE_PARAMETERS:
         optics = _faces(body, stages.sub, values, stages.effects)
     return ChainStages(stages.leaf, stages.effects, values, stages.engine, stages.coefficients, stages.table,
                        stages.sub, stages.tau_a, stages.tau_s, body, optics,
-                       _detected(optics, stages.sub.wavelength_nm, stages.simulation.wavelength_nm, values,
-                                 stages.effects))
+                       _detected(optics, stages.sub.wavelength_nm, wl, values, stages.effects))
 
 
 def _bandpass_grid(table: ProspectCoefficients, wl: np.ndarray, values: Mapping[str, float]) -> np.ndarray:

@@ -9,9 +9,8 @@ from scipy.optimize._numdiff import approx_derivative
 
 from harness.loop.closed_loop import ADAPTIVE_FREE, DIFF_STEP, _Problem, fit_leaf
 from harness.loop.effects import rerun_chain, run_chain
-from harness.loop.jacobian import SCATTERING_FIELDS, chain_jacobian, chain_runs
-from harness.model.biochemistry import LeafBiochemistry
-from harness.model.prospect_coefficients import CONSTITUENTS
+from harness.loop.jacobian import chain_jacobian, chain_runs
+from harness.model.biochemistry import DEPTH_FIELDS, LeafBiochemistry
 
 WL = np.arange(400.0, 2451.0, 10.0)
 LEAF = LeafBiochemistry(g=0.62, chlorophyll=35.0, carotenoids=8.0, anthocyanins=0.5, brown=0.05, water=0.012,
@@ -48,7 +47,7 @@ def _jacobian(problem, x):
 
 
 def _is_depth(name):
-    return name in CONSTITUENTS or name in SCATTERING_FIELDS
+    return name in DEPTH_FIELDS
 
 
 @pytest.mark.parametrize("effects", TABLE_SETS + SMOOTH_SETS, ids=lambda e: "+".join(e))

@@ -80,10 +80,9 @@ from typing import Callable, Mapping
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from harness.model.biochemistry import LeafBiochemistry, optical_depths, slab_from_depths
+from harness.model.biochemistry import DEPTH_FIELDS, LeafBiochemistry, optical_depths, slab_from_depths
 from harness.model.params import LeafParams
-from harness.model.prospect_coefficients import (CONSTITUENTS, ProspectCoefficients, blend, read_prospect_5,
-                                                 read_prospect_d)
+from harness.model.prospect_coefficients import ProspectCoefficients, blend, read_prospect_5, read_prospect_d
 from harness.model.result import SlabOptics
 from harness.physics.plate import Body, add_interfaces, add_layers
 from harness.physics.plate_stack import plate_stack
@@ -92,10 +91,11 @@ from harness.physics.dielectric_slab import DielectricSlabTable
 from harness.physics.slab_table import AddingDoublingTable
 from harness.physics.asymmetry_interpolation import G_NODES, AsymmetryInterpolated
 
-__all__ = ["EFFECTS", "EXCLUSIVE", "FACES_STAGE_PARAMETERS", "HELD_PARAMETERS", "IDLE_FIELDS", "INSTRUMENT_STAGE_PARAMETERS",
-           "REQUIRES", "DEPTH_FIELDS", "TABLE_STAGE_PARAMETERS", "ChainStages", "Effect", "Simulation", "bandpass", "blend_derivative", "coefficient_table", "compatible",
-           "detected_on_grid", "dielectric_faces_index", "effect_parameters", "fitted_fields", "instrument",
-           "rerun_chain", "run_chain", "simulate"]
+__all__ = ["EFFECTS", "EXCLUSIVE", "FACES_STAGE_PARAMETERS", "HELD_PARAMETERS", "IDLE_FIELDS",
+           "INSTRUMENT_STAGE_PARAMETERS", "REQUIRES", "TABLE_STAGE_PARAMETERS", "ChainStages", "Effect", "Simulation",
+           "bandpass", "blend_derivative", "coefficient_table", "compatible", "detected_on_grid",
+           "dielectric_faces_index", "effect_parameters", "fitted_fields", "instrument", "rerun_chain", "run_chain",
+           "simulate"]
 
 
 def bandpass(spectrum: np.ndarray, grid_nm: np.ndarray, wavelength_nm: np.ndarray,
@@ -289,11 +289,10 @@ class ChainStages:
 
 
 #: Stages of the chain (:func:`rerun_chain`): the effect parameters that change the coefficient
-#: table; the leaf fields that change the optical depths; the effect parameters that reach only
-#: the faces of the index-matched slab chain, and those that reach only the instrument.  Every
-#: other leaf field (g, thickness) and effect parameter reaches the chain at the slab.
+#: table; those that reach only the faces of the index-matched slab chain, and those that reach
+#: only the instrument.  The leaf's :data:`harness.model.biochemistry.DEPTH_FIELDS` reach it at
+#: the optical depths; every other leaf field (g, thickness) and effect parameter at the slab.
 TABLE_STAGE_PARAMETERS = frozenset({"coefficient_blend.prospect5_weight"})
-DEPTH_FIELDS = frozenset(CONSTITUENTS) | {"scattering", "scattering_exponent"}
 FACES_STAGE_PARAMETERS = frozenset({"surface.alpha_deg", "surface.n_scale"})
 INSTRUMENT_STAGE_PARAMETERS = frozenset({"bandpass.fwhm_nm", "bandpass.offset_nm"})
 
@@ -329,7 +328,7 @@ def rerun_chain(stages: ChainStages, *, leaf: LeafBiochemistry | None = None,
     from the first stage they reach.
 
     The blend's weight (:data:`TABLE_STAGE_PARAMETERS`) reruns the whole chain, and so does a
-    bandpass that needs a wider grid; new concentrations or scattering (:data:`DEPTH_FIELDS`)
+    bandpass that needs a wider grid; new concentrations or scattering (``DEPTH_FIELDS``)
     rerun it from the optical depths; new depths, g and the slab's effect parameters from the
     slab; a new index and the surface's parameters from the faces (the pile of plates, whose
     faces are its slab, from the slab); the bandpass's only the instrument.  Each gives the same

@@ -39,15 +39,13 @@ from typing import Callable, Sequence
 import numpy as np
 
 from harness.loop.effects import ChainStages, blend_derivative, detected_on_grid, instrument, rerun_chain
-from harness.model.biochemistry import REFERENCE_WAVELENGTH_NM
+from harness.model.biochemistry import DEPTH_FIELDS, REFERENCE_WAVELENGTH_NM, SCATTERING_FIELDS
 from harness.model.prospect_coefficients import CONSTITUENTS
 
-__all__ = ["BLEND_WEIGHT", "DEPTH_REL_STEP", "DEPTH_STEP_FLOOR", "SCATTERING_FIELDS", "chain_jacobian", "chain_runs"]
+__all__ = ["BLEND_WEIGHT", "DEPTH_REL_STEP", "DEPTH_STEP_FLOOR", "chain_jacobian", "chain_runs"]
 
 #: The coefficient blend's weight: it reaches the chain through tau_a and n(lambda).
 BLEND_WEIGHT = "coefficient_blend.prospect5_weight"
-#: The leaf fields that reach the chain through tau_s.
-SCATTERING_FIELDS = ("scattering", "scattering_exponent")
 #: Relative step of the differences in tau_a and tau_s (unitless).  Every bilinear cell of the
 #: slab tables spans 0.7% in tau, so a step of 1e-6 stays inside one cell at almost every
 #: wavelength and gives its slope; rounding adds about 1e-10 relative.
@@ -87,7 +85,7 @@ def chain_jacobian(stages: ChainStages, x: np.ndarray, names: Sequence[str], sca
     r0, t0 = detected_on_grid(stages)
     base = stages.simulation
     columns = {}
-    depth_names = [n for n in names if n in CONSTITUENTS or n in SCATTERING_FIELDS]
+    depth_names = [n for n in names if n in DEPTH_FIELDS]
     if any(n in CONSTITUENTS for n in depth_names):
         columns.update(_absorption_columns(stages, r0, t0, [n for n in depth_names if n in CONSTITUENTS]))
     if any(n in SCATTERING_FIELDS for n in depth_names):
@@ -121,7 +119,7 @@ def chain_runs(names: Sequence[str], effects: Sequence[str]) -> int:
     scattering = any(n in SCATTERING_FIELDS for n in names)
     runs = int(absorption) + int(scattering)
     for name in names:
-        if name in CONSTITUENTS or name in SCATTERING_FIELDS:
+        if name in DEPTH_FIELDS:
             continue
         if name == BLEND_WEIGHT and "dielectric_faces" not in effects:
             runs += int("surface" in effects or "plate_stack" in effects) + int(not absorption)

@@ -52,10 +52,12 @@ __all__ = [
     "ANGERS_COLUMNS",
     "BOUNDS",
     "DEFAULT_FREE",
+    "DEPTH_FIELDS",
     "FREE_G",
     "LeafBiochemistry",
     "REFERENCE_WAVELENGTH_NM",
     "SCALES",
+    "SCATTERING_FIELDS",
     "absorption_depth",
     "angers_truth",
     "leaf_params",
@@ -80,6 +82,11 @@ BOUNDS = {
     "g": (0.0, 0.95),                 # unitless: leaves scatter forward; the slab tables' range
     "thickness": (1e-3, 1e3),         # any length unit
 }
+#: The fields that set tau_s(lambda) (:func:`scattering_depth`), and every field that sets an
+#: optical depth: the concentrations set tau_a(lambda) (:func:`absorption_depth`).  g and the
+#: thickness act on the slab, not on its depths.
+SCATTERING_FIELDS = ("scattering", "scattering_exponent")
+DEPTH_FIELDS = frozenset(CONSTITUENTS) | frozenset(SCATTERING_FIELDS)
 #: Fields a fit varies by default; the rest stay at their given value.
 DEFAULT_FREE = ("chlorophyll", "carotenoids", "anthocyanins", "brown", "water", "dry_matter",
                 "scattering", "scattering_exponent")

@@ -10,6 +10,7 @@ leaves a loop report names (best, median and worst noise ratio) into
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
@@ -90,10 +91,15 @@ def export_loop_leaves(run_folder, results: Sequence[LeafLoop], argv: Sequence[s
             continue
         folder = Path(run_folder) / "exports" / r.leaf.sample_id
         folder.mkdir(parents=True, exist_ok=True)
-        write_export(folder, r.leaf.sample_id, fit.leaf, fit.effects, fit.effect_params, wl, argv=argv,
-                     source=f"leaf {r.leaf.sample_id}, the final fit of a loop run (full precision), exported "
-                     "by its report", engine=fit.engine,
-                     model_engine=repr(fit.engine) if fit.engine is not None else None)
+        try:
+            write_export(folder, r.leaf.sample_id, fit.leaf, fit.effects, fit.effect_params, wl, argv=argv,
+                         source=f"leaf {r.leaf.sample_id}, the final fit of a loop run (full precision), exported "
+                         "by its report", engine=fit.engine,
+                         model_engine=repr(fit.engine) if fit.engine is not None else None)
+        except ExportError as err:  # the run's fits and tables are kept; the report says why
+            shutil.rmtree(folder)
+            lines.append(f"* {r.leaf.sample_id}: {'+'.join(fit.effects)}; not exported: {err}")
+            continue
         lines.append(f"* [{r.leaf.sample_id}](exports/{r.leaf.sample_id}/README.md): "
                      f"{'+'.join(fit.effects)}; noise ratio {r.loop.verdict.ratio:.2f}")
     return lines + [""]

@@ -56,7 +56,7 @@ _COMMON_INCLUDES = ("leaf_slab.inc", "leaf_two_layer.inc", "sun.inc", "distant_s
                     "white_transmitter.inc", "nadir_detector.inc")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]{0,99}$")
 _EFFECT = re.compile(r"^[a-z][a-z_]*$")
-_PARAMETER = re.compile(r"^[a-z][a-z_]*\.[a-z][a-z_]*$")
+_PARAMETER = re.compile(r"^[a-z][a-z_]*\.[a-z][a-z0-9_]*$")  # e.g. coefficient_blend.prospect5_weight
 
 
 class ExportError(ValueError):

@@ -308,6 +308,11 @@ def _loop(args, argv) -> int:
         run_id = args.run_id or ("loop-angers" if args.angers is not None else f"loop-{args.spectra[0].stem}")
         _refuse_foreign_files(args.results, run_id, args.force)  # before the fits, not after
         start = time.perf_counter()
+        if args.spectra and config.model == "fixed-g" and not any(a.startswith("--model") for a in argv):
+            print("note: the default model (fixed-g: g 0.5, PROSPECT-D's index and coefficients) was developed on "
+                  "ANGERS; for leaves from other instruments, species or engines use --model free-g "
+                  "(results/loop-generalisation: false claims on null leaves 0% with free-g, 68% with fixed-g)",
+                  file=sys.stderr)
         if config.engine == "povray":
             tables = "g 0.5, about 3 min" if config.model == "fixed-g" else "11 values of g, about 30 min"
             print(f"POV-Ray slab tables (multiple scattering, integrating sphere, {tables} on 2 cores the first "

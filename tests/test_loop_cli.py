@@ -27,7 +27,7 @@ def _leaf_csv(path, step_nm=20.0):
     return path
 
 
-def test_loop_on_a_csv_leaf_writes_the_report(tmp_path):
+def test_loop_on_a_csv_leaf_writes_the_report(tmp_path, capsys):
     spectra = _leaf_csv(tmp_path / "leaf.csv")
     results = tmp_path / "results"
     argv = ["loop", str(spectra), "--step", "20", "--cv-blocks", "3", "--candidates", "surface", "two_layer",
@@ -47,6 +47,8 @@ def test_loop_on_a_csv_leaf_writes_the_report(tmp_path):
     assert manifest["leaves"] == ["leaf"]
     header = (folder / "before_after.csv").read_text().splitlines()[0]
     assert "rmse_R_VIS" in header and "rmse_T_SWIR" in header
+    # spectra files with the default model: the run names the model that holds on other instruments
+    assert "use --model free-g" in capsys.readouterr().err
 
 
 def test_loop_bad_spectra_file_exits_2_and_writes_nothing(tmp_path, capsys):

@@ -46,9 +46,9 @@ __all__ = ["BLEND_WEIGHT", "DEPTH_REL_STEP", "DEPTH_STEP_FLOOR", "chain_jacobian
 
 #: The coefficient blend's weight: it reaches the chain through tau_a and n(lambda).
 BLEND_WEIGHT = "coefficient_blend.prospect5_weight"
-#: Relative step of the differences in tau_a and tau_s (unitless).  Every bilinear cell of the
-#: slab tables spans 0.7% in tau, so a step of 1e-6 stays inside one cell at almost every
-#: wavelength and gives its slope; rounding adds about 1e-10 relative.
+#: Relative step of the differences in tau_a and tau_s (unitless).  A bilinear cell of the slab
+#: tables spans 0.74% in tau (ln(20 / 0.01) / 1023), so a step of 1e-6 stays inside one cell at
+#: almost every wavelength and gives its slope; rounding adds about eps / 1e-6 = 2e-10 relative.
 DEPTH_REL_STEP = 1e-6
 #: Smallest optical depth a depth step is taken relative to (unitless), so that a wavelength
 #: without absorption still gets a finite step.

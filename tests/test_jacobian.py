@@ -148,6 +148,8 @@ def test_rerun_refuses_depths_with_anything_that_changes_them():
         rerun_chain(start, leaf=LEAF.replace(water=0.02), depths=(start.tau_a, start.tau_s))
     with pytest.raises(ValueError, match="cannot be combined"):
         rerun_chain(start, effect_params={"coefficient_blend.prospect5_weight": 0.2}, depths=(start.tau_a, start.tau_s))
+    with pytest.raises(ValueError, match="belongs to no switched-on effect"):  # as run_chain refuses it
+        rerun_chain(start, effect_params={"bandpass.fwhm_nm": 4.0})
 
 
 def test_chain_runs_counts_one_run_per_depth_group_and_per_other_parameter():

@@ -350,7 +350,10 @@ def rerun_chain(stages: ChainStages, *, leaf: LeafBiochemistry | None = None,
                            _detected(optics, sub.wavelength_nm, stages.simulation.wavelength_nm, stages.values,
                                      stages.effects))
     values = dict(stages.values)
-    values.update({k: float(v) for k, v in (effect_params or {}).items()})
+    for key, value in (effect_params or {}).items():
+        if key not in values:  # as run_chain refuses it
+            raise ValueError(f"parameter {key!r} belongs to no switched-on effect ({sorted(values)})")
+        values[key] = float(value)
     changed = {k for k in values if values[k] != stages.values.get(k)}
     leaf = stages.leaf if leaf is None else leaf
     moved = {f.name for f in fields(LeafBiochemistry) if getattr(leaf, f.name) != getattr(stages.leaf, f.name)}

@@ -18,17 +18,16 @@ dR/dw = B[ dR/dtau_a * sum_i C_i dK_i/dw ] + a forward difference of the faces a
 (none without faces; the whole chain with ``dielectric_faces``, whose index also reads the
 table's n at 800 nm).  Every other parameter is a forward difference
 of the chain from the first stage it reaches (:func:`harness.loop.effects.rerun_chain`):
-the surface's from the faces, the bandpass's from the instrument, the rest (g, the
-effects' structure parameters, the coefficient blend) from the start, with scipy's
-``2-point`` steps, so those columns are the ones scipy's own differences give.  The
-depth columns differ from scipy's by the differences' truncation (about 1e-4 relative
-where the slab tables are smooth, up to 1e-2 where a step crosses a cell of their
-bilinear grid).
+the surface's from the faces, the bandpass's from the instrument, g and the effects'
+structure parameters from the slab, with scipy's ``2-point`` steps, so those columns are
+the ones scipy's own differences give.  The depth and blend columns differ from scipy's by
+the differences' truncation (about 1e-4 relative where the slab tables are smooth, up to
+1e-2 where a step crosses a cell of their bilinear grid).
 
 References
 ----------
 Nocedal, J. and Wright, S. J. (2006) Numerical Optimization, 2nd ed., Springer,
-section 8.1 (finite-difference derivatives) and 8.2 (the chain rule through
+section 8.1 (finite-difference derivative approximations) and 8.2 (automatic differentiation: the chain rule through
 intermediate quantities).
 """
 

@@ -192,14 +192,19 @@ def test_a_row_of_the_free_g_model_keeps_its_coefficient_blend():
         plan_bands(LEAF, [500.0], ("sphere_detection",))
 
 
-def test_the_loop_report_exports_the_leaves_it_names(tmp_path):
+def _small_loop_run(tmp_path, *options) -> Path:
+    """A quick loop run on one CSV leaf (20 nm, surface only, no anchor); its run folder."""
     from test_loop_cli import _leaf_csv
 
     spectra = _leaf_csv(tmp_path / "leaf.csv")
     results = tmp_path / "results"
     assert main(["loop", str(spectra), "--step", "20", "--cv-blocks", "3", "--candidates", "surface",
-                 "--no-anchor", "--engine", "adding-doubling", "--results", str(results)]) == 0
-    run = results / "loop-leaf"
+                 "--no-anchor", "--engine", "adding-doubling", *options, "--results", str(results)]) == 0
+    return results / "loop-leaf"
+
+
+def test_the_loop_report_exports_the_leaves_it_names(tmp_path):
+    run = _small_loop_run(tmp_path)
     assert "[leaf](exports/leaf/README.md)" in (run / "report.md").read_text()
     exported = read_leaf_folder(run / "exports" / "leaf")
     assert exported.command.startswith("python -m harness loop")
@@ -223,14 +228,8 @@ def test_the_loop_report_exports_the_leaves_it_names(tmp_path):
 def test_the_loop_report_exports_a_free_g_leaf_with_its_coefficient_blend(tmp_path):
     # the free-g base fits coefficient_blend (its parameter name holds a digit): the report's
     # export keeps it, and the folder's model is the loop's own spectrum bit for bit
-    from test_loop_cli import _leaf_csv
-
-    spectra = _leaf_csv(tmp_path / "leaf.csv")
-    results = tmp_path / "results"
-    assert main(["loop", str(spectra), "--step", "20", "--cv-blocks", "3", "--candidates", "surface",
-                 "--no-anchor", "--no-calibrated-retrieval", "--engine", "adding-doubling", "--model", "free-g",
-                 "--results", str(results)]) == 0
-    exported = read_leaf_folder(results / "loop-leaf" / "exports" / "leaf")
+    run = _small_loop_run(tmp_path, "--no-calibrated-retrieval", "--model", "free-g")
+    exported = read_leaf_folder(run / "exports" / "leaf")
     assert "coefficient_blend" in exported.effects
     assert "coefficient_blend.prospect5_weight" in exported.effect_params
     again = simulate(exported.biochemistry, exported.wavelength_nm, exported.effects, exported.effect_params)
@@ -242,17 +241,12 @@ def test_a_leaf_that_cannot_be_exported_loses_no_fit(tmp_path, monkeypatch):
     # a fault in writing an export comes after every fit of the run: the run keeps its tables,
     # and the report says which leaf was not exported and why
     import harness.report.export as report_export
-    from test_loop_cli import _leaf_csv
 
     def refuse(*args, **kwargs):
         raise ExportError("injected refusal")
 
     monkeypatch.setattr(report_export, "write_export", refuse)
-    spectra = _leaf_csv(tmp_path / "leaf.csv")
-    results = tmp_path / "results"
-    assert main(["loop", str(spectra), "--step", "20", "--cv-blocks", "3", "--candidates", "surface",
-                 "--no-anchor", "--engine", "adding-doubling", "--results", str(results)]) == 0
-    run = results / "loop-leaf"
+    run = _small_loop_run(tmp_path)
     assert "not exported: injected refusal" in (run / "report.md").read_text()
     assert (run / "leaves.csv").is_file() and not (run / "exports" / "leaf").exists()
 

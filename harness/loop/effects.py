@@ -344,11 +344,7 @@ def rerun_chain(stages: ChainStages, *, leaf: LeafBiochemistry | None = None,
         if stages.body is None:
             return _from_depths(stages.leaf, stages.simulation.wavelength_nm, stages.effects, stages.values,
                                 stages.engine, stages.coefficients, stages.table, sub, stages.tau_a, stages.tau_s)
-        optics = _faces(stages.body, sub, stages.values, stages.effects)
-        return ChainStages(stages.leaf, stages.effects, stages.values, stages.engine, stages.coefficients,
-                           stages.table, sub, stages.tau_a, stages.tau_s, stages.body, optics,
-                           _detected(optics, sub.wavelength_nm, stages.simulation.wavelength_nm, stages.values,
-                                     stages.effects))
+        return _from_optics(stages, sub, stages.values, _faces(stages.body, sub, stages.values, stages.effects))
     values = dict(stages.values)
     for key, value in (effect_params or {}).items():
         if key not in values:  # as run_chain refuses it
@@ -374,12 +370,17 @@ def rerun_chain(stages: ChainStages, *, leaf: LeafBiochemistry | None = None,
         tau_a, tau_s = depths if depths is not None else (stages.tau_a, stages.tau_s)
         return _from_depths(leaf, wl, stages.effects, values, stages.engine, stages.coefficients, stages.table,
                             stages.sub, np.asarray(tau_a, dtype=float), np.asarray(tau_s, dtype=float))
-    body, optics = stages.body, stages.optics
-    if changed & FACES_STAGE_PARAMETERS:
-        optics = _faces(body, stages.sub, values, stages.effects)
-    return ChainStages(stages.leaf, stages.effects, values, stages.engine, stages.coefficients, stages.table,
-                       stages.sub, stages.tau_a, stages.tau_s, body, optics,
-                       _detected(optics, stages.sub.wavelength_nm, wl, values, stages.effects))
+    optics = _faces(stages.body, stages.sub, values, stages.effects) if changed & FACES_STAGE_PARAMETERS \
+        else stages.optics
+    return _from_optics(stages, stages.sub, values, optics)
+
+
+def _from_optics(stages: ChainStages, sub, values, optics) -> ChainStages:
+    """``stages`` with the grid's coefficients ``sub``, ``values`` and the faces' ``optics``, the
+    detector and instrument rerun (the slab kept)."""
+    return ChainStages(stages.leaf, stages.effects, values, stages.engine, stages.coefficients, stages.table, sub,
+                       stages.tau_a, stages.tau_s, stages.body, optics,
+                       _detected(optics, sub.wavelength_nm, stages.simulation.wavelength_nm, values, stages.effects))
 
 
 def _bandpass_grid(table: ProspectCoefficients, wl: np.ndarray, values: Mapping[str, float]) -> np.ndarray:

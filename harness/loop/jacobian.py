@@ -84,13 +84,16 @@ def chain_jacobian(stages: ChainStages, x: np.ndarray, names: Sequence[str], sca
     r0, t0 = detected_on_grid(stages)
     base = stages.simulation
     columns = {}
-    depth_names = [n for n in names if n in DEPTH_FIELDS]
-    if any(n in CONSTITUENTS for n in depth_names):
-        columns.update(_absorption_columns(stages, r0, t0, [n for n in depth_names if n in CONSTITUENTS]))
-    if any(n in SCATTERING_FIELDS for n in depth_names):
-        columns.update(_scattering_columns(stages, r0, t0, [n for n in depth_names if n in SCATTERING_FIELDS]))
-    if BLEND_WEIGHT in names and "dielectric_faces" not in stages.effects:
-        columns[BLEND_WEIGHT] = _blend_column(stages, r0, t0, columns.get("_absorption"))
+    blend_chained = BLEND_WEIGHT in names and "dielectric_faces" not in stages.effects
+    concentrations = [f for f in CONSTITUENTS if f in names]
+    if concentrations or blend_chained:
+        dr, dt = _absorption_derivative(stages, r0, t0)
+        columns.update({f: (dr * stages.sub.specific[f], dt * stages.sub.specific[f]) for f in concentrations})
+        if blend_chained:
+            columns[BLEND_WEIGHT] = _blend_column(stages, r0, t0, dr, dt)
+    scattering = [f for f in SCATTERING_FIELDS if f in names]
+    if scattering:
+        columns.update(_scattering_columns(stages, r0, t0, scattering))
     jac = np.empty((2 * base.wavelength_nm.size, len(names)))
     for j, name in enumerate(names):
         if name in columns:
@@ -148,23 +151,19 @@ def _depth_derivative(stages, r0, t0, tau_a, tau_s, delta):
     return (r1 - r0) / delta, (t1 - t0) / delta
 
 
-def _absorption_columns(stages, r0, t0, fields):
-    """{field: (dR/dC, dT/dC) on the grid} for the concentrations ``fields``, and under
-    ``"_absorption"`` (dR/dtau_a, dT/dtau_a) itself."""
+def _absorption_derivative(stages, r0, t0):
+    """(dR/dtau_a, dT/dtau_a) on the grid."""
     delta = DEPTH_REL_STEP * np.maximum(stages.tau_a, DEPTH_STEP_FLOOR)
-    dr, dt = _depth_derivative(stages, r0, t0, stages.tau_a + delta, stages.tau_s, delta)
-    return {"_absorption": (dr, dt), **{f: (dr * stages.sub.specific[f], dt * stages.sub.specific[f]) for f in fields}}
+    return _depth_derivative(stages, r0, t0, stages.tau_a + delta, stages.tau_s, delta)
 
 
-def _blend_column(stages, r0, t0, absorption):
+def _blend_column(stages, r0, t0, dr_dtau, dt_dtau):
     """(dR/dw, dT/dw) on the grid for the coefficient blend's weight w: through tau_a (the
-    chain rule, with ``absorption`` = (dR/dtau_a, dT/dtau_a) or None to take it here) and
-    through n(lambda) (a forward difference of the faces, or of the pile of plates)."""
+    chain rule, with the absorption derivatives ``dr_dtau``, ``dt_dtau``) and through n(lambda)
+    (a forward difference of the faces, or of the pile of plates)."""
     dk, dn = blend_derivative(stages)
     dtau = sum(getattr(stages.leaf, name) * dk[name] for name in CONSTITUENTS)
-    if absorption is None:
-        absorption = _absorption_columns(stages, r0, t0, ())["_absorption"]
-    dr, dt = absorption[0] * dtau, absorption[1] * dtau
+    dr, dt = dr_dtau * dtau, dt_dtau * dtau
     if "surface" in stages.effects or "plate_stack" in stages.effects:
         step = DEPTH_REL_STEP
         r1, t1 = detected_on_grid(rerun_chain(stages, index=stages.sub.refractive_index + step * dn))

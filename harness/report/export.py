@@ -84,20 +84,16 @@ def export_loop_leaves(run_folder, results: Sequence[LeafLoop], argv: Sequence[s
         fit = r.loop.final
         wl = np.asarray(wavelength_nm, dtype=float)
         wl = wl[(wl >= fit.wavelength_nm.min()) & (wl <= fit.wavelength_nm.max())]
-        try:
-            plan_bands(fit.leaf, wl, fit.effects, fit.effect_params)
-        except ExportError as err:  # e.g. a pile of plates or exact faces: no media slab to draw
-            lines.append(f"* {r.leaf.sample_id}: {'+'.join(fit.effects)}; not exported: {err}")
-            continue
         folder = Path(run_folder) / "exports" / r.leaf.sample_id
-        folder.mkdir(parents=True, exist_ok=True)
-        try:
+        try:  # e.g. a pile of plates or exact faces: no media slab to draw; the run keeps its tables
+            plan_bands(fit.leaf, wl, fit.effects, fit.effect_params)
+            folder.mkdir(parents=True, exist_ok=True)
             write_export(folder, r.leaf.sample_id, fit.leaf, fit.effects, fit.effect_params, wl, argv=argv,
                          source=f"leaf {r.leaf.sample_id}, the final fit of a loop run (full precision), exported "
                          "by its report", engine=fit.engine,
                          model_engine=repr(fit.engine) if fit.engine is not None else None)
-        except ExportError as err:  # the run's fits and tables are kept; the report says why
-            shutil.rmtree(folder)
+        except ExportError as err:
+            shutil.rmtree(folder, ignore_errors=True)
             lines.append(f"* {r.leaf.sample_id}: {'+'.join(fit.effects)}; not exported: {err}")
             continue
         lines.append(f"* [{r.leaf.sample_id}](exports/{r.leaf.sample_id}/README.md): "

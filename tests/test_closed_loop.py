@@ -315,3 +315,32 @@ def test_branch_summary_names_what_each_branch_added_and_its_bic():
     base = result.base_effects
     two = replace(result, branches=((base, -10.04), (base + ("surface", "two_layer"), -12.36)))
     assert two.branch_summary() == "slab -10.0; surface+two_layer -12.4"
+
+
+def _model_leaf_with_noise(step_nm: float = 25.0, sigma: float = 0.002):
+    """The loop's own base model on a coarse grid with white noise of ``sigma``, and that noise."""
+    from harness.loop.noise import NoiseEstimate
+
+    wl = np.arange(400.0, 2451.0, step_nm)
+    sim = simulate(LeafBiochemistry(), wl, ("multiple_scattering", "sphere_detection"))
+    rng = np.random.default_rng(3)
+    r = sim.reflectance + rng.normal(0.0, sigma, wl.size)
+    t = sim.transmittance + rng.normal(0.0, sigma, wl.size)
+    return wl, r, t, NoiseEstimate(np.full(wl.size, sigma), np.full(wl.size, sigma), "test")
+
+
+def test_a_stop_ratio_of_zero_scores_candidates_on_a_fit_already_at_the_noise():
+    wl, r, t, noise = _model_leaf_with_noise()
+    stopped = closed_loop(wl, r, t, candidates=("bandpass",), noise=noise, cv_blocks=0)
+    assert stopped.verdict.ratio < 1.5 and stopped.steps == ()  # explained: the default stops at once
+    searched = closed_loop(wl, r, t, candidates=("bandpass",), noise=noise, cv_blocks=0, stop_ratio=0.0)
+    assert len(searched.steps) == 1 and searched.steps[0].accepted is None  # scored, and nothing in noise
+    assert searched.added == () and searched.final.effects == stopped.final.effects
+
+
+def test_alternative_structures_are_tried_only_above_the_structure_ratio():
+    wl, r, t, noise = _model_leaf_with_noise()
+    kwargs = dict(candidates=("plate_stack",), noise=noise, cv_blocks=0, stop_ratio=0.0)
+    assert closed_loop(wl, r, t, structure_ratio=1.1, **kwargs).branches == ()  # at the noise: not tried
+    tried = closed_loop(wl, r, t, structure_ratio=0.0, **kwargs)
+    assert tried.branches and tried.added == ()  # tried, and the slab's own outcome kept

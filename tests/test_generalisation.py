@@ -60,6 +60,29 @@ def test_rates_count_what_they_say():
     assert r["median_ratio_in_library"] == 1.2
 
 
+def test_detection_is_read_per_band_of_the_instrument_signal():
+    from dataclasses import replace
+
+    from harness.loop.generalisation import signal_band
+    from harness.report.generalisation import case_rows, rate_rows
+
+    assert [signal_band(x) for x in (0.0, 44.0, 99.9, 100.0, 999.0, 1000.0, 1e6)] == \
+        ["0-100", "0-100", "0-100", "100-1000", "100-1000", ">= 1000", ">= 1000"]
+    found = _outcome(("bandpass",), True, ("surface", "bandpass"), ("surface", "bandpass"), "explained within noise", 1.0)
+    missed = _outcome(("bandpass",), True, ("surface", "bandpass"), ("surface",), "explained within noise", 1.0)
+    outs = [replace(found, instrument_signal=2500.0), replace(missed, instrument_signal=40.0),
+            replace(found, instrument_signal=150.0), replace(missed, instrument_signal=300.0),
+            _outcome((), True, ("surface",), ("surface",), "explained within noise", 1.0)]
+    header, rows = rate_rows({"free-g": outs})
+    by_group = {row[1]: dict(zip(header, row)) for row in rows}
+    assert by_group["instrument signal chi2 0-100"]["instrument_detection"] == 0.0
+    assert by_group["instrument signal chi2 100-1000"]["instrument_detection"] == 0.5
+    assert by_group["instrument signal chi2 >= 1000"]["instrument_detection"] == 1.0
+    assert by_group["instrument signal chi2 100-1000"]["cases"] == 2  # the null is in no band
+    header, rows = case_rows({"free-g": outs})
+    assert [row[header.index("instrument_signal")] for row in rows] == [2500.0, 40.0, 150.0, 300.0, 0.0]
+
+
 def test_stability_variants_resample_and_smooth():
     wl = np.arange(400.0, 2451.0)
     r = 0.3 + 0.1 * np.sin(wl / 50.0)
@@ -144,7 +167,7 @@ def test_prospect_5_null_is_explained_by_its_own_calibration_without_a_second_la
 @pytest.mark.slow
 def test_bandpass_on_an_iadpython_leaf_is_found_below_the_verdict_ratio():
     # a 14.6 nm FWHM slit on an adding-doubling leaf with n = 1.45 faces: with the faces alone the
-    # fit is at 1.4 x the noise, already "explained"; the free-g loop searches on to STOP_RATIO
+    # fit is at 1.4 x the noise, already "explained"; the free-g loop searches on
     from harness.loop.generalisation import case_input, score_case
     from harness.loop.runner import LoopConfig, analyse_leaf
     from harness.validate.synthetic_leaves import suite
@@ -157,6 +180,25 @@ def test_bandpass_on_an_iadpython_leaf_is_found_below_the_verdict_ratio():
     assert outcome.added == ("surface", "bandpass") and outcome.false_claims == ()
     assert outcome.verdict == "explained within noise" and outcome.ratio < 1.1
     assert abs(result.loop.final.effect_params["bandpass.fwhm_nm"] - case.instrument.fwhm_nm) < 2.0
+
+
+@pytest.mark.slow
+def test_a_bandpass_that_leaves_little_more_than_the_noise_is_still_found():
+    # the committed suite's iadpython-036-bandpass: an 8.1 nm slit whose change is chi^2 142 over
+    # 822 points; the faces alone fit it within 1.03 x the noise, which stopped the search (the
+    # free-g loop's old stop at 1.1 x the noise) before the bandpass was scored
+    from harness.loop.generalisation import case_input, score_case
+    from harness.loop.runner import LoopConfig, analyse_leaf
+    from harness.validate.synthetic_leaves import suite
+
+    case = next(c for c in suite(seed=0) if c.name == "iadpython-036-bandpass")
+    assert 100 < case.instrument_signal < 200
+    config = LoopConfig(model="free-g", engine="adding-doubling", anchor=False, calibrated_retrieval=False)
+    result = analyse_leaf(case_input(case), config)
+    outcome = score_case(case, result)
+    assert "bandpass" in outcome.added and outcome.false_claims == (), outcome
+    assert outcome.verdict == "explained within noise"
+    assert abs(result.loop.final.effect_params["bandpass.fwhm_nm"] - case.instrument.fwhm_nm) < 1.0  # measured: 0.05
 
 
 @pytest.mark.slow

@@ -23,6 +23,7 @@ from harness.validate.synthetic_leaves import (
     gaussian_bandpass,
     iadpython_leaf,
     iadpython_slab,
+    instrument_signal,
     make_case,
     observe,
     suite,
@@ -173,6 +174,33 @@ def test_gain_and_stray_light_act_as_stated():
                               noise_sigma=0.0), grid, r, t, np.random.default_rng(0))
     np.testing.assert_allclose(seen["reflectance"], 0.4 * 0.95 + 0.01, rtol=1e-14)
     np.testing.assert_allclose(seen["transmittance"], 0.3 + 0.02, rtol=1e-14)
+
+
+def test_instrument_signal_is_the_offsets_chi2_on_a_straight_line():
+    # an offset d on a line of slope a moves every point by a d: chi^2 = 2 n (a d / sigma)^2 over R and T
+    grid = ENGINE_GRID_NM
+    line = 0.1 + 2e-4 * (grid - 400)
+    instrument = Instrument(offset_nm=-2.5, start_nm=450.0, stop_nm=2400.0, noise_sigma=0.002)
+    n = instrument.wavelength_nm.size
+    assert instrument_signal(instrument, grid, line, line) == pytest.approx(2 * n * (2e-4 * 2.5 / 0.002) ** 2,
+                                                                           rel=1e-9)
+    # a bandpass leaves a line as it is; nothing in-library, nothing to see; out-of-library effects kept
+    assert instrument_signal(Instrument(fwhm_nm=10.0, start_nm=450.0, stop_nm=2400.0), grid, line, line) \
+        == pytest.approx(0.0, abs=1e-12)
+    assert instrument_signal(Instrument(reflectance_gain=0.9, stray_reflectance=0.01), grid, line, line) == 0.0
+    gained = instrument.replace(reflectance_gain=0.5)
+    assert instrument_signal(gained, grid, line, line) == pytest.approx(
+        n * (2e-4 * 2.5 / 0.002) ** 2 * (1 + 0.25), rel=1e-9)
+
+
+def test_cases_carry_their_instrument_signal():
+    grid, r, t = engine_spectrum("prospect-d", draw_leaf("prospect-d", np.random.default_rng(4)))
+    instrument = Instrument(fwhm_nm=9.0, reflectance_gain=0.95)
+    case = make_case("x", "prospect-d", draw_leaf("prospect-d", np.random.default_rng(4)), instrument, 7)
+    assert case.instrument_signal == pytest.approx(instrument_signal(instrument, grid, r, t), rel=1e-12)
+    assert case.instrument_signal > 0
+    assert make_case("y", "prospect-d", draw_leaf("prospect-d", np.random.default_rng(4)), Instrument(), 7) \
+        .instrument_signal == 0.0
 
 
 @pytest.mark.parametrize("correlated", [0.0, 0.002])

@@ -66,7 +66,7 @@ __all__ = [
     "FitResult",
     "LoopResult",
     "LoopStep",
-    "STOP_RATIO",
+    "STRUCTURE_RATIO",
     "Verification",
     "blocked_cv_rmse",
     "closed_loop",
@@ -85,11 +85,14 @@ __all__ = [
 ADAPTIVE_FREE = FREE_G + ("surface.n_scale",)
 #: Relative step of the fits' forward differences, in the scaled variables (scipy's ``diff_step``).
 DIFF_STEP = 1e-4
-#: Noise ratio at which the adaptive model stops looking for effects (unitless).  A fit by the
-#: right model leaves white noise: ratio sqrt(1 - p / n), 0.96-1.03 on the free-g model's 14
-#: iadpython nulls (results/loop-generalisation, 5 nm, 822 points), whose
-#: standard deviation is about 1 / sqrt(2 n) = 0.025; 1.1 is four of those above 1.
-STOP_RATIO = 1.1
+#: Noise ratio above which the adaptive model also tries the alternative structures
+#: (:data:`ALTERNATIVE_STRUCTURES`) beside the slab's effects (unitless).  A fit by the right
+#: model leaves white noise: ratio sqrt(1 - p / n), 0.96-1.03 on the free-g model's 14
+#: iadpython nulls (results/loop-generalisation, 5 nm, 822 points), whose standard deviation
+#: is about 1 / sqrt(2 n) = 0.025; 1.1 is four of those above 1.  Not a stop: the adaptive
+#: model's search for effects goes on while a candidate passes the BIC and CV tests, since a
+#: bandpass on a smooth spectrum can leave as little as 1.03 x the noise.
+STRUCTURE_RATIO = 1.1
 #: Candidates that replace the slab's structure (they exclude its surface and layers): each is
 #: given a selection of its own beside the slab's (:func:`closed_loop`).
 ALTERNATIVE_STRUCTURES = ("plate_stack",)
@@ -584,6 +587,7 @@ def closed_loop(
     noise: NoiseEstimate | None = None,
     verdict_ratio: float = VERDICT_RATIO,
     stop_ratio: float | None = None,
+    structure_ratio: float | None = None,
     correlation_length_nm: float | None = None,
     cv_all: bool = True,
 ) -> LoopResult:
@@ -602,18 +606,19 @@ def closed_loop(
     The loop stops as soon as the current fit's noise ratio is at most ``stop_ratio``
     (default ``verdict_ratio``; :func:`harness.loop.verdict.judge`): an effect cannot
     be needed where nothing is left to explain.  A ``stop_ratio`` below ``verdict_ratio``
-    (e.g. :data:`STOP_RATIO`) lets the tests below look for an effect in a residual that
-    is still read as noise but is larger than noise (an instrument's bandpass on a smooth
-    spectrum leaves 1.4 x the noise).  Otherwise a candidate is accepted
-    when ``delta_bic < -bic_threshold`` and (with ``cv_blocks`` > 0)
+    (0: never; the loop then stops only when no candidate passes) lets the tests below
+    look for an effect in a residual that is still read as noise but is larger than noise
+    (a 5-8 nm bandpass on a smooth spectrum leaves 1.03-1.08 x the noise).  Otherwise a
+    candidate is accepted when ``delta_bic < -bic_threshold`` and (with ``cv_blocks`` > 0)
     ``cv_gain > cv_min_gain``; among those the lowest BIC wins.
 
     Alternative structures (:data:`ALTERNATIVE_STRUCTURES` among ``candidates``, e.g. the
     pile of plates, which excludes the slab's own surface and layers) are not raced
     greedily against the slab's effects: one step cannot see that the slab with two
     effects beats the alternative with none.  The slab's effects are selected first;
-    if that does not reach ``stop_ratio``, each alternative gets a selection of its own
-    (it, then the candidates compatible with it), and the final fit with the lowest BIC
+    where their outcome is above ``structure_ratio`` x the noise (default: the stop), each
+    alternative gets a selection of its own (it, then the candidates compatible with it),
+    and the final fit with the lowest BIC
     (one count of effective points, the slab branch's) is the loop's outcome; the others
     are kept in :attr:`LoopResult.branches`.
     """
@@ -621,6 +626,7 @@ def closed_loop(
     if noise is None:
         noise = estimate_noise(wavelength_nm, reflectance, transmittance)
     stop = verdict_ratio if stop_ratio is None else stop_ratio
+    try_structures_above = stop if structure_ratio is None else structure_ratio
 
     def judged(fit: FitResult) -> Verdict:
         return judge(fit.wavelength_nm, fit.residual_r, fit.residual_t, noise, threshold=verdict_ratio)
@@ -688,7 +694,7 @@ def closed_loop(
     structures = [e for e in candidates if e in ALTERNATIVE_STRUCTURES and compatible(tuple(base_effects) + (e,))]
     added, final, steps = select(initial, slab_pool)
     branches = []
-    if structures and judged(final).ratio > stop:
+    if structures and judged(final).ratio > try_structures_above:
         n_eff = effective_points(final, correlation_length_nm)
         outcomes = [(added, final, steps)]
         for structure in structures:

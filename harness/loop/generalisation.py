@@ -43,7 +43,7 @@ from harness.loop.runner import QUANTITIES, LeafInput, LeafLoop
 __all__ = ["CaseOutcome", "expected_effects", "case_input", "score_case", "rates", "stability_variants",
            "synthetic_stability_leaves",
            "STABILITY_STEPS_NM", "STABILITY_FWHM_NM", "PHYSICAL_EFFECTS", "FACE_EFFECTS", "ENGINE_STRUCTURES",
-           "STRUCTURES_WITH_FACES", "claims"]
+           "STRUCTURES_WITH_FACES", "SIGNAL_BANDS", "claims", "signal_band"]
 
 #: Physical (leaf-structure) effects of the library; the rest are instrument effects.
 PHYSICAL_EFFECTS = ("surface", "two_layer", "dielectric_faces", "plate_stack")
@@ -54,6 +54,9 @@ FACE_EFFECTS = ("surface", "dielectric_faces")
 ENGINE_STRUCTURES = {"prospect-d": ("plate_stack",), "prospect-5": ("plate_stack",)}
 #: Structures that hold faces of their own: they answer an index step at the faces too.
 STRUCTURES_WITH_FACES = ("plate_stack",)
+#: Bands of the in-library instrument effects' chi^2 in noise units (lower edges): detection is
+#: read per band, a power curve; decades, chosen before any rate was seen.
+SIGNAL_BANDS = (0.0, 100.0, 1000.0)
 #: Sampling steps (nm) and bandpass FWHMs (nm, sampled at 5 nm) of the stability check.
 STABILITY_STEPS_NM = (1.0, 2.0, 5.0, 10.0)
 STABILITY_FWHM_NM = (2.0, 6.0, 10.0)
@@ -128,6 +131,9 @@ class CaseOutcome:
     seconds: float
     branches: str = "-"  # LoopResult.branch_summary: each structure's final effects and BIC
     prospect5_weight: float = float("nan")  # the final fit's coefficient_blend weight (NaN: not fitted)
+    #: chi^2 of the case's in-library instrument effects in noise units
+    #: (:func:`harness.validate.synthetic_leaves.instrument_signal`; 0 without one)
+    instrument_signal: float = 0.0
 
     @property
     def null(self) -> bool:
@@ -150,7 +156,15 @@ def score_case(case, result: LeafLoop) -> CaseOutcome:
         v.label, float(v.ratio), v.where, float(case.truth.get("g", float("nan"))), float(leaf.g),
         dict(result.leaf.truth), {q: float(getattr(leaf, f)) for q, f in _TRUTH_FIELDS.items()}, anchor,
         float(result.seconds), result.loop.branch_summary(),
-        float(result.loop.final.effect_params.get("coefficient_blend.prospect5_weight", float("nan"))))
+        float(result.loop.final.effect_params.get("coefficient_blend.prospect5_weight", float("nan"))),
+        float(getattr(case, "instrument_signal", 0.0)))
+
+
+def signal_band(chi2: float) -> str:
+    """The :data:`SIGNAL_BANDS` band of an instrument signal ``chi2``, as a label ("100-1000")."""
+    edges = SIGNAL_BANDS + (float("inf"),)
+    k = max(i for i, low in enumerate(SIGNAL_BANDS) if chi2 >= low)
+    return f"{edges[k]:g}-{edges[k + 1]:g}" if np.isfinite(edges[k + 1]) else f">= {edges[k]:g}"
 
 
 def rates(outcomes: Sequence[CaseOutcome]) -> dict[str, float]:

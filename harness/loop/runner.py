@@ -31,7 +31,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from harness.loop.closed_loop import ADAPTIVE_FREE, CANDIDATE_EFFECTS, CORRELATION_LENGTH_NM, STOP_RATIO, FitResult, \
+from harness.loop.closed_loop import ADAPTIVE_FREE, CANDIDATE_EFFECTS, CORRELATION_LENGTH_NM, STRUCTURE_RATIO, FitResult, \
     LoopResult, closed_loop, effective_points, fit_leaf
 from harness.io.spectra import micrometre_hint
 from harness.loop.calibration import CalibratedRetrieval, fit_calibrated
@@ -62,8 +62,9 @@ ENGINES = ("povray", "adding-doubling")
 #: the BIC's effective points from the lag-1 autocorrelation (the committed results).
 #: "free-g": g and the surface's index scale fitted per leaf, one effective point per
 #: :data:`harness.loop.closed_loop.CORRELATION_LENGTH_NM` (the same at any sampling step), candidates
-#: cross-validated in BIC order until one passes, and the search goes on down to
-#: :data:`harness.loop.closed_loop.STOP_RATIO` x the noise.
+#: cross-validated in BIC order until one passes, the search goes on while one passes (whatever
+#: the noise ratio), and the pile of plates is tried above
+#: :data:`harness.loop.closed_loop.STRUCTURE_RATIO` x the noise.
 MODELS = ("fixed-g", "free-g")
 #: What the free-g model fits at every stage beside the base: which published calibration of the
 #: coefficients the leaf follows (:mod:`harness.loop.effects`, ``coefficient_blend``).
@@ -263,7 +264,8 @@ def _analyse_leaf(leaf: LeafInput, config: LoopConfig, engine) -> LeafLoop:
                        bic_threshold=config.bic_threshold, cv_blocks=config.cv_blocks,
                        cv_min_gain=config.cv_min_gain, max_steps=config.max_steps, engine=engine,
                        free=free, noise=noise, correlation_length_nm=length, cv_all=not adaptive,
-                       stop_ratio=STOP_RATIO if adaptive else None)
+                       stop_ratio=0.0 if adaptive else None,
+                       structure_ratio=STRUCTURE_RATIO if adaptive else None)
     anchor, note = None, "not run"
     if config.anchor:
         from harness.fit.prospect_anchor import invert_prospect

@@ -10,7 +10,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from harness.loop.closed_loop import retrieval_summary
-from harness.loop.generalisation import CaseOutcome, rates
+from harness.loop.generalisation import CaseOutcome, rates, signal_band
 from harness.loop.runner import QUANTITIES, LeafLoop, LoopConfig, default_candidates
 from harness.loop.species_cv import SpeciesCV
 from harness.loop.verdict import VERDICT_RATIO
@@ -31,14 +31,14 @@ _RATE_COLUMNS = ("cases", "nulls", "false_claim_nulls", "false_claim_all", "fals
 def case_rows(outcomes: Mapping[str, Sequence[CaseOutcome]]) -> tuple[list[str], list[list]]:
     """One row per model and case: what it had, what the loop added, the verdict."""
     header = ["model", "case", "engine", "effects", "in_library", "expected", "added", "false_claims", "missed",
-              "verdict", "noise_ratio", "where", "g_true", "g_fit", "prospect5_weight", "branches", "seconds"]
+              "verdict", "noise_ratio", "where", "g_true", "g_fit", "prospect5_weight", "branches", "instrument_signal", "seconds"]
     rows = []
     for model, items in outcomes.items():
         for o in items:
             rows.append([model, o.name, o.engine, "+".join(o.effects) or "-", o.in_library,
                          "+".join(o.expected) or "-", "+".join(o.added) or "-", "+".join(o.false_claims) or "-",
                          "+".join(o.missed) or "-", o.verdict, o.ratio, o.where or "-", o.g_true, o.g_fit,
-                         o.prospect5_weight, o.branches, o.seconds])
+                         o.prospect5_weight, o.branches, o.instrument_signal, o.seconds])
     return header, rows
 
 
@@ -52,6 +52,8 @@ def rate_rows(outcomes: Mapping[str, Sequence[CaseOutcome]]) -> tuple[list[str],
             groups["all"].append(o)
             groups[f"engine {o.engine}"].append(o)
             groups[f"effect {'+'.join(o.effects) or 'null'}"].append(o)
+            if "bandpass" in o.expected:
+                groups[f"instrument signal chi2 {signal_band(o.instrument_signal)}"].append(o)
         for name, group in groups.items():
             r = rates(group)
             rows.append([model, name, *(r[c] for c in _RATE_COLUMNS)])
@@ -162,7 +164,10 @@ def markdown(outcomes, stability, tabs, *, config: LoopConfig, command: str, see
         "",
         *(_rate_sentence(m, rates(items)) for m, items in outcomes.items()),
         "",
-        "Per suite (engine) and per effect: `rates.csv`; every case: `cases.csv`.",
+        "Per suite (engine), per effect, and for the cases with in-library instrument effects per band of "
+        "their size (`instrument signal chi2`: the chi^2 of the change those effects make, in noise units, "
+        "`harness.validate.synthetic_leaves.instrument_signal`; the free-g loop's BIC at 5 nm cannot find a "
+        "change below about 44, and a fit absorbs part of any change): `rates.csv`; every case: `cases.csv`.",
         "",
         markdown_table(*tabs["rates.csv"]),
         "",

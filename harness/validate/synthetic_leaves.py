@@ -110,6 +110,7 @@ __all__ = [
     "ENGINES",
     "ENGINE_GRID_NM",
     "IN_LIBRARY_EFFECTS",
+    "instrument_signal",
     "OUT_OF_LIBRARY_EFFECTS",
     "IN_LIBRARY_KINDS",
     "OUT_OF_LIBRARY_KINDS",
@@ -479,6 +480,42 @@ def _correlated_noise(rng: np.random.Generator, size: int, sigma: float, length:
     return np.convolve(white, kernel, mode="valid")
 
 
+def _instrumented(instrument: Instrument, grid_nm, reflectance, transmittance) -> tuple[np.ndarray, np.ndarray]:
+    """The noiseless (R, T) that ``instrument`` reports for the spectrum on ``grid_nm``."""
+    centres = instrument.wavelength_nm + instrument.offset_nm
+    r = gaussian_bandpass(grid_nm, reflectance, centres, instrument.fwhm_nm)
+    t = gaussian_bandpass(grid_nm, transmittance, centres, instrument.fwhm_nm)
+    return r * instrument.reflectance_gain + instrument.stray_reflectance, t + instrument.stray_transmittance
+
+
+def instrument_signal(instrument: Instrument, grid_nm, reflectance, transmittance) -> float:
+    """How visible ``instrument``'s in-library effects (bandpass, offset) are above its noise.
+
+    Parameters
+    ----------
+    instrument : Instrument
+    grid_nm, reflectance, transmittance : array_like
+        The engine's spectrum on a uniform grid (nm; unitless).
+
+    Returns
+    -------
+    float
+        chi^2 of the change they make, in noise units: sum over the reported R and T of
+        ((with them - without them) / total sigma)^2, both noiseless, every other effect
+        kept; 0 where it has none.  A fit that absorbs none of the change would gain this
+        much chi^2 by adding them; a test with k extra parameters can only find a change
+        whose chi^2 clears its penalty (the free-g loop's BIC at 5 nm, one effective point
+        per 10 nm of n: 2 (10 + 2 ln(n / 2)), 44 for 822 points).  Used to read detection rates against the size of the effect.
+    """
+    if instrument.fwhm_nm == 0 and instrument.offset_nm == 0:
+        return 0.0
+    if instrument.total_sigma == 0:
+        return float("inf")
+    seen = _instrumented(instrument, grid_nm, reflectance, transmittance)
+    bare = _instrumented(instrument.replace(fwhm_nm=0.0, offset_nm=0.0), grid_nm, reflectance, transmittance)
+    return float(sum(np.sum((a - b) ** 2) for a, b in zip(seen, bare)) / instrument.total_sigma ** 2)
+
+
 def observe(instrument: Instrument, grid_nm, reflectance, transmittance, rng: np.random.Generator):
     """What ``instrument`` reports for the spectrum (R, T) on ``grid_nm``.
 
@@ -498,11 +535,7 @@ def observe(instrument: Instrument, grid_nm, reflectance, transmittance, rng: np
         (per wavelength), all unitless.
     """
     wl = instrument.wavelength_nm
-    centres = wl + instrument.offset_nm
-    r = gaussian_bandpass(grid_nm, reflectance, centres, instrument.fwhm_nm)
-    t = gaussian_bandpass(grid_nm, transmittance, centres, instrument.fwhm_nm)
-    r = r * instrument.reflectance_gain + instrument.stray_reflectance
-    t = t + instrument.stray_transmittance
+    r, t = _instrumented(instrument, grid_nm, reflectance, transmittance)
     noise = rng.normal(0.0, instrument.noise_sigma, size=(2, wl.size))
     if instrument.correlated_sigma > 0:
         for k in range(2):
@@ -559,6 +592,9 @@ class SyntheticCase:
         All instrument settings, noise included.
     seed : int
         Seed of the noise Generator.
+    instrument_signal : float
+        :func:`instrument_signal` of the case: chi^2 of its in-library instrument
+        effects in noise units (0 without one).
     """
 
     name: str
@@ -576,6 +612,7 @@ class SyntheticCase:
     effect_parameters: Mapping[str, float]
     instrument: Instrument
     seed: int
+    instrument_signal: float = 0.0
 
     @property
     def is_null(self) -> bool:
@@ -599,7 +636,7 @@ def make_case(name: str, engine: str, truth: Mapping[str, float], instrument: In
         effects=effects, in_library=instrument.in_library,
         effect_parameters=MappingProxyType(
             {p: getattr(instrument, p) for e in effects for p in _EFFECT_FIELDS[e]}),
-        instrument=instrument, seed=int(seed), **seen)
+        instrument=instrument, seed=int(seed), instrument_signal=instrument_signal(instrument, grid, r, t), **seen)
 
 
 #: Effect kinds :func:`suite` cycles through: name -> which draws to make.

@@ -214,4 +214,13 @@ def test_sampling_step_and_smoothing_do_not_change_the_effects_or_the_verdict():
                         calibrated_retrieval=False)
     results = run_leaves([v for _, v in variants], config)
     outcomes = {label: (r.loop.added, r.loop.verdict.label) for (label, _), r in zip(variants, results)}
-    assert set(outcomes.values()) == {(("dielectric_faces",), "explained within noise")}, outcomes
+    physical = {label: (tuple(e for e in added if e != "bandpass"), verdict)
+                for label, (added, verdict) in outcomes.items()}
+    assert set(physical.values()) == {(("dielectric_faces",), "explained within noise")}, outcomes
+    # a bandpass only where one was applied, and then of about its width (the search goes on below
+    # the noise, so a 6 or 10 nm smoothing may rightly be found)
+    fitted = {label: r.loop.final.effect_params["bandpass.fwhm_nm"] for (label, _), r in zip(variants, results)
+              if "bandpass" in r.loop.added}
+    assert all(label.startswith("bandpass") for label in fitted), outcomes
+    # measured: 5.89 and 9.89 nm for the 6 and 10 nm bandpasses; the 2 nm one is not found
+    assert all(abs(fwhm - float(label.split()[1])) < 0.5 for label, fwhm in fitted.items()), fitted

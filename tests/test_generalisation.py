@@ -105,7 +105,8 @@ def test_stability_variants_resample_and_smooth():
 def _scored(engine, added, n=1.45):
     from harness.loop.generalisation import score_case
 
-    case = SimpleNamespace(name="c", engine=engine, effects=(), in_library=True, truth={"n": n, "g": 0.6})
+    case = SimpleNamespace(name="c", engine=engine, effects=(), in_library=True, truth={"n": n, "g": 0.6},
+                           instrument_signal=0.0)
     leaf = LeafBiochemistry()
     verdict = SimpleNamespace(label="explained within noise", ratio=1.0, where="-")
     result = SimpleNamespace(loop=SimpleNamespace(added=added, final=SimpleNamespace(leaf=leaf, effect_params={}), verdict=verdict,

@@ -157,7 +157,7 @@ def score_case(case, result: LeafLoop) -> CaseOutcome:
         dict(result.leaf.truth), {q: float(getattr(leaf, f)) for q, f in _TRUTH_FIELDS.items()}, anchor,
         float(result.seconds), result.loop.branch_summary(),
         float(result.loop.final.effect_params.get("coefficient_blend.prospect5_weight", float("nan"))),
-        float(getattr(case, "instrument_signal", 0.0)))
+        float(case.instrument_signal))
 
 
 def signal_band(chi2: float) -> str:

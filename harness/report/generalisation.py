@@ -31,7 +31,8 @@ _RATE_COLUMNS = ("cases", "nulls", "false_claim_nulls", "false_claim_all", "fals
 def case_rows(outcomes: Mapping[str, Sequence[CaseOutcome]]) -> tuple[list[str], list[list]]:
     """One row per model and case: what it had, what the loop added, the verdict."""
     header = ["model", "case", "engine", "effects", "in_library", "expected", "added", "false_claims", "missed",
-              "verdict", "noise_ratio", "where", "g_true", "g_fit", "prospect5_weight", "branches", "instrument_signal", "seconds"]
+              "verdict", "noise_ratio", "where", "g_true", "g_fit", "prospect5_weight", "branches",
+              "instrument_signal", "seconds"]
     rows = []
     for model, items in outcomes.items():
         for o in items:

@@ -110,7 +110,6 @@ __all__ = [
     "ENGINES",
     "ENGINE_GRID_NM",
     "IN_LIBRARY_EFFECTS",
-    "instrument_signal",
     "OUT_OF_LIBRARY_EFFECTS",
     "IN_LIBRARY_KINDS",
     "OUT_OF_LIBRARY_KINDS",
@@ -126,6 +125,7 @@ __all__ = [
     "prospect_leaf",
     "engine_spectrum",
     "gaussian_bandpass",
+    "instrument_signal",
     "observe",
     "make_case",
     "suite",
@@ -505,7 +505,8 @@ def instrument_signal(instrument: Instrument, grid_nm, reflectance, transmittanc
         kept; 0 where it has none.  A fit that absorbs none of the change would gain this
         much chi^2 by adding them; a test with k extra parameters can only find a change
         whose chi^2 clears its penalty (the free-g loop's BIC at 5 nm, one effective point
-        per 10 nm of n: 2 (10 + 2 ln(n / 2)), 44 for 822 points).  Used to read detection rates against the size of the effect.
+        per 10 nm of n: 2 (10 + 2 ln(n / 2)), 44 for 822 points).  Used to read detection
+        rates against the size of the effect.
     """
     if instrument.fwhm_nm == 0 and instrument.offset_nm == 0:
         return 0.0

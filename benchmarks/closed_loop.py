@@ -95,7 +95,7 @@ def one_leaf(args) -> None:
               lambda: fit_leaf(wl, r, t, BASE_EFFECTS, engine=engine))
     wl, r, t = on_grid(leaf, 5.0)
     timed(f"PROSPECT-D inversion, {wl.size} wavelengths (5 nm)", lambda: invert_prospect(wl, r, t, leaf.sample_id))
-    timed("closed loop (baseline, loop, CV, anchor), 5 nm", lambda: analyse_leaf(leaf, LoopConfig(), engine=engine))
+    timed("closed loop (baseline, loop, CV, anchor), 5 nm", lambda: analyse_leaf(leaf, LoopConfig(engine=args.engine, model="fixed-g"), engine=engine))
     print("\n| task | wall s (median) | min | max | model evaluations | peak RSS MiB | result |")
     print("|---|---|---|---|---|---|---|")
     for label, med, lo, hi, ev, peak, detail in rows:
@@ -144,7 +144,7 @@ def main() -> None:
     parser.add_argument("--leaf", default=None, help="ANGERS id for the one-leaf figures (default: the first)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--engine", choices=("povray", "adding-doubling"), default="povray",
-                        help="multiple-scattering slab engine of the one-leaf fits (the loop command's default)")
+                        help="multiple-scattering slab engine of the one-leaf fits (g 0.5, the fixed-g model)")
     parser.add_argument("--set", action="store_true", help="the whole leaf set through the loop")
     parser.add_argument("--leaves", type=int, default=0, help="with --set: this many leaves (default: all)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="with --set: Dask worker processes")

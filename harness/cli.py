@@ -177,15 +177,18 @@ def _parser() -> argparse.ArgumentParser:
                       "PROSPECT-D's whole-spectrum inversion on held-out ANGERS species): two more fits per leaf, "
                       "a row of the retrieval table and columns "
                       "<quantity>_calibrated in leaves.csv")
-    loop.add_argument("--engine", choices=("povray", "adding-doubling"), default="povray",
-                      help="multiple-scattering slab engine: povray = a table of POV-Ray renders (cached), "
-                      "adding-doubling = iadpython's exact solution (default povray)")
-    loop.add_argument("--model", choices=("fixed-g", "free-g"), default="fixed-g",
-                      help="leaf model: fixed-g = g 0.5 and PROSPECT-D's refractive index (default); free-g = g "
-                      "and the index scale fitted per leaf, a BIC that does not change with the sampling step, "
-                      "the exact faces (with --engine adding-doubling) and a pile of plates as candidates: on "
-                      "leaves from other engines and instruments it holds where fixed-g does not "
-                      "(results/loop-generalisation), at about 4x the time a leaf")
+    loop.add_argument("--engine", choices=("povray", "adding-doubling"), default="adding-doubling",
+                      help="multiple-scattering slab engine: adding-doubling = iadpython's exact solution, "
+                      "tabulated (default: the engine results/loop-generalisation validates the loop with; "
+                      "its tables take about 45 s the first time); povray = tables of POV-Ray renders (cached; "
+                      "within 0.004 of adding-doubling; for free-g 11 values of g, about 30 min on 2 cores "
+                      "the first time)")
+    loop.add_argument("--model", choices=("fixed-g", "free-g"), default="free-g",
+                      help="leaf model: free-g (default) = g and the index scale fitted per leaf, a BIC that does "
+                      "not change with the sampling step, the exact faces (with --engine adding-doubling) and a "
+                      "pile of plates as candidates: on leaves from other engines and instruments it holds where "
+                      "fixed-g does not (results/loop-generalisation); fixed-g = g 0.5 and PROSPECT-D's "
+                      "refractive index, the model first developed on ANGERS, about 4x faster a leaf")
     loop.add_argument("--cache", type=Path, default=None, help="render cache folder (default: $POVLEAF_CACHE "
                       "or ~/.cache/povleaf)")
     loop.add_argument("--jobs", type=_positive, default=1, help="leaves at once: Dask worker processes on this machine "
@@ -308,9 +311,9 @@ def _loop(args, argv) -> int:
         run_id = args.run_id or ("loop-angers" if args.angers is not None else f"loop-{args.spectra[0].stem}")
         _refuse_foreign_files(args.results, run_id, args.force)  # before the fits, not after
         start = time.perf_counter()
-        if args.spectra and config.model == "fixed-g" and not any(a.startswith("--model") for a in argv):
-            print("note: the default model (fixed-g: g 0.5, PROSPECT-D's index and coefficients) was developed on "
-                  "ANGERS; for leaves from other instruments, species or engines use --model free-g "
+        if args.spectra and config.model == "fixed-g":
+            print("note: the fixed-g model (g 0.5, PROSPECT-D's index and coefficients) was developed on ANGERS; "
+                  "for leaves from other instruments, species or engines keep the default --model free-g "
                   "(results/loop-generalisation: false claims on null leaves 0% with free-g, 68% with fixed-g)",
                   file=sys.stderr)
         if config.engine == "povray":

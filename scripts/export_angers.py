@@ -54,8 +54,10 @@ def main(argv: list[str] | None = None) -> int:
         f" --leaves {args.leaves}" if args.leaves != 5 else "")
     ids = every_kth([p.stem for p in (args.angers / "spectra").glob("*.csvy")], args.leaves)
     spectra = read_angers(args.angers, ids, wavelength_range_nm=(400.0, 2500.0))
-    config = LoopConfig(step_nm=5.0, engine="adding-doubling", anchor=False, calibrated_retrieval=False,
-                        candidates=("surface", "bandpass", "two_layer"))
+    # the fixed-g model: the comparison is of the export's scenes against the loop's spectrum, which
+    # g 0.5 keeps to one rendered table
+    config = LoopConfig(step_nm=5.0, engine="adding-doubling", model="fixed-g", anchor=False,
+                        calibrated_retrieval=False, candidates=("surface", "bandpass", "two_layer"))
     start = time.perf_counter()
     results = run_leaves([LeafInput.from_spectra(s) for s in spectra], config)
     loop_s = time.perf_counter() - start

@@ -31,7 +31,7 @@ def test_loop_on_a_csv_leaf_writes_the_report(tmp_path, capsys):
     spectra = _leaf_csv(tmp_path / "leaf.csv")
     results = tmp_path / "results"
     argv = ["loop", str(spectra), "--step", "20", "--cv-blocks", "3", "--candidates", "surface", "two_layer",
-            "--engine", "adding-doubling", "--results", str(results)]
+            "--results", str(results)]
     assert main(argv) == 0
     folder = results / "loop-leaf"
     assert {p.name for p in folder.iterdir()} == EXPECTED
@@ -47,8 +47,18 @@ def test_loop_on_a_csv_leaf_writes_the_report(tmp_path, capsys):
     assert manifest["leaves"] == ["leaf"]
     header = (folder / "before_after.csv").read_text().splitlines()[0]
     assert "rmse_R_VIS" in header and "rmse_T_SWIR" in header
-    # spectra files with the default model: the run names the model that holds on other instruments
-    assert "use --model free-g" in capsys.readouterr().err
+    # the defaults: the model and engine the independent-engine suite validates, recorded in the manifest
+    assert manifest["loop_config"]["model"] == "free-g" and manifest["loop_config"]["engine"] == "adding-doubling"
+    assert "fixed-g model" not in capsys.readouterr().err
+
+
+def test_loop_with_fixed_g_on_spectra_files_names_the_model_that_holds_elsewhere(tmp_path, capsys):
+    spectra = _leaf_csv(tmp_path / "leaf.csv")
+    argv = ["loop", str(spectra), "--model", "fixed-g", "--step", "20", "--cv-blocks", "0", "--candidates",
+            "surface", "--no-anchor", "--no-calibrated-retrieval", "--results", str(tmp_path / "results")]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "fixed-g model" in err and "keep the default --model free-g" in err and "68% with fixed-g" in err
 
 
 def test_loop_bad_spectra_file_exits_2_and_writes_nothing(tmp_path, capsys):

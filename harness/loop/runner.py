@@ -106,8 +106,12 @@ class LoopConfig:
     cv_min_gain: float = 0.02
     max_steps: int = 5
     anchor: bool = True
-    engine: str = "povray"  # multiple-scattering slab engine: "povray" (rendered table) or "adding-doubling"
-    model: str = "fixed-g"  # leaf model, one of MODELS
+    # multiple-scattering slab engine: "adding-doubling" (iadpython, tabulated: the engine the
+    # independent-engine suite validates the loop with) or "povray" (POV-Ray's rendered tables)
+    engine: str = "adding-doubling"
+    # leaf model, one of MODELS: "free-g" holds on leaves from other engines and instruments
+    # (false claims on the 40 nulls of results/loop-generalisation: 0% against 68% with "fixed-g")
+    model: str = "free-g"
     # also retrieve each leaf with the calibrated two-layer slab (harness.loop.calibration.fit_calibrated):
     # on held-out ANGERS species it retrieves all four quantities better than the loop's own fit
     calibrated_retrieval: bool = True

@@ -144,8 +144,14 @@ def _parser() -> argparse.ArgumentParser:
         description="Render the slab grid (albedo 0.3-0.999, tau 0.1-20, g 0-0.9) with POV-Ray single and "
         "multiple scattering, compare with adding-doubling (hemispherical and nadir) and with Cycles (nadir).",
     )
-    crossval.add_argument("--fast", action="store_true", help="the 8-slab subset of the test command")
-    crossval.add_argument("--cycles-samples", type=int, default=65536, help="Cycles paths per value")
+    crossval.add_argument("--fast", action="store_true", help="the 8-slab subset of the test command "
+                          "(with --faces: 2 slabs)")
+    crossval.add_argument("--faces", action="store_true",
+                          help="slabs with dielectric faces (n 1.33-1.55), hemispherical: POV-Ray's faces as "
+                          "geometry and Cycles' Glass BSDF against iadpython's Fresnel boundaries "
+                          "(run id crossval-faces)")
+    crossval.add_argument("--cycles-samples", type=_positive, default=None,
+                          help="Cycles paths per value (default 65536; with --faces 262144)")
     common(crossval)
     crossval.set_defaults(run=_crossval, default_run_id="crossval")
     loop = sub.add_parser(
@@ -261,14 +267,25 @@ def _crossval(args, argv) -> int:
     from harness.report.crossval import write_crossval
     from harness.validate.cross_validation import cross_validate, crossval_grid
 
-    params = crossval_grid(fast=args.fast)
     quality = OrdersQuality(media=MediaQuality(intervals=args.intervals, samples=args.samples))
     cache = RenderCache(args.cache) if args.cache else None
-    cv = cross_validate(params, quality=quality, cache=cache, cycles_samples=args.cycles_samples,
-                        progress=terminal_progress())
-    run_id = args.run_id or (args.default_run_id + ("-fast" if args.fast else ""))
-    with _run_folder(args.results, run_id, force=args.force) as folder:
-        write_crossval(folder, cv, quality, argv, params)
+    run_id = args.run_id or (args.default_run_id + ("-faces" if args.faces else "") + ("-fast" if args.fast else ""))
+    _refuse_foreign_files(args.results, run_id, args.force)  # before the renders, not after
+    if args.faces:
+        from harness.report.crossval import write_faces_crossval
+        from harness.validate.faces_cross_validation import cross_validate_faces, faces_grid
+
+        params, index = faces_grid(fast=args.fast)
+        cv = cross_validate_faces(params, index, quality=quality, cache=cache,
+                                  cycles_samples=args.cycles_samples or 2**18)
+        with _run_folder(args.results, run_id, force=args.force) as folder:
+            write_faces_crossval(folder, cv, quality, argv)
+    else:
+        params = crossval_grid(fast=args.fast)
+        cv = cross_validate(params, quality=quality, cache=cache, cycles_samples=args.cycles_samples or 65536,
+                            progress=terminal_progress())
+        with _run_folder(args.results, run_id, force=args.force) as folder:
+            write_crossval(folder, cv, quality, argv, params)
     print(f"{len(params)} slabs: {'PASS' if cv.passed else 'FAIL'}; wrote {args.results / run_id}")
     return 0 if cv.passed else 1
 

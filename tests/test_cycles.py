@@ -41,7 +41,9 @@ from harness.render.cycles import (
     WIDTH_RATIO,
     CyclesResult,
     render_cycles,
+    render_cycles_faces,
 )
+from harness.physics.dielectric_slab import dielectric_slab, unscattered_transmittance
 from harness.model.params import LeafParams
 from harness.physics.single_scattering import slab_single_scattering
 
@@ -91,6 +93,11 @@ def test_arguments_are_checked_before_rendering():
             render_cycles(params, **kwargs)
     with pytest.raises(TypeError):
         render_cycles([1.0, 1.0, 0.0], samples=16, seed=0)
+    for index in (0.9, 3.5, True, "1.4", float("nan")):
+        with pytest.raises(ValueError, match="index"):
+            render_cycles_faces(params, index, samples=16, seed=0)
+    with pytest.raises(ValueError):
+        render_cycles_faces(params, 1.4, samples=1, seed=0)
 
 
 def test_missing_bpy_is_a_clear_error(monkeypatch):
@@ -213,3 +220,68 @@ def test_lateral_leakage_is_negligible():
     # The measurement can see leakage: at ratio 10 the thin slab loses light.
     thin_loss = (default.reflectance[1] - narrow.reflectance[1]) / default.reflectance_se[1]
     assert thin_loss > 5.0
+
+
+# ------------------------------------------------------------------ dielectric faces
+#
+# render_cycles_faces: a smooth Glass BSDF on the box, the hemispherical R and T for a
+# normal beam by reciprocity under a uniform sky.  Error budget (Blender 5.0.1, 2-core VM,
+# 2026-12-21), against iadpython's Sample(n=...) (itself stable to 5e-5 from 16 to 48
+# quadrature points on the hardest slab below):
+# * statistical: the standard error std / sqrt(paths), as for the nadir renders;
+# * systematic: at 1,048,576 paths, five slabs (tau 0.5-4, albedo 0.5-0.999, g 0-0.85,
+#   n 1-1.55) were within 1.8 SE but one value: tau 4, albedo 0.999, g 0.85, n 1.45,
+#   whose R was 2.7 SE (0.0012) low; two more seeds at 2,096,704 paths gave R -0.0005 and
+#   +0.0006 (noise), T -0.0007 and -0.0006.  A bias of that size in T on the brightest,
+#   most forward-scattering slab is therefore not ruled out: FACES_BIAS, 1e-3.
+
+#: Paths per value in the faces comparisons (512 x 512).
+SAMPLES_FACES = 2**18
+#: Systematic allowance of Cycles' faces against the exact values, R and T (above).
+FACES_BIAS = 1e-3
+
+
+def _faces_allowance(se):
+    return Z_MAX * se + FACES_BIAS
+
+
+@pytest.mark.requires_bpy
+def test_faces_sky_is_an_exact_reference_and_a_clear_slab_follows_fresnel():
+    """No scattering: the faces alone, R and T against the beam's closed form and iadpython."""
+    tau, n = np.array([0.5, 2.0]), 1.5
+    result = render_cycles_faces(LeafParams(tau, 0.0), n, samples=2**16, seed=2)
+    assert result.sky == 1.0 and result.detector == "hemispherical" and result.index == n
+    assert math.isnan(result.white_reflector) and result.samples == 2**16
+    exact_t = unscattered_transmittance(tau, n)
+    exact_r = np.array([dielectric_slab(tau[i:i + 1], np.zeros(1), 0.0, n).reflectance[0] for i in range(2)])
+    assert np.all(np.abs(result.transmittance - exact_t) <= Z_MAX * result.transmittance_se + 1e-6)
+    assert np.all(np.abs(result.reflectance - exact_r) <= Z_MAX * result.reflectance_se + 1e-6)
+    assert np.all(result.reflectance > 0.04)  # at least the top face's ((n - 1) / (n + 1))**2
+
+
+@pytest.mark.requires_bpy
+def test_faces_change_what_cycles_sees():
+    """The fast subset: one scattering slab at n 1.45 against iadpython, and the same slab
+    index-matched, which must differ by several times the allowance (measured 0.025 in R, 3.9 x)."""
+    params = LeafParams(0.1, 0.9, 0.5)
+    faces = render_cycles_faces(params, 1.45, samples=2**16, seed=4)
+    matched = render_cycles_faces(params, 1.0, samples=2**16, seed=4)
+    exact = dielectric_slab(np.array([1.0]), np.array([0.9]), 0.5, 1.45)
+    assert abs(faces.reflectance[0] - exact.reflectance[0]) <= _faces_allowance(faces.reflectance_se[0])
+    assert abs(faces.transmittance[0] - exact.transmittance[0]) <= _faces_allowance(faces.transmittance_se[0])
+    assert faces.reflectance[0] - matched.reflectance[0] > 3 * _faces_allowance(faces.reflectance_se[0])
+
+
+@pytest.mark.requires_bpy
+@pytest.mark.slow
+@pytest.mark.parametrize("tau, albedo, g, n", [(0.5, 0.5, 0.0, 1.33), (1.0, 0.99, 0.0, 1.55),
+                                               (2.0, 0.99, 0.8, 1.55), (4.0, 0.999, 0.5, 1.45),
+                                               (1.0, 0.9, 0.5, 1.0)])
+def test_faces_match_adding_doubling_with_fresnel_boundaries(tau, albedo, g, n):
+    params = LeafParams(tau * (1 - albedo), tau * albedo, g)
+    rendered = render_cycles_faces(params, n, samples=SAMPLES_FACES, seed=11)
+    exact = dielectric_slab(np.array([tau]), np.array([albedo]), g, n)
+    for got, se, want in ((rendered.reflectance, rendered.reflectance_se, exact.reflectance),
+                          (rendered.transmittance, rendered.transmittance_se, exact.transmittance)):
+        assert np.all(np.abs(got - want) <= _faces_allowance(se)), (got, want, se)
+        assert np.all(_faces_allowance(se) < 0.005)  # the exact-solution budget of the scene components

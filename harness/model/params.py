@@ -74,17 +74,24 @@ class LeafParams:
             "thickness": _as_real_array("thickness", thickness),
         }
         try:
-            arrays = np.broadcast_arrays(*fields.values())
+            shape = np.broadcast_shapes(*(v.shape for v in fields.values()))
         except ValueError as err:
             shapes = {k: v.shape for k, v in fields.items()}
             raise ParameterError(f"parameter shapes do not broadcast: {shapes}") from err
-        for name, value in zip(fields, arrays):
-            value = np.array(value, dtype=np.float64).reshape(-1)
+        for name, value in fields.items():
+            # a copy of each field at the common shape (np.broadcast_to only where it differs:
+            # the forward model builds three of these per evaluation)
+            value = np.array(value if value.shape == shape else np.broadcast_to(value, shape),
+                             dtype=np.float64).reshape(-1)
             value.setflags(write=False)
             object.__setattr__(self, name, value)
         self._check_bounds()
 
     def _check_bounds(self):
+        tau = self.optical_thickness
+        if (self.sigma_a.min() >= 0.0 and self.sigma_s.min() >= 0.0 and self.thickness.min() > 0.0
+                and np.abs(self.g).max() <= MAX_ABS_ASYMMETRY and tau.max() <= MAX_OPTICAL_THICKNESS):
+            return  # every field finite (checked before) and in bounds: the usual case, in five reductions
         for name in ("sigma_a", "sigma_s"):
             _require(name, getattr(self, name), getattr(self, name) >= 0.0, "must be >= 0")
         _require("thickness", self.thickness, self.thickness > 0.0, "must be > 0")

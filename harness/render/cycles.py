@@ -68,6 +68,25 @@ there (next-event estimation), which is single scattering; the tests check it
 against the closed form.  The default, 1024, is HyperBlend's order of magnitude
 (it uses at least 512) and is multiple scattering.
 
+Dielectric faces (:func:`render_cycles_faces`)
+------------------------------------------------
+The same box with a smooth Glass BSDF of index ``n`` on its surface: Cycles
+refracts and reflects every ray at the faces (unpolarised Fresnel, total internal
+reflection), so light reflected back inside re-enters the volume on its own path.
+A delta sun cannot light a volume behind a refracting surface (Cycles' shadow rays
+are not refracted), so the light is turned around by reciprocity instead: a
+uniform sky of radiance 1 over the upper hemisphere (the world, black below the
+horizon, reached only by paths that escape, ``sampling_method`` NONE) and the same
+two nadir cameras.  For a laterally uniform slab in air, Helmholtz reciprocity
+makes the radiance leaving along the normal under a uniform sky equal to the
+directional-hemispherical reflectance (and transmittance) for a beam along the
+normal: ``L_up(nadir) / L_sky = R(normal beam -> hemisphere)``, the quantity an
+integrating sphere measures and iadpython's ``Sample(n=...)`` computes (UR1, UT1:
+specular reflection and the unscattered beam included).  The sky itself is the
+reference (every pixel reads 1 exactly, tested).  At ``n = 1`` the box has no
+surface shader and the same renders give the index-matched slab's hemispherical
+R and T.
+
 ``bpy`` is one Blender per process, not thread safe: call :func:`render_cycles`
 from one thread at a time.  Importing this module does not import ``bpy``;
 :func:`bpy_available` says whether it can be.
@@ -102,6 +121,7 @@ __all__ = [
     "WIDTH_RATIO",
     "bpy_available",
     "render_cycles",
+    "render_cycles_faces",
 ]
 
 #: Lateral size of the leaf box over its thickness, as HyperBlend's 2 x 2 x 0.002.
@@ -141,7 +161,8 @@ class CyclesResult(ReflectanceTransmittance):
 
     Attributes
     ----------
-    reflectance, transmittance : factors relative to an ideal Lambertian, shape (N,).
+    reflectance, transmittance : shape (N,); with ``detector`` "nadir", factors relative to
+        an ideal Lambertian; with "hemispherical", fluxes for a beam along the normal.
     reflectance_se, transmittance_se : standard errors of the means, shape (N,).
     samples : independent paths (pixels, one sample each) behind every value.
     wall_s : wall time of the whole call, scene set-up and white renders included.
@@ -150,6 +171,10 @@ class CyclesResult(ReflectanceTransmittance):
     white_reflector, white_transmitter : mean radiance of the two whites per unit
         irradiance (ideal: 1/pi), and their pixel standard deviations.
     blender_version : ``bpy.app.version_string``.
+    detector : "nadir" (:func:`render_cycles`: against the whites) or "hemispherical"
+        (:func:`render_cycles_faces`: against the sky; the whites NaN).
+    index : refractive index of the faces (1: index matched, no surface).
+    sky : mean radiance of the sky seen looking up, the hemispherical reference (ideal 1).
     """
 
     reflectance_se: np.ndarray = field(default=None)
@@ -163,6 +188,9 @@ class CyclesResult(ReflectanceTransmittance):
     white_reflector_std: float = float("nan")
     white_transmitter_std: float = float("nan")
     blender_version: str = ""
+    detector: str = "nadir"
+    index: float = 1.0
+    sky: float = float("nan")
 
     def __post_init__(self):
         super().__post_init__()
@@ -207,22 +235,8 @@ def render_cycles(
     (default: every CPU).  One Blender scene serves every slab: each slab costs
     two renders (above, below) and the whites two more per call.
     """
-    if not isinstance(params, LeafParams):
-        raise TypeError(f"params must be LeafParams, got {type(params).__name__}")
-    samples = _positive_int("samples", samples)
-    if samples < 2:
-        raise ValueError(f"samples must be >= 2 for a standard error, got {samples}")
-    seed = _nonnegative_int("seed", seed)
-    volume_bounces = _nonnegative_int("volume_bounces", volume_bounces)
-    if not (isinstance(width_ratio, (int, float)) and not isinstance(width_ratio, bool)
-            and math.isfinite(width_ratio) and width_ratio >= MIN_WIDTH_RATIO):
-        raise ValueError(
-            f"width_ratio must be a finite number >= {MIN_WIDTH_RATIO}, got {width_ratio!r}"
-        )
-    threads = (os.cpu_count() or 1) if threads is None else _positive_int("threads", threads)
-    ok, why = bpy_available()
-    if not ok:
-        raise CyclesError(why)
+    samples, seed, volume_bounces, threads = _checked(params, samples, seed, volume_bounces, width_ratio,
+                                                      threads)
     import bpy
 
     start = time.perf_counter()
@@ -273,6 +287,108 @@ def render_cycles(
         white_transmitter_std=float(whites["transmitter"].std()),
         blender_version=bpy.app.version_string,
     )
+
+
+def render_cycles_faces(
+    params: LeafParams,
+    index: float,
+    *,
+    samples: int,
+    seed: int,
+    volume_bounces: int = MULTIPLE_SCATTERING,
+    width_ratio: float = WIDTH_RATIO,
+    threads: int | None = None,
+) -> CyclesResult:
+    """Hemispherical R and T of slabs with smooth dielectric faces, for a beam along the
+    normal, rendered by Blender Cycles (module docstring, "Dielectric faces").
+
+    Parameters
+    ----------
+    params : LeafParams
+        The slabs (coefficients per unit length, g, thickness).
+    index : float
+        Refractive index of both faces against air, 1-3 (unitless); 1: no surface.
+    samples, seed, volume_bounces, width_ratio, threads
+        As :func:`render_cycles`.  Reflections and refractions at the faces are not
+        counted against ``volume_bounces`` (they have caps of their own, 1024).
+
+    Returns
+    -------
+    CyclesResult
+        ``detector`` "hemispherical": all light leaving the lit face (the specular
+        reflection included) and the far face (the unscattered beam included), as
+        fractions of the incident flux, with their standard errors; ``sky`` the
+        reference radiance.
+
+    References
+    ----------
+    H. von Helmholtz (1856), Handbuch der physiologischen Optik (reciprocity);
+    F. E. Nicodemus et al. (1977), Geometrical considerations and nomenclature for
+    reflectance, NBS Monograph 160 (directional-hemispherical reflectance);
+    S. A. Prahl (1995), The adding-doubling method, for the exact values compared with
+    (iadpython, :func:`harness.physics.dielectric_slab.dielectric_slab`).
+    """
+    if isinstance(index, bool) or not isinstance(index, (int, float)) or not 1.0 <= index <= 3.0:
+        raise ValueError(f"index must be a number in [1, 3], got {index!r}")
+    samples, seed, volume_bounces, threads = _checked(params, samples, seed, volume_bounces, width_ratio,
+                                                      threads)
+    import bpy
+
+    start = time.perf_counter()
+    side = math.isqrt(samples - 1) + 1
+    scene = _configure_scene(bpy, side=side, seed=seed, volume_bounces=volume_bounces, threads=threads)
+    objects = _build_objects(bpy, scene)
+    _light_by_sky(bpy, scene, objects)
+    if index > 1.0:
+        _add_faces(bpy, scene, objects, float(index))
+    values = np.empty((4, len(params)))
+    with tempfile.TemporaryDirectory(prefix="povleaf-cycles-") as workdir:
+        renderer = _Renderer(bpy, scene, Path(workdir))
+        _show_only(objects, None)
+        _place(objects, thickness=1.0, width_ratio=width_ratio)
+        _set_resolution(scene, min(side, WHITE_SIDE))  # the sky is deterministic, as the whites
+        sky = renderer.render(objects.bottom, "sky_above")
+        ground = renderer.render(objects.top, "sky_below")
+        if not (sky.min() > 0.0 and np.all(sky == sky.flat[0]) and not ground.any()):
+            raise CyclesError(f"the sky did not render as a uniform upper hemisphere: looking up "
+                              f"{sky.min()!r}-{sky.max()!r}, looking down up to {ground.max()!r}")
+        _set_resolution(scene, side)
+        _show_only(objects, objects.leaf)
+        for i in range(len(params)):
+            _set_leaf(objects, params.sigma_a[i], params.sigma_s[i], params.g[i])
+            _place(objects, thickness=float(params.thickness[i]), width_ratio=width_ratio)
+            above = renderer.render(objects.top, f"leaf{i}_above")
+            below = renderer.render(objects.bottom, f"leaf{i}_below")
+            values[:2, i] = _ratio_and_se(above, sky)
+            values[2:, i] = _ratio_and_se(below, sky)
+    nan = float("nan")
+    return CyclesResult(
+        reflectance=values[0], transmittance=values[2], reflectance_se=values[1], transmittance_se=values[3],
+        samples=side * side, wall_s=time.perf_counter() - start, seed=seed, volume_bounces=volume_bounces,
+        white_reflector=nan, white_transmitter=nan, blender_version=bpy.app.version_string,
+        detector="hemispherical", index=float(index), sky=float(sky.mean()),
+    )
+
+
+def _checked(params, samples, seed, volume_bounces, width_ratio, threads) -> tuple[int, int, int, int]:
+    """The render arguments checked (ValueError, TypeError; CyclesError without bpy)."""
+    if not isinstance(params, LeafParams):
+        raise TypeError(f"params must be LeafParams, got {type(params).__name__}")
+    samples = _positive_int("samples", samples)
+    if samples < 2:
+        raise ValueError(f"samples must be >= 2 for a standard error, got {samples}")
+    seed = _nonnegative_int("seed", seed)
+    volume_bounces = _nonnegative_int("volume_bounces", volume_bounces)
+    if not (isinstance(width_ratio, (int, float)) and not isinstance(width_ratio, bool)
+            and math.isfinite(width_ratio) and width_ratio >= MIN_WIDTH_RATIO):
+        raise ValueError(
+            f"width_ratio must be a finite number >= {MIN_WIDTH_RATIO}, got {width_ratio!r}"
+        )
+    threads = (os.cpu_count() or 1) if threads is None else _positive_int("threads", threads)
+    ok, why = bpy_available()
+    if not ok:
+        raise CyclesError(why)
+    return samples, seed, volume_bounces, threads
 
 
 def _ratio_and_se(leaf: np.ndarray, white: np.ndarray) -> tuple[float, float]:
@@ -496,6 +612,48 @@ def _build_objects(bpy, scene) -> _Objects:
     return _Objects(leaf=leaf, reflector=reflector, transmitter=transmitter,
                     top=camera("above", False), bottom=camera("below", True),
                     scatter=scatter, absorption=absorption)
+
+
+def _light_by_sky(bpy, scene, objects: _Objects) -> None:
+    """Replace the sun by a sky of radiance 1 over the upper hemisphere, black below.
+
+    The world's ``Generated`` coordinate is the ray's direction, so ``z > 0`` masks the
+    lower half.  The world is not light-sampled (``sampling_method`` NONE): paths that
+    escape count it with full weight, the unbiased estimate when shadow rays cannot
+    pass the faces anyway.
+    """
+    bpy.data.objects["sun"].hide_render = True
+    world = scene.world
+    nodes, links = world.node_tree.nodes, world.node_tree.links
+    background = nodes["Background"]
+    background.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    coordinates = nodes.new("ShaderNodeTexCoord")
+    split = nodes.new("ShaderNodeSeparateXYZ")
+    above = nodes.new("ShaderNodeMath")
+    above.operation = "GREATER_THAN"
+    above.inputs[1].default_value = 0.0
+    links.new(coordinates.outputs["Generated"], split.inputs[0])
+    links.new(split.outputs["Z"], above.inputs[0])
+    links.new(above.outputs["Value"], background.inputs["Strength"])  # 1 above the horizon, 0 below
+    world.cycles.sampling_method = "NONE"
+
+
+def _add_faces(bpy, scene, objects: _Objects, index: float) -> None:
+    """A smooth Glass BSDF of ``index`` on the leaf box's surface, with bounce caps for it."""
+    tree = objects.leaf.data.materials[0].node_tree
+    output = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeOutputMaterial")
+    glass = tree.nodes.new("ShaderNodeBsdfGlass")
+    glass.distribution = "GGX"  # roughness 0: a perfectly smooth (singular) interface
+    glass.inputs["Roughness"].default_value = 0.0
+    glass.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)  # no absorption at the face
+    glass.inputs["IOR"].default_value = index
+    tree.links.new(glass.outputs["BSDF"], output.inputs["Surface"])
+    cycles = scene.cycles
+    # Refractions and internal reflections are transmission and glossy bounces: cap them at
+    # Cycles' largest bounce count, as the volume's (a path that reaches it carries albedo^1024)
+    cycles.max_bounces = 1024
+    cycles.glossy_bounces = 1024
+    cycles.transmission_bounces = 1024
 
 
 def _set_resolution(scene, side: int) -> None:

@@ -3,6 +3,8 @@
 :func:`write_crossval` writes the run folder: ``crossval.csv`` (every renderer's
 R and T per slab), ``summary.md`` (the agreement table, :func:`crossval_summary`),
 ``crossval.png`` (:func:`plot_crossval`) and ``manifest.json``.
+:func:`write_faces_crossval` does the same for slabs with dielectric faces
+(``crossval --faces``): ``crossval_faces.csv``, ``summary.md``, ``crossval_faces.png``.
 """
 
 from __future__ import annotations
@@ -26,8 +28,10 @@ from harness.validate.cross_validation import (
     CYCLES_TOLERANCE,
     CrossValidation,
 )
+from harness.validate.faces_cross_validation import FACES_COLUMNS, POV_TOLERANCE, FacesCrossValidation
 
-__all__ = ["crossval_summary", "plot_crossval", "write_crossval"]
+__all__ = ["crossval_summary", "faces_summary", "plot_crossval", "plot_faces_crossval", "write_crossval",
+           "write_faces_crossval"]
 
 def write_crossval(folder, cv: CrossValidation, quality: OrdersQuality, argv: list[str],
                    params: LeafParams) -> list[str]:
@@ -129,4 +133,94 @@ def plot_crossval(path, cv: CrossValidation) -> None:
         ax.set_xscale("log")
         ax.set_xlabel("optical thickness tau")
     axes[0, 0].legend(fontsize=7)
+    save_figure(fig, path, dpi=90)
+
+
+def write_faces_crossval(folder, cv: FacesCrossValidation, quality: OrdersQuality, argv: list[str]) -> list[str]:
+    """``crossval_faces.csv``, ``summary.md``, ``crossval_faces.png``, ``manifest.json`` and
+    ``index.html`` into ``folder``; the names."""
+    folder = Path(folder)
+    write_csv(folder / "crossval_faces.csv", FACES_COLUMNS, [[row[c] for c in FACES_COLUMNS] for row in cv.rows()])
+    (folder / "summary.md").write_text(faces_summary(cv, quality))
+    plot_faces_crossval(folder / "crossval_faces.png", cv)
+    outputs = ["crossval_faces.csv", "summary.md", "crossval_faces.png"]
+    empty = ForwardResult(np.zeros(0), np.zeros(0))
+    manifest = build_manifest(argv, cv.params, quality.media, empty, outputs)
+    manifest.update(orders_quality=asdict(quality), cycles_samples=cv.cycles_samples, cycles_seed=1,
+                    renders=cv.renders, indices=[float(n) for n in cv.values["n"]],
+                    packages_crossval=package_versions(("iadpython", "bpy")))
+    write_manifest(folder / "manifest.json", manifest)
+    write_index_html(folder)
+    return outputs + ["manifest.json", "index.html"]
+
+
+def faces_summary(cv: FacesCrossValidation, quality: OrdersQuality) -> str:
+    """The report: the agreement table, and every slab's three answers."""
+    v = cv.values
+    pov = np.abs(cv.pov_error)
+    ratio = cv.cycles_error_ratio
+    z = np.abs(cv.cycles_z)
+
+    def slab(i):
+        return f"tau {v['tau'][i]:.3g}, albedo {v['albedo'][i]:.4g}, g {v['g'][i]:.2g}, n {v['n'][i]:.3g}"
+
+    worst_pov, worst_cy = int(np.argmax(pov.max(axis=1))), int(np.argmax(ratio.max(axis=1)))
+    rows = [[f"{v['tau'][i]:.3g}", f"{v['albedo'][i]:.4g}", f"{v['g'][i]:.2g}", f"{v['n'][i]:.3g}",
+             f"{v['R_ad'][i]:.5f}", f"{v['R_pov'][i]:.5f}", f"{v['R_cycles'][i]:.5f} +- {v['R_cycles_se'][i]:.5f}",
+             f"{v['T_ad'][i]:.5f}", f"{v['T_pov'][i]:.5f}", f"{v['T_cycles'][i]:.5f} +- {v['T_cycles_se'][i]:.5f}"]
+            for i in range(len(cv.params))]
+    lines = [
+        "# Dielectric faces: POV-Ray and Blender Cycles against adding-doubling",
+        "",
+        f"{len(cv.params)} slabs (unit thickness) whose two faces are an index step n against air, "
+        f"optical thickness {v['tau'].min():.3g}-{v['tau'].max():.3g}, albedo {v['albedo'].min():.3g}-"
+        f"{v['albedo'].max():.4g}, g {v['g'].min():.2g}-{v['g'].max():.2g}, n {v['n'].min():.3g}-{v['n'].max():.3g}; "
+        "a beam along the normal, hemispherical detector (an integrating sphere).",
+        "",
+        "- **adding-doubling**: iadpython's `Sample(n=...)`, Fresnel boundaries, the exact reference "
+        "(`harness.physics.dielectric_slab.dielectric_slab`).",
+        "- **POV-Ray**: the faces as geometry in its transport, `interior { ior n }` with Fresnel reflection, "
+        f"successive orders (`harness.render.dielectric_orders`; {quality.streams} streams per hemisphere, "
+        f"{quality.forward_streams} for g >= {quality.forward_g}; orders rendered {int(v['orders'].min())}-"
+        f"{int(v['orders'].max())}; {cv.renders} renders).",
+        f"- **Cycles**: a smooth Glass BSDF on the slab's box, {cv.cycles_samples} paths per value, volume "
+        "bounces 1024; nadir cameras under a uniform sky over the upper hemisphere, which by reciprocity "
+        "give the hemispherical R and T for a beam along the normal (`harness.render.cycles.render_cycles_faces`).",
+        "",
+        *markdown_lines(["check", "criterion", "worst", "result"], [
+            ["POV-Ray vs adding-doubling, R, T", f"abs <= {POV_TOLERANCE}", f"{pov.max():.5f} ({slab(worst_pov)})",
+             "PASS" if (pov <= POV_TOLERANCE).all() else "FAIL"],
+            ["Cycles vs adding-doubling, R, T", f"<= {CYCLES_SIGMAS:g} SE + {CYCLES_TOLERANCE}",
+             f"{ratio.max():.3f} of the allowance ({slab(worst_cy)})", "PASS" if (ratio <= 1).all() else "FAIL"],
+            ["Cycles vs adding-doubling, in standard errors", "reported",
+             f"largest {z.max():.2f} SE; {int((z > 2).sum())} of {z.size} values beyond 2 SE", "-"],
+        ]),
+        "",
+        *markdown_lines(["tau", "albedo", "g", "n", "R adding-doubling", "R POV-Ray", "R Cycles",
+                         "T adding-doubling", "T POV-Ray", "T Cycles"], rows),
+        "",
+        "Full table: crossval_faces.csv; figure: crossval_faces.png.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def plot_faces_crossval(path, cv: FacesCrossValidation) -> None:
+    """R and T minus adding-doubling per slab: POV-Ray (o), Cycles (x, 3 SE bars)."""
+    plt = pyplot()
+    v = cv.values
+    x = np.arange(len(cv.params))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    for ax, q in zip(axes, "RT"):
+        ax.axhline(0.0, color="0.6", lw=0.8)
+        for bound in (-POV_TOLERANCE, POV_TOLERANCE):
+            ax.axhline(bound, color="0.8", ls="--", lw=0.8)
+        ax.plot(x - 0.1, v[f"{q}_pov"] - v[f"{q}_ad"], "o", label="POV-Ray")
+        ax.errorbar(x + 0.1, v[f"{q}_cycles"] - v[f"{q}_ad"], yerr=3 * v[f"{q}_cycles_se"], fmt="x",
+                    label="Cycles (3 SE)")
+        ax.set_xticks(x, [f"tau {v['tau'][i]:g}\nw {v['albedo'][i]:g}\ng {v['g'][i]:g}\nn {v['n'][i]:g}"
+                          for i in x], fontsize=7)
+        ax.set_ylabel(f"{q} minus adding-doubling")
+        ax.set_title(f"hemispherical {q}, slabs with dielectric faces (dashed: +-{POV_TOLERANCE})", fontsize=9)
+    axes[0].legend(fontsize=8)
     save_figure(fig, path, dpi=90)

@@ -145,11 +145,11 @@ def _parser() -> argparse.ArgumentParser:
         "multiple scattering, compare with adding-doubling (hemispherical and nadir) and with Cycles (nadir).",
     )
     crossval.add_argument("--fast", action="store_true", help="the 8-slab subset of the test command "
-                          "(with --faces: 2 slabs)")
+                          "(with --faces: 2 slabs and 2 equal layers)")
     crossval.add_argument("--faces", action="store_true",
-                          help="slabs with dielectric faces (n 1.33-1.55), hemispherical: POV-Ray's faces as "
-                          "geometry and Cycles' Glass BSDF against iadpython's Fresnel boundaries "
-                          "(run id crossval-faces)")
+                          help="leaves with dielectric faces (n 1-1.55; slabs and two layers), hemispherical: "
+                          "POV-Ray's faces as geometry and Cycles' Glass BSDF against iadpython's Fresnel "
+                          "boundaries and the exact adding of layers (run id crossval-faces)")
     crossval.add_argument("--cycles-samples", type=_positive, default=None,
                           help="Cycles paths per value (default 65536; with --faces 262144)")
     common(crossval)
@@ -275,9 +275,9 @@ def _crossval(args, argv) -> int:
         from harness.report.crossval import write_faces_crossval
         from harness.validate.faces_cross_validation import cross_validate_faces, faces_grid
 
-        params, index = faces_grid(fast=args.fast)
-        cv = cross_validate_faces(params, index, quality=quality, cache=cache,
-                                  cycles_samples=args.cycles_samples or 2**18)
+        groups = faces_grid(fast=args.fast)
+        cv = cross_validate_faces(groups, quality=quality, cache=cache, cycles_samples=args.cycles_samples or 2**18)
+        params = cv.values["tau"]
         with _run_folder(args.results, run_id, force=args.force) as folder:
             write_faces_crossval(folder, cv, quality, argv)
     else:
@@ -286,7 +286,7 @@ def _crossval(args, argv) -> int:
                             progress=terminal_progress())
         with _run_folder(args.results, run_id, force=args.force) as folder:
             write_crossval(folder, cv, quality, argv, params)
-    print(f"{len(params)} slabs: {'PASS' if cv.passed else 'FAIL'}; wrote {args.results / run_id}")
+    print(f"{len(params)} {'leaves' if args.faces else 'slabs'}: {'PASS' if cv.passed else 'FAIL'}; wrote {args.results / run_id}")
     return 0 if cv.passed else 1
 
 

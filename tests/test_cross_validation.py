@@ -53,16 +53,17 @@ def test_orders_converged_with_small_truncation(fast_grid):
     assert (v["orders"] < 80).all()
 
 
-def test_faces_agree_across_povray_cycles_and_adding_doubling(tmp_path):
-    """The fast faces grid (2 slabs, n 1.33 and 1.45): POV-Ray's faces as geometry and Cycles'
-    Glass BSDF against iadpython's Fresnel boundaries; measured 5e-5 (POV-Ray), 0.16 of
-    Cycles' allowance; the report states both."""
+def test_faces_agree_across_povray_cycles_and_exact_solutions(tmp_path):
+    """The fast faces grid: two slabs (n 1.33 and 1.45) and two equal layers at n 1.45, POV-Ray's
+    faces as geometry and Cycles' Glass BSDF against iadpython's Fresnel boundaries; the report
+    states both."""
     from harness.render.multiple_scattering import OrdersQuality
     from harness.report.crossval import faces_summary
 
-    params, index = faces_grid(fast=True)
-    cv = cross_validate_faces(params, index, cache=RenderCache(tmp_path), cycles_samples=65536)
-    assert np.abs(cv.pov_error).max() <= POV_TOLERANCE and (cv.cycles_error_ratio <= 1).all() and cv.passed
-    assert cv.values["n"].tolist() == [1.33, 1.45] and cv.cycles_samples == 65536
+    cv = cross_validate_faces(faces_grid(fast=True), cache=RenderCache(tmp_path), cycles_samples=65536)
+    assert cv.exact.all() and np.abs(cv.pov_error).max() <= POV_TOLERANCE
+    assert (cv.cycles_error_ratio <= 1).all() and cv.passed
+    assert cv.values["n"].tolist() == [1.33, 1.45, 1.45] and cv.values["layers"].tolist() == [1, 1, 2]
+    assert cv.cycles_samples == 65536
     summary = faces_summary(cv, OrdersQuality())
-    assert "| POV-Ray vs adding-doubling, R, T | abs <= 0.005 |" in summary and "PASS" in summary
+    assert "| POV-Ray vs exact, R, T (3 leaves) | abs <= 0.005 |" in summary and "FAIL" not in summary

@@ -43,6 +43,7 @@ from harness.render.cycles import (
     render_cycles,
     render_cycles_faces,
 )
+from harness.physics.adding_doubling import stacked_slabs_fluxes
 from harness.physics.dielectric_slab import dielectric_slab, unscattered_transmittance
 from harness.model.params import LeafParams
 from harness.physics.single_scattering import slab_single_scattering
@@ -285,3 +286,28 @@ def test_faces_match_adding_doubling_with_fresnel_boundaries(tau, albedo, g, n):
                           (rendered.transmittance, rendered.transmittance_se, exact.transmittance)):
         assert np.all(np.abs(got - want) <= _faces_allowance(se)), (got, want, se)
         assert np.all(_faces_allowance(se) < 0.005)  # the exact-solution budget of the scene components
+
+
+@pytest.mark.requires_bpy
+def test_two_layers_are_seen_the_right_way_up():
+    """Two unequal layers at n 1 (absorption mostly below) against the exact adding of their
+    matrices.  The leaf turned over transmits 0.030 more (0.3652 against 0.3352), several times
+    the allowance: a camera under the leaf with the sky above would measure that one."""
+    g = 0.5
+    top, low = LeafParams(0.2 * 0.3, 0.7 * 3.0, g), LeafParams(0.8 * 0.3, 0.3 * 3.0, g)
+    got = render_cycles_faces(top, 1.0, lower_layer=low, samples=2**16, seed=5)
+
+    def stack(*layers):
+        return stacked_slabs_fluxes(g, [[p.optical_thickness[0] for p in layers]], [[p.albedo[0] for p in layers]])[0]
+
+    upright, turned = stack(top, low), stack(low, top)
+    for value, se, want in ((got.reflectance[0], got.reflectance_se[0], upright[0]),
+                            (got.transmittance[0], got.transmittance_se[0], upright[1])):
+        assert abs(value - want) <= _faces_allowance(se), (value, want, se)
+    assert abs(turned[1] - upright[1]) > 3 * _faces_allowance(got.transmittance_se[0])
+
+
+def test_a_lower_layer_must_match_the_slabs():
+    params = LeafParams([1.0, 1.0], [1.0, 1.0])
+    with pytest.raises(ValueError, match="lower_layer"):
+        render_cycles_faces(params, 1.4, lower_layer=LeafParams(1.0, 1.0), samples=16, seed=0)

@@ -75,15 +75,18 @@ refracts and reflects every ray at the faces (unpolarised Fresnel, total interna
 reflection), so light reflected back inside re-enters the volume on its own path.
 A delta sun cannot light a volume behind a refracting surface (Cycles' shadow rays
 are not refracted), so the light is turned around by reciprocity instead: a
-uniform sky of radiance 1 over the upper hemisphere (the world, black below the
-horizon, reached only by paths that escape, ``sampling_method`` NONE) and the same
-two nadir cameras.  For a laterally uniform slab in air, Helmholtz reciprocity
-makes the radiance leaving along the normal under a uniform sky equal to the
-directional-hemispherical reflectance (and transmittance) for a beam along the
-normal: ``L_up(nadir) / L_sky = R(normal beam -> hemisphere)``, the quantity an
-integrating sphere measures and iadpython's ``Sample(n=...)`` computes (UR1, UT1:
-specular reflection and the unscattered beam included).  The sky itself is the
-reference (every pixel reads 1 exactly, tested).  At ``n = 1`` the box has no
+uniform sky of radiance 1 over one hemisphere (the world, black over the other,
+reached only by paths that escape, ``sampling_method`` NONE) and the camera above
+the leaf looking down.  For a laterally uniform slab in air, Helmholtz reciprocity
+(``f(a -> b) = f(-b -> -a)``) makes the radiance leaving the top face along the
+normal equal to the directional-hemispherical reflectance for a beam along the
+normal when the sky is above, and to the transmittance of that beam when the sky is
+below: ``L_up(nadir) / L_sky = R`` or ``T`` (normal beam -> hemisphere), the
+quantities an integrating sphere measures and iadpython's ``Sample(n=...)``
+computes (UR1, UT1: specular reflection and the unscattered beam included).  A
+camera below the leaf under the upper sky would give the transmittance of the leaf
+turned over, which differs for two unequal layers.  The sky itself is the reference
+(every pixel reads 1 exactly, checked on every call).  At ``n = 1`` the box has no
 surface shader and the same renders give the index-matched slab's hemispherical
 R and T.
 
@@ -113,6 +116,7 @@ __all__ = [
     "CyclesError",
     "CyclesResult",
     "IDEAL_WHITE",
+    "LAYER_GAP",
     "MIN_WIDTH_RATIO",
     "MULTIPLE_SCATTERING",
     "PATCH_RATIO",
@@ -174,7 +178,7 @@ class CyclesResult(ReflectanceTransmittance):
     detector : "nadir" (:func:`render_cycles`: against the whites) or "hemispherical"
         (:func:`render_cycles_faces`: against the sky; the whites NaN).
     index : refractive index of the faces (1: index matched, no surface).
-    sky : mean radiance of the sky seen looking up, the hemispherical reference (ideal 1).
+    sky : radiance of the lit sky, the hemispherical reference (every pixel checked to read 1).
     """
 
     reflectance_se: np.ndarray = field(default=None)
@@ -295,6 +299,7 @@ def render_cycles_faces(
     *,
     samples: int,
     seed: int,
+    lower_layer: LeafParams | None = None,
     volume_bounces: int = MULTIPLE_SCATTERING,
     width_ratio: float = WIDTH_RATIO,
     threads: int | None = None,
@@ -305,9 +310,17 @@ def render_cycles_faces(
     Parameters
     ----------
     params : LeafParams
-        The slabs (coefficients per unit length, g, thickness).
+        The slabs (coefficients per unit length, g, thickness); with ``lower_layer``, the
+        upper layer of each leaf.
     index : float
         Refractive index of both faces against air, 1-3 (unitless); 1: no surface.
+    lower_layer : LeafParams, optional
+        A second layer under each slab (its own coefficients, g and thickness): a second
+        box, :data:`LAYER_GAP` below the first, the faces between them open (no surface
+        shader), so light crosses from one layer to the other with no index step and its
+        angular distribution intact.  The gap is air, index matched: it only shifts light
+        sideways, which a laterally uniform slab does not see; it keeps Cycles from
+        meeting two coincident faces (where it may skip one).
     samples, seed, volume_bounces, width_ratio, threads
         As :func:`render_cycles`.  Reflections and refractions at the faces are not
         counted against ``volume_bounces`` (they have caps of their own, 1024).
@@ -330,6 +343,8 @@ def render_cycles_faces(
     """
     if isinstance(index, bool) or not isinstance(index, (int, float)) or not 1.0 <= index <= 3.0:
         raise ValueError(f"index must be a number in [1, 3], got {index!r}")
+    if lower_layer is not None and (not isinstance(lower_layer, LeafParams) or len(lower_layer) != len(params)):
+        raise ValueError(f"lower_layer must be LeafParams of {len(params)} slabs, like params")
     samples, seed, volume_bounces, threads = _checked(params, samples, seed, volume_bounces, width_ratio,
                                                       threads)
     import bpy
@@ -338,35 +353,43 @@ def render_cycles_faces(
     side = math.isqrt(samples - 1) + 1
     scene = _configure_scene(bpy, side=side, seed=seed, volume_bounces=volume_bounces, threads=threads)
     objects = _build_objects(bpy, scene)
-    _light_by_sky(bpy, scene, objects)
+    sky_side = _light_by_sky(bpy, scene, objects)
     if index > 1.0:
         _add_faces(bpy, scene, objects, float(index))
+    boxes = [objects.leaf] if lower_layer is None else _stacked_boxes(bpy, scene, objects.leaf)
+    layers = [params] if lower_layer is None else [params, lower_layer]
     values = np.empty((4, len(params)))
     with tempfile.TemporaryDirectory(prefix="povleaf-cycles-") as workdir:
         renderer = _Renderer(bpy, scene, Path(workdir))
-        _show_only(objects, None)
-        _place(objects, thickness=1.0, width_ratio=width_ratio)
-        _set_resolution(scene, min(side, WHITE_SIDE))  # the sky is deterministic, as the whites
-        sky = renderer.render(objects.bottom, "sky_above")
-        ground = renderer.render(objects.top, "sky_below")
-        if not (sky.min() > 0.0 and np.all(sky == sky.flat[0]) and not ground.any()):
-            raise CyclesError(f"the sky did not render as a uniform upper hemisphere: looking up "
-                              f"{sky.min()!r}-{sky.max()!r}, looking down up to {ground.max()!r}")
-        _set_resolution(scene, side)
-        _show_only(objects, objects.leaf)
-        for i in range(len(params)):
-            _set_leaf(objects, params.sigma_a[i], params.sigma_s[i], params.g[i])
-            _place(objects, thickness=float(params.thickness[i]), width_ratio=width_ratio)
-            above = renderer.render(objects.top, f"leaf{i}_above")
-            below = renderer.render(objects.bottom, f"leaf{i}_below")
-            values[:2, i] = _ratio_and_se(above, sky)
-            values[2:, i] = _ratio_and_se(below, sky)
+        # R: the camera above under the sky above; T: the same camera under the sky below
+        for row, sky_above in ((0, True), (2, False)):
+            sky_side.operation = "GREATER_THAN" if sky_above else "LESS_THAN"
+            _show_only(objects, None)
+            for box in boxes:
+                box.hide_render = True
+            _place(objects, thickness=1.0, width_ratio=width_ratio)
+            _set_resolution(scene, min(side, WHITE_SIDE))  # the sky is deterministic, as the whites
+            lit, unlit = (objects.bottom, objects.top) if sky_above else (objects.top, objects.bottom)
+            sky = renderer.render(lit, "sky_lit")
+            dark = renderer.render(unlit, "sky_unlit")
+            if not (sky.min() == 1.0 and sky.max() == 1.0 and not dark.any()):
+                raise CyclesError(f"the sky did not render as a uniform hemisphere of radiance 1: lit "
+                                  f"{sky.min()!r}-{sky.max()!r}, unlit up to {dark.max()!r}")
+            _set_resolution(scene, side)
+            for box in boxes:
+                box.hide_render = False
+            for i in range(len(params)):
+                for box, layer in zip(boxes, layers):
+                    _set_box(box, layer.sigma_a[i], layer.sigma_s[i], layer.g[i])
+                _place_stack(objects, boxes, [float(layer.thickness[i]) for layer in layers], width_ratio)
+                seen = renderer.render(objects.top, f"leaf{i}_{row}")
+                values[row:row + 2, i] = _ratio_and_se(seen, sky)
     nan = float("nan")
     return CyclesResult(
         reflectance=values[0], transmittance=values[2], reflectance_se=values[1], transmittance_se=values[3],
         samples=side * side, wall_s=time.perf_counter() - start, seed=seed, volume_bounces=volume_bounces,
         white_reflector=nan, white_transmitter=nan, blender_version=bpy.app.version_string,
-        detector="hemispherical", index=float(index), sky=float(sky.mean()),
+        detector="hemispherical", index=float(index), sky=1.0,
     )
 
 
@@ -614,11 +637,12 @@ def _build_objects(bpy, scene) -> _Objects:
                     scatter=scatter, absorption=absorption)
 
 
-def _light_by_sky(bpy, scene, objects: _Objects) -> None:
-    """Replace the sun by a sky of radiance 1 over the upper hemisphere, black below.
+def _light_by_sky(bpy, scene, objects: _Objects):
+    """Replace the sun by a sky of radiance 1 over one hemisphere, black over the other; the
+    Math node whose operation picks the hemisphere (GREATER_THAN: the upper, LESS_THAN: the lower).
 
-    The world's ``Generated`` coordinate is the ray's direction, so ``z > 0`` masks the
-    lower half.  The world is not light-sampled (``sampling_method`` NONE): paths that
+    The world's ``Generated`` coordinate is the ray's direction, so the sign of its z tells
+    the halves apart.  The world is not light-sampled (``sampling_method`` NONE): paths that
     escape count it with full weight, the unbiased estimate when shadow rays cannot
     pass the faces anyway.
     """
@@ -634,8 +658,9 @@ def _light_by_sky(bpy, scene, objects: _Objects) -> None:
     above.inputs[1].default_value = 0.0
     links.new(coordinates.outputs["Generated"], split.inputs[0])
     links.new(split.outputs["Z"], above.inputs[0])
-    links.new(above.outputs["Value"], background.inputs["Strength"])  # 1 above the horizon, 0 below
+    links.new(above.outputs["Value"], background.inputs["Strength"])  # 1 on the lit side, 0 on the other
     world.cycles.sampling_method = "NONE"
+    return above
 
 
 def _add_faces(bpy, scene, objects: _Objects, index: float) -> None:
@@ -665,6 +690,78 @@ def _use_nodes(datablock) -> None:
     """Make sure a material has its node tree (always there from Blender 5.0 on)."""
     if datablock.node_tree is None:
         datablock.use_nodes = True
+
+
+#: Air between the two layers of :func:`render_cycles_faces`, over the leaf's thickness.
+LAYER_GAP = 1e-3
+
+
+def _stacked_boxes(bpy, scene, upper) -> list:
+    """The leaf box and a copy under it, [upper, lower], each with a material of its own (one
+    medium per box) whose surface is open on the face they turn to each other.
+
+    One material per box: Cycles keeps a volume stack by object and shader, and a box whose
+    faces carried two materials did not leave its medium behind when a ray left through the
+    other one (measured: a slab over an empty box reflected 0.31 instead of 0.255).  The inner
+    face is told apart in the shader instead: its object z is -1/2 (upper) or +1/2 (lower),
+    and there a Transparent BSDF (the light passes straight on) replaces the glass.
+    """
+    lower = upper.copy()
+    lower.data = upper.data.copy()
+    lower.name = "leaf_lower"
+    scene.collection.objects.link(lower)
+    template = upper.data.materials[0]
+    for box, inner_side in ((upper, -1.0), (lower, 1.0)):
+        material = template.copy()
+        box.data.materials.clear()
+        box.data.materials.append(material)
+        tree = material.node_tree
+        output = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeOutputMaterial")
+        faces = [link.from_socket for link in output.inputs["Surface"].links]
+        if not faces:
+            continue  # index matched: no surface anywhere
+        coordinates = tree.nodes.new("ShaderNodeTexCoord")
+        split = tree.nodes.new("ShaderNodeSeparateXYZ")
+        inner = tree.nodes.new("ShaderNodeMath")
+        inner.operation = "GREATER_THAN"
+        scaled = tree.nodes.new("ShaderNodeMath")
+        scaled.operation = "MULTIPLY"
+        scaled.inputs[1].default_value = inner_side
+        inner.inputs[1].default_value = 0.49  # the inner face at inner_side * z = 1/2; the others at most 0
+        tree.links.new(coordinates.outputs["Object"], split.inputs[0])
+        tree.links.new(split.outputs["Z"], scaled.inputs[0])
+        tree.links.new(scaled.outputs["Value"], inner.inputs[0])
+        passing = tree.nodes.new("ShaderNodeBsdfTransparent")
+        passing.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+        mix = tree.nodes.new("ShaderNodeMixShader")
+        tree.links.new(inner.outputs["Value"], mix.inputs["Fac"])
+        tree.links.new(faces[0], mix.inputs[1])  # Fac 0: the glass
+        tree.links.new(passing.outputs["BSDF"], mix.inputs[2])  # Fac 1: open
+        tree.links.new(mix.outputs["Shader"], output.inputs["Surface"])
+    return [upper, lower]
+
+
+def _set_box(box, sigma_a: float, sigma_s: float, g: float) -> None:
+    """The volume of every material of ``box`` (one medium per box)."""
+    for material in box.data.materials:
+        for node in material.node_tree.nodes:
+            if node.bl_idname == "ShaderNodeVolumeScatter":
+                node.inputs["Density"].default_value = float(sigma_s)
+                node.inputs["Anisotropy"].default_value = float(g)
+            elif node.bl_idname == "ShaderNodeVolumeAbsorption":
+                node.inputs["Density"].default_value = float(sigma_a)
+
+
+def _place_stack(objects: _Objects, boxes: list, thicknesses: list[float], width_ratio: float) -> None:
+    """Frame the boxes stacked from z = 0 down (LAYER_GAP of the total between them)."""
+    _place(objects, thickness=sum(thicknesses) * (1 + LAYER_GAP * (len(boxes) - 1)), width_ratio=width_ratio)
+    total = sum(thicknesses)
+    width = width_ratio * total
+    top = 0.0
+    for box, thickness in zip(boxes, thicknesses):
+        box.scale = (width, width, thickness)
+        box.location = (_CENTRE_OFFSET * width, 0.0, top - thickness / 2)
+        top -= thickness + LAYER_GAP * total
 
 
 def _set_leaf(objects: _Objects, sigma_a: float, sigma_s: float, g: float) -> None:

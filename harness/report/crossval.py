@@ -140,14 +140,17 @@ def write_faces_crossval(folder, cv: FacesCrossValidation, quality: OrdersQualit
     """``crossval_faces.csv``, ``summary.md``, ``crossval_faces.png``, ``manifest.json`` and
     ``index.html`` into ``folder``; the names."""
     folder = Path(folder)
+    v = cv.values
     write_csv(folder / "crossval_faces.csv", FACES_COLUMNS, [[row[c] for c in FACES_COLUMNS] for row in cv.rows()])
     (folder / "summary.md").write_text(faces_summary(cv, quality))
     plot_faces_crossval(folder / "crossval_faces.png", cv)
     outputs = ["crossval_faces.csv", "summary.md", "crossval_faces.png"]
     empty = ForwardResult(np.zeros(0), np.zeros(0))
-    manifest = build_manifest(argv, cv.params, quality.media, empty, outputs)
+    whole = LeafParams(sigma_a=v["tau"] * (1 - v["albedo"]), sigma_s=v["tau"] * v["albedo"], g=v["g"])
+    manifest = build_manifest(argv, whole, quality.media, empty, outputs)
     manifest.update(orders_quality=asdict(quality), cycles_samples=cv.cycles_samples, cycles_seed=1,
-                    renders=cv.renders, indices=[float(n) for n in cv.values["n"]],
+                    renders=cv.renders, note="parameters: the whole leaves (both layers' depths summed); "
+                    "the layers' shares and the indices are in crossval_faces.csv",
                     packages_crossval=package_versions(("iadpython", "bpy")))
     write_manifest(folder / "manifest.json", manifest)
     write_index_html(folder)
@@ -155,72 +158,92 @@ def write_faces_crossval(folder, cv: FacesCrossValidation, quality: OrdersQualit
 
 
 def faces_summary(cv: FacesCrossValidation, quality: OrdersQuality) -> str:
-    """The report: the agreement table, and every slab's three answers."""
+    """The report: the agreement table, and every leaf's answers."""
     v = cv.values
+    exact = cv.exact
     pov = np.abs(cv.pov_error)
+    pov[~exact] = np.nan
     ratio = cv.cycles_error_ratio
-    z = np.abs(cv.cycles_z)
+    z = np.abs(cv.cycles_z[exact])
+    pov_vs_cycles = np.abs(np.stack([v["R_pov"] - v["R_cycles"], v["T_pov"] - v["T_cycles"]], axis=1))[~exact]
 
-    def slab(i):
-        return f"tau {v['tau'][i]:.3g}, albedo {v['albedo'][i]:.4g}, g {v['g'][i]:.2g}, n {v['n'][i]:.3g}"
+    def leaf(i):
+        layers = (f", two layers (upper shares {v['upper_absorption_share'][i]:.2g} / "
+                  f"{v['upper_scattering_share'][i]:.2g})" if v["layers"][i] == 2 else "")
+        return f"tau {v['tau'][i]:.3g}, albedo {v['albedo'][i]:.4g}, g {v['g'][i]:.2g}, n {v['n'][i]:.3g}{layers}"
 
-    worst_pov, worst_cy = int(np.argmax(pov.max(axis=1))), int(np.argmax(ratio.max(axis=1)))
-    rows = [[f"{v['tau'][i]:.3g}", f"{v['albedo'][i]:.4g}", f"{v['g'][i]:.2g}", f"{v['n'][i]:.3g}",
-             f"{v['R_ad'][i]:.5f}", f"{v['R_pov'][i]:.5f}", f"{v['R_cycles'][i]:.5f} +- {v['R_cycles_se'][i]:.5f}",
-             f"{v['T_ad'][i]:.5f}", f"{v['T_pov'][i]:.5f}", f"{v['T_cycles'][i]:.5f} +- {v['T_cycles_se'][i]:.5f}"]
-            for i in range(len(cv.params))]
+    def cell(q, name, i):
+        value = v[f"{q}_{name}"][i]
+        return "-" if not np.isfinite(value) else f"{value:.5f}"
+
+    worst_pov = int(np.nanargmax(np.nanmax(pov, axis=1)))
+    worst_cy = int(np.argmax(ratio.max(axis=1)))
+    n_leaves = v["tau"].size
+    rows = [[f"{int(v['layers'][i])}", f"{v['tau'][i]:.3g}", f"{v['albedo'][i]:.4g}", f"{v['g'][i]:.2g}",
+             f"{v['n'][i]:.3g}", cell("R", "exact", i), cell("R", "pov", i),
+             f"{v['R_cycles'][i]:.5f} +- {v['R_cycles_se'][i]:.5f}", cell("T", "exact", i), cell("T", "pov", i),
+             f"{v['T_cycles'][i]:.5f} +- {v['T_cycles_se'][i]:.5f}"] for i in range(n_leaves)]
     lines = [
-        "# Dielectric faces: POV-Ray and Blender Cycles against adding-doubling",
+        "# Dielectric faces: POV-Ray and Blender Cycles against exact solutions",
         "",
-        f"{len(cv.params)} slabs (unit thickness) whose two faces are an index step n against air, "
-        f"optical thickness {v['tau'].min():.3g}-{v['tau'].max():.3g}, albedo {v['albedo'].min():.3g}-"
+        f"{n_leaves} leaves whose outer faces are an index step n against air, {int((v['layers'] == 1).sum())} "
+        f"slabs and {int((v['layers'] == 2).sum())} of two layers (no index step between them), unit thickness "
+        f"per layer, optical thickness {v['tau'].min():.3g}-{v['tau'].max():.3g}, albedo {v['albedo'].min():.3g}-"
         f"{v['albedo'].max():.4g}, g {v['g'].min():.2g}-{v['g'].max():.2g}, n {v['n'].min():.3g}-{v['n'].max():.3g}; "
         "a beam along the normal, hemispherical detector (an integrating sphere).",
         "",
-        "- **adding-doubling**: iadpython's `Sample(n=...)`, Fresnel boundaries, the exact reference "
-        "(`harness.physics.dielectric_slab.dielectric_slab`).",
+        "- **exact**: iadpython's `Sample(n=...)`, Fresnel boundaries (`harness.physics.dielectric_slab.dielectric_slab`), "
+        "for the slabs and for two equal layers; the exact adding of the layers' matrices "
+        "(`harness.physics.adding_doubling.stacked_slabs_fluxes`) for two layers at n = 1; none for two "
+        "unequal layers with faces, where POV-Ray and Cycles are compared with each other.",
         "- **POV-Ray**: the faces as geometry in its transport, `interior { ior n }` with Fresnel reflection, "
         f"successive orders (`harness.render.dielectric_orders`; {quality.streams} streams per hemisphere, "
         f"{quality.forward_streams} for g >= {quality.forward_g}; orders rendered {int(v['orders'].min())}-"
         f"{int(v['orders'].max())}; {cv.renders} renders).",
-        f"- **Cycles**: a smooth Glass BSDF on the slab's box, {cv.cycles_samples} paths per value, volume "
-        "bounces 1024; nadir cameras under a uniform sky over the upper hemisphere, which by reciprocity "
-        "give the hemispherical R and T for a beam along the normal (`harness.render.cycles.render_cycles_faces`).",
+        f"- **Cycles**: a smooth Glass BSDF on the leaf's box (two boxes, open where they meet), {cv.cycles_samples} "
+        "paths per value, volume bounces 1024; the camera above the leaf under a uniform sky over the upper (R) "
+        "or the lower (T) hemisphere, which by reciprocity gives the hemispherical R and T for a beam along the "
+        "normal (`harness.render.cycles.render_cycles_faces`).",
         "",
         *markdown_lines(["check", "criterion", "worst", "result"], [
-            ["POV-Ray vs adding-doubling, R, T", f"abs <= {POV_TOLERANCE}", f"{pov.max():.5f} ({slab(worst_pov)})",
-             "PASS" if (pov <= POV_TOLERANCE).all() else "FAIL"],
-            ["Cycles vs adding-doubling, R, T", f"<= {CYCLES_SIGMAS:g} SE + {CYCLES_TOLERANCE}",
-             f"{ratio.max():.3f} of the allowance ({slab(worst_cy)})", "PASS" if (ratio <= 1).all() else "FAIL"],
-            ["Cycles vs adding-doubling, in standard errors", "reported",
+            [f"POV-Ray vs exact, R, T ({int(exact.sum())} leaves)", f"abs <= {POV_TOLERANCE}",
+             f"{np.nanmax(pov):.5f} ({leaf(worst_pov)})", "PASS" if np.nanmax(pov) <= POV_TOLERANCE else "FAIL"],
+            ["Cycles vs exact (vs POV-Ray where there is none), R, T", f"<= {CYCLES_SIGMAS:g} SE + {CYCLES_TOLERANCE}",
+             f"{ratio.max():.3f} of the allowance ({leaf(worst_cy)})", "PASS" if (ratio <= 1).all() else "FAIL"],
+            ["Cycles vs exact, in standard errors", "reported",
              f"largest {z.max():.2f} SE; {int((z > 2).sum())} of {z.size} values beyond 2 SE", "-"],
+            [f"POV-Ray vs Cycles where there is no exact value ({int((~exact).sum())} leaves)", "reported",
+             f"{pov_vs_cycles.max():.5f}" if pov_vs_cycles.size else "-", "-"],
         ]),
         "",
-        *markdown_lines(["tau", "albedo", "g", "n", "R adding-doubling", "R POV-Ray", "R Cycles",
-                         "T adding-doubling", "T POV-Ray", "T Cycles"], rows),
+        *markdown_lines(["layers", "tau", "albedo", "g", "n", "R exact", "R POV-Ray", "R Cycles",
+                         "T exact", "T POV-Ray", "T Cycles"], rows),
         "",
-        "Full table: crossval_faces.csv; figure: crossval_faces.png.",
+        "Full table: crossval_faces.csv (with the upper layer's shares of the depths); figure: crossval_faces.png.",
         "",
     ]
     return "\n".join(lines)
 
 
 def plot_faces_crossval(path, cv: FacesCrossValidation) -> None:
-    """R and T minus adding-doubling per slab: POV-Ray (o), Cycles (x, 3 SE bars)."""
+    """R and T minus the exact value (POV-Ray where there is none) per leaf: POV-Ray (o),
+    Cycles (x, 3 SE bars)."""
     plt = pyplot()
     v = cv.values
-    x = np.arange(len(cv.params))
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    x = np.arange(v["tau"].size)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
     for ax, q in zip(axes, "RT"):
+        reference = np.where(cv.exact, v[f"{q}_exact"], v[f"{q}_pov"])
         ax.axhline(0.0, color="0.6", lw=0.8)
         for bound in (-POV_TOLERANCE, POV_TOLERANCE):
             ax.axhline(bound, color="0.8", ls="--", lw=0.8)
-        ax.plot(x - 0.1, v[f"{q}_pov"] - v[f"{q}_ad"], "o", label="POV-Ray")
-        ax.errorbar(x + 0.1, v[f"{q}_cycles"] - v[f"{q}_ad"], yerr=3 * v[f"{q}_cycles_se"], fmt="x",
+        ax.plot((x - 0.1)[cv.exact], (v[f"{q}_pov"] - reference)[cv.exact], "o", label="POV-Ray")
+        ax.errorbar(x + 0.1, v[f"{q}_cycles"] - reference, yerr=3 * v[f"{q}_cycles_se"], fmt="x",
                     label="Cycles (3 SE)")
-        ax.set_xticks(x, [f"tau {v['tau'][i]:g}\nw {v['albedo'][i]:g}\ng {v['g'][i]:g}\nn {v['n'][i]:g}"
-                          for i in x], fontsize=7)
-        ax.set_ylabel(f"{q} minus adding-doubling")
-        ax.set_title(f"hemispherical {q}, slabs with dielectric faces (dashed: +-{POV_TOLERANCE})", fontsize=9)
+        ax.set_xticks(x, [f"{'2 layers' if v['layers'][i] == 2 else 'slab'}\ntau {v['tau'][i]:g}\n"
+                          f"w {v['albedo'][i]:.3g}\ng {v['g'][i]:g}\nn {v['n'][i]:g}"
+                          + ("" if cv.exact[i] else "\n(vs POV-Ray)") for i in x], fontsize=6)
+        ax.set_ylabel(f"{q} minus exact")
+        ax.set_title(f"hemispherical {q}, leaves with dielectric faces (dashed: +-{POV_TOLERANCE})", fontsize=9)
     axes[0].legend(fontsize=8)
     save_figure(fig, path, dpi=90)

@@ -1,22 +1,28 @@
-"""Cross-renderer validation of slabs with dielectric faces.
+"""Cross-renderer validation of leaves with dielectric faces, one layer or two.
 
-Three answers for the same slab (sigma_a, sigma_s, g, d) whose two faces are an index
-step n against air, all for a beam along the normal and a hemispherical detector
-(an integrating sphere):
+Three answers for the same leaf, all for a beam along the normal and a hemispherical
+detector (an integrating sphere): a slab (sigma_a, sigma_s, g, d), or two stacked
+layers of the same g, whose outer faces are an index step n against air:
 
 * POV-Ray with the faces as geometry inside its transport
   (:func:`harness.render.dielectric_orders.dielectric_successive_orders`: refraction,
-  Fresnel reflection and total internal reflection at every face, successive orders);
-* Blender Cycles with a smooth Glass BSDF on the slab's surface, by reciprocity under a
-  uniform sky (:func:`harness.render.cycles.render_cycles_faces`), with its Monte Carlo
-  standard error;
-* adding-doubling with Fresnel boundaries (iadpython's ``Sample(n=...)``,
-  :func:`harness.physics.dielectric_slab.dielectric_slab`), the exact reference.
+  Fresnel reflection and total internal reflection at every face, successive orders;
+  two layers with no index step between them);
+* Blender Cycles with a smooth Glass BSDF on the leaf's box (two boxes, open where they
+  meet), by reciprocity under a uniform sky (:func:`harness.render.cycles.render_cycles_faces`),
+  with its Monte Carlo standard error;
+* the exact value where one exists: adding-doubling with Fresnel boundaries (iadpython's
+  ``Sample(n=...)``, :func:`harness.physics.dielectric_slab.dielectric_slab`) for a slab, and
+  for two equal layers (which are that slab); the exact adding of the layers' matrices
+  (:func:`harness.physics.adding_doubling.stacked_slabs_fluxes`) for two layers at n = 1.
+  Two unequal layers with faces have none here: POV-Ray and Cycles are checked against
+  each other.
 
-Agreement criteria: POV-Ray within :data:`POV_TOLERANCE` of adding-doubling; Cycles within
-``CYCLES_SIGMAS`` standard errors plus ``CYCLES_TOLERANCE`` of it (the same allowance as the
-index-matched cross-validation, :mod:`harness.validate.cross_validation`).  The z-scores of
-Cycles against the exact values are reported too: they show a bias far below the allowance.
+Agreement criteria: POV-Ray within :data:`POV_TOLERANCE` of the exact value; Cycles within
+``CYCLES_SIGMAS`` standard errors plus ``CYCLES_TOLERANCE`` of it (the allowance of the
+index-matched cross-validation, :mod:`harness.validate.cross_validation`), and of POV-Ray
+where there is no exact value.  The z-scores of Cycles against the exact values are
+reported too: they show a bias far below the allowance.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.model.params import LeafParams
+from harness.physics.adding_doubling import stacked_slabs_fluxes
 from harness.physics.dielectric_slab import dielectric_slab
 from harness.render.cache import RenderCache
 from harness.render.cycles import MULTIPLE_SCATTERING, render_cycles_faces
@@ -37,25 +44,26 @@ __all__ = [
     "FACES_COLUMNS",
     "POV_TOLERANCE",
     "FacesCrossValidation",
+    "FacesLeaves",
     "cross_validate_faces",
     "faces_grid",
 ]
 
-#: Largest |POV-Ray - adding-doubling| accepted, R and T (unitless): the exact-solution budget
-#: for scene components with dielectric faces.
+#: Largest |POV-Ray - exact| accepted, R and T (unitless): the exact-solution budget for
+#: scene components with dielectric faces.
 POV_TOLERANCE = 0.005
 
 FACES_COLUMNS = (
-    "tau", "albedo", "g", "n",
-    "R_ad", "T_ad",
+    "tau", "albedo", "g", "n", "layers", "upper_absorption_share", "upper_scattering_share",
+    "R_exact", "T_exact",
     "R_pov", "T_pov",
     "R_cycles", "T_cycles", "R_cycles_se", "T_cycles_se",
     "orders", "truncation",
 )
 
-#: (optical thickness, albedo, g, index) of the full grid: leaf-like faces (n 1.33-1.55),
+#: (optical thickness, albedo, g, index) of the full grid's slabs: leaf-like faces (n 1.33-1.55),
 #: absorbing to nearly conservative, isotropic to forward scattering.
-_GRID = (
+_SLABS = (
     (0.5, 0.5, 0.0, 1.33),
     (1.0, 0.9, 0.5, 1.45),
     (1.0, 0.99, 0.0, 1.55),
@@ -63,86 +71,149 @@ _GRID = (
     (4.0, 0.999, 0.5, 1.45),
     (2.0, 0.99, 0.8, 1.55),
 )
+#: (whole leaf's absorption and scattering depth, the upper layer's shares of each, g, index)
+#: of the two-layer leaves: absorption mostly on top at n 1 (an exact reference), two equal
+#: halves at n 1.45 (the slab), and absorption below at n 1.45 (POV-Ray against Cycles).
+_LAYERED = (
+    (0.05, 3.0, 0.8, 0.3, 0.5, 1.0),
+    (0.1, 1.9, 0.5, 0.5, 0.5, 1.45),
+    (0.3, 3.0, 0.2, 0.7, 0.5, 1.45),
+)
 
 
-def faces_grid(fast: bool = False) -> tuple[LeafParams, np.ndarray]:
-    """The slabs (unit thickness) and their faces' indices; ``fast``: the first two."""
-    rows = np.array(_GRID[:2] if fast else _GRID)
-    tau, albedo, g, index = rows.T
-    return LeafParams(sigma_a=tau * (1 - albedo), sigma_s=tau * albedo, g=g), index
+@dataclass(frozen=True)
+class FacesLeaves:
+    """Leaves with faces: the slabs (the upper layers), the lower layers (None for a slab)
+    and the faces' indices, each of one group: all slabs, or all two-layer leaves."""
+
+    upper: LeafParams
+    lower: LeafParams | None
+    index: np.ndarray
+
+
+def faces_grid(fast: bool = False) -> list[FacesLeaves]:
+    """The slabs and the two-layer leaves (unit thickness per layer); ``fast``: two slabs and
+    the two equal layers."""
+    slabs = np.array(_SLABS[:2] if fast else _SLABS)
+    tau, albedo, g, index = slabs.T
+    groups = [FacesLeaves(LeafParams(sigma_a=tau * (1 - albedo), sigma_s=tau * albedo, g=g), None, index)]
+    layered = np.array(_LAYERED[1:2] if fast else _LAYERED)
+    tau_a, tau_s, fa, fs, g, index = layered.T
+    groups.append(FacesLeaves(LeafParams(fa * tau_a, fs * tau_s, g),
+                              LeafParams((1 - fa) * tau_a, (1 - fs) * tau_s, g), index))
+    return groups
 
 
 @dataclass(frozen=True)
 class FacesCrossValidation:
-    """Every answer's R and T over a set of slabs with faces; arrays of shape (N,)."""
+    """Every answer's R and T over a set of leaves with faces; arrays of shape (N,)."""
 
-    params: LeafParams
     values: dict[str, np.ndarray]
     renders: int
     cycles_samples: int
 
     @property
+    def exact(self) -> np.ndarray:
+        """(N,) where an exact value exists."""
+        return np.isfinite(self.values["R_exact"])
+
+    @property
     def pov_error(self) -> np.ndarray:
-        """(N, 2) POV-Ray minus adding-doubling, R and T."""
+        """(N, 2) POV-Ray minus the exact value, R and T (NaN where there is none)."""
         v = self.values
-        return np.stack([v["R_pov"] - v["R_ad"], v["T_pov"] - v["T_ad"]], axis=1)
+        return np.stack([v["R_pov"] - v["R_exact"], v["T_pov"] - v["T_exact"]], axis=1)
+
+    def _against(self, reference: str) -> tuple[np.ndarray, np.ndarray]:
+        v = self.values
+        diff = np.stack([v[f"{q}_cycles"] - v[f"{q}_{reference}"] for q in "RT"], axis=1)
+        se = np.stack([v[f"{q}_cycles_se"] for q in "RT"], axis=1)
+        return diff, se
 
     @property
     def cycles_z(self) -> np.ndarray:
-        """(N, 2) (Cycles - adding-doubling) / Cycles' standard error, R and T."""
-        v = self.values
-        return np.stack([(v[f"{q}_cycles"] - v[f"{q}_ad"]) / v[f"{q}_cycles_se"] for q in "RT"], axis=1)
+        """(N, 2) (Cycles - exact) / Cycles' standard error (NaN where there is no exact value)."""
+        diff, se = self._against("exact")
+        return diff / se
 
     @property
     def cycles_error_ratio(self) -> np.ndarray:
-        """(N, 2) |Cycles - adding-doubling| over the allowance CYCLES_SIGMAS SE + CYCLES_TOLERANCE."""
-        v = self.values
-        return np.stack([np.abs(v[f"{q}_cycles"] - v[f"{q}_ad"])
-                         / (CYCLES_SIGMAS * v[f"{q}_cycles_se"] + CYCLES_TOLERANCE) for q in "RT"], axis=1)
+        """(N, 2) |Cycles - reference| over CYCLES_SIGMAS SE + CYCLES_TOLERANCE; the reference is the
+        exact value, or POV-Ray where there is none."""
+        exact_diff, se = self._against("exact")
+        pov_diff, _ = self._against("pov")
+        diff = np.where(self.exact[:, None], exact_diff, pov_diff)
+        return np.abs(diff) / (CYCLES_SIGMAS * se + CYCLES_TOLERANCE)
 
     @property
     def passed(self) -> bool:
-        return bool((np.abs(self.pov_error) <= POV_TOLERANCE).all() and (self.cycles_error_ratio <= 1).all())
+        pov = np.abs(self.pov_error[self.exact])
+        return bool((pov <= POV_TOLERANCE).all() and (self.cycles_error_ratio <= 1).all())
 
     def rows(self) -> list[dict[str, float]]:
-        return [{name: float(self.values[name][i]) for name in FACES_COLUMNS} for i in range(len(self.params))]
+        return [{name: float(self.values[name][i]) for name in FACES_COLUMNS} for i in range(self.values["tau"].size)]
+
+
+def _exact(leaves: FacesLeaves) -> np.ndarray:
+    """(N, 2) exact R and T, NaN where none is computed here (module docstring)."""
+    out = np.full((len(leaves.upper), 2), np.nan)
+    for i in range(len(leaves.upper)):
+        up, n, g = leaves.upper[i], float(leaves.index[i]), float(leaves.upper.g[i])
+        if leaves.lower is None:
+            e = dielectric_slab(up.optical_thickness, up.albedo, g, n)
+            out[i] = e.reflectance[0], e.transmittance[0]
+            continue
+        low = leaves.lower[i]
+        if n == 1.0:
+            out[i] = stacked_slabs_fluxes(g, [[up.optical_thickness[0], low.optical_thickness[0]]],
+                                          [[up.albedo[0], low.albedo[0]]])[0]
+        elif np.allclose([up.sigma_a[0] * up.thickness[0], up.sigma_s[0] * up.thickness[0]],
+                         [low.sigma_a[0] * low.thickness[0], low.sigma_s[0] * low.thickness[0]], rtol=1e-12):
+            e = dielectric_slab(up.optical_thickness + low.optical_thickness, up.albedo, g, n)
+            out[i] = e.reflectance[0], e.transmittance[0]
+    return out
 
 
 def cross_validate_faces(
-    params: LeafParams,
-    index,
+    groups: list[FacesLeaves],
     *,
     quality: OrdersQuality = OrdersQuality(),
     cache: RenderCache | None = None,
     cycles_samples: int = 2**18,
     seed: int = 1,
 ) -> FacesCrossValidation:
-    """POV-Ray, Cycles and adding-doubling for ``params`` with faces of ``index`` (one per slab).
+    """POV-Ray, Cycles and the exact values (where they exist) for every leaf of ``groups``.
 
-    Cycles renders one call per distinct index (its faces are one material).
+    Cycles renders one call per group and distinct index (its faces are one material).
     """
-    index = np.broadcast_to(np.asarray(index, dtype=float), (len(params),))
-    pov = dielectric_successive_orders(params, index, quality, cache=cache)
-    tau = params.optical_thickness
-    albedo = np.divide(params.sigma_s * params.thickness, tau, out=np.zeros_like(tau), where=tau > 0)
-    exact_r, exact_t = np.empty(len(params)), np.empty(len(params))
-    cycles = {name: np.empty(len(params)) for name in ("R_cycles", "T_cycles", "R_cycles_se", "T_cycles_se")}
-    samples = 0
-    for n in np.unique(index):
-        at = np.flatnonzero(index == n)
-        for i in at:  # iadpython solves one g at a time
-            exact = dielectric_slab(tau[i:i + 1], albedo[i:i + 1], float(params.g[i]), float(n))
-            exact_r[i], exact_t[i] = exact.reflectance[0], exact.transmittance[0]
-        rendered = render_cycles_faces(params[at], float(n), samples=cycles_samples, seed=seed,
-                                       volume_bounces=MULTIPLE_SCATTERING)
-        cycles["R_cycles"][at], cycles["T_cycles"][at] = rendered.reflectance, rendered.transmittance
-        cycles["R_cycles_se"][at], cycles["T_cycles_se"][at] = rendered.reflectance_se, rendered.transmittance_se
-        samples = rendered.samples
-    values = {
-        "tau": tau, "albedo": albedo, "g": params.g, "n": index.copy(),
-        "R_ad": exact_r, "T_ad": exact_t,
-        "R_pov": pov.reflectance, "T_pov": pov.transmittance,
-        **cycles,
-        "orders": np.asarray(pov.orders, dtype=float), "truncation": np.asarray(pov.truncation, dtype=float),
-    }
-    return FacesCrossValidation(params, values, int(pov.renders), samples)
+    columns: dict[str, list] = {name: [] for name in FACES_COLUMNS}
+    renders, samples = 0, 0
+    for leaves in groups:
+        up, low = leaves.upper, leaves.lower
+        pov = dielectric_successive_orders(up, leaves.index, quality, lower_layer=low, cache=cache)
+        renders += int(pov.renders)
+        cycles = np.empty((len(up), 4))
+        for n in np.unique(leaves.index):
+            at = np.flatnonzero(leaves.index == n)
+            rendered = render_cycles_faces(up[at], float(n), lower_layer=None if low is None else low[at],
+                                           samples=cycles_samples, seed=seed, volume_bounces=MULTIPLE_SCATTERING)
+            cycles[at] = np.stack([rendered.reflectance, rendered.transmittance, rendered.reflectance_se,
+                                   rendered.transmittance_se], axis=1)
+            samples = rendered.samples
+        depth_a = up.sigma_a * up.thickness + (0.0 if low is None else low.sigma_a * low.thickness)
+        depth_s = up.sigma_s * up.thickness + (0.0 if low is None else low.sigma_s * low.thickness)
+        tau = depth_a + depth_s
+        exact = _exact(leaves)
+        values = {
+            "tau": tau, "albedo": depth_s / tau, "g": up.g, "n": leaves.index,
+            "layers": np.full(len(up), 1.0 if low is None else 2.0),
+            "upper_absorption_share": up.sigma_a * up.thickness / np.where(depth_a > 0, depth_a, 1.0),
+            "upper_scattering_share": up.sigma_s * up.thickness / np.where(depth_s > 0, depth_s, 1.0),
+            "R_exact": exact[:, 0], "T_exact": exact[:, 1],
+            "R_pov": pov.reflectance, "T_pov": pov.transmittance,
+            "R_cycles": cycles[:, 0], "T_cycles": cycles[:, 1],
+            "R_cycles_se": cycles[:, 2], "T_cycles_se": cycles[:, 3],
+            "orders": np.asarray(pov.orders, dtype=float), "truncation": np.asarray(pov.truncation, dtype=float),
+        }
+        for name in FACES_COLUMNS:
+            columns[name].append(np.asarray(values[name], dtype=float))
+    return FacesCrossValidation({k: np.concatenate(v) for k, v in columns.items()}, renders, samples)

@@ -153,6 +153,9 @@ MULTIPLE_SCATTERING = 1024
 WHITE_SIDE = 64
 #: Ideal radiance of a Lambertian white under unit irradiance, 1/pi.
 IDEAL_WHITE = 1.0 / math.pi
+#: Air between the two layers of :func:`render_cycles_faces`, over the leaf's thickness
+#: (index matched: it only shifts light sideways; it keeps the boxes' faces apart).
+LAYER_GAP = 1e-3
 
 
 class CyclesError(RuntimeError):
@@ -690,10 +693,6 @@ def _use_nodes(datablock) -> None:
     """Make sure a material has its node tree (always there from Blender 5.0 on)."""
     if datablock.node_tree is None:
         datablock.use_nodes = True
-
-
-#: Air between the two layers of :func:`render_cycles_faces`, over the leaf's thickness.
-LAYER_GAP = 1e-3
 
 
 def _stacked_boxes(bpy, scene, upper) -> list:

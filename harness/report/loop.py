@@ -17,10 +17,10 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from harness.loop.closed_loop import CORRELATION_LENGTH_NM, FitResult, effective_points, lag1_autocorrelation, \
-    retrieval_summary
+from harness.loop.closed_loop import CORRELATION_LENGTH_NM, STRUCTURE_RATIO, FitResult, effective_points, \
+    lag1_autocorrelation, retrieval_summary
 from harness.loop.verdict import EXPLAINED, UNEXPLAINED, VERDICT_RATIO
-from harness.loop.runner import QUANTITIES, LeafLoop, LoopConfig
+from harness.loop.runner import QUANTITIES, LeafLoop, LoopConfig, base_effects
 from harness.model.biochemistry import leaf_params
 from harness.model.params import PARAM_COLUMNS, LeafParams
 from harness.model.prospect_coefficients import read_prospect_d
@@ -340,12 +340,13 @@ def nothing_added_sentences(results: Sequence[LeafLoop], config: LoopConfig) -> 
     best = [min(r.loop.steps[0].scores, key=lambda s: s.delta_bic) for r in idle]
     bic_ok = sum(b.delta_bic < -config.bic_threshold for b in best)
     cv_ok = sum(b.cv_gain > config.cv_min_gain for b in best)
-    n_eff = np.median([effective_points(b.fit) for b in best])
+    length = None if config.model == "fixed-g" else CORRELATION_LENGTH_NM
+    n_eff = np.median([effective_points(b.fit, length) for b in best])
     return [
         f"On {len(idle)} of {len(results)} leaves the loop added nothing.  The best candidate of each such leaf "
         f"(lowest BIC) had median delta-BIC {np.median([b.delta_bic for b in best]):.1f} ({bic_ok} of {len(idle)} "
-        f"below -{config.bic_threshold:g}), with a median effective number of points of {n_eff:.0f} from its "
-        f"residuals' lag-1 autocorrelation, and median CV gain {np.median([b.cv_gain for b in best]):.2f} "
+        f"below -{config.bic_threshold:g}), with a median effective number of points of {n_eff:.0f} "
+        f"({_effective_n_text(config)}), and median CV gain {np.median([b.cv_gain for b in best]):.2f} "
         f"({cv_ok} of {len(idle)} above {config.cv_min_gain:g}); every score is in `steps.csv`.",
         "",
     ]
@@ -369,12 +370,12 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
         "chosen so that the whole run stays within about 20 minutes on a shared 2-core machine.",
         "",
         "Same settings for every leaf (no per-dataset tuning): baseline = single-scattering slab seen by an "
-        "integrating sphere; the loop starts from the declared base `multiple_scattering + sphere_detection` "
+        f"integrating sphere; the loop starts from the declared base `{' + '.join(base_effects(config.model))}` "
         f"and may add {', '.join(config.candidates)}; an effect is accepted when it lowers the BIC (with the "
         f"effective n {_effective_n_text(config)}) by more than {config.bic_threshold:g} and lowers the blocked-CV "
         f"RMSE ({config.cv_blocks} folds of 25 nm blocks) by more than {config.cv_min_gain:.0%}; the lowest "
-        f"BIC among those wins; at most {config.max_steps} steps; the loop stops as soon as a fit is explained "
-        "within the noise.  Biochemistry free in every fit: Cab, Car, Anth, Cbrown, EWT, LMA, scattering depth "
+        f"BIC among those wins; at most {config.max_steps} steps; {_stop_text(config)}.  "
+        "Biochemistry free in every fit: Cab, Car, Anth, Cbrown, EWT, LMA, scattering depth "
         "and its exponent; "
         + ("g = 0.5, PROSPECT-D's refractive index and thickness fixed (model fixed-g).  Multiple "
            if config.model == "fixed-g" else
@@ -445,6 +446,18 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
         "",
     ]
     return "\n".join(lines)
+
+
+def _stop_text(config: LoopConfig) -> str:
+    """When the search for effects stops (as :func:`harness.loop.runner.analyse_leaf` sets it up)."""
+    if config.model == "fixed-g":
+        return "the loop stops as soon as a fit is explained within the noise"
+    text = ("the search goes on while a candidate passes both tests, whatever the noise ratio (an instrument's "
+            "bandpass can leave as little as 1.03 x the noise)")
+    if "plate_stack" in config.candidates:
+        text += (f"; where the slab's effects leave more than {STRUCTURE_RATIO:g} x the noise, the pile of plates "
+                 "is tried as a second structure and the lower BIC wins")
+    return text
 
 
 def _effective_n_text(config: LoopConfig) -> str:

@@ -142,7 +142,9 @@ def _parser() -> argparse.ArgumentParser:
         "crossval",
         help="multiple scattering: POV-Ray against adding-doubling (iadpython) and Blender Cycles (bpy)",
         description="Render the slab grid (albedo 0.3-0.999, tau 0.1-20, g 0-0.9) with POV-Ray single and "
-        "multiple scattering, compare with adding-doubling (hemispherical and nadir) and with Cycles (nadir).",
+        "multiple scattering, compare with adding-doubling (hemispherical and nadir) and with Cycles (nadir); "
+        "with --faces, leaves with dielectric faces (slabs and two layers; hemispherical) against "
+        "iadpython's Fresnel boundaries and Cycles' Glass BSDF.",
     )
     crossval.add_argument("--fast", action="store_true", help="the 8-slab subset of the test command "
                           "(with --faces: 2 slabs and 2 equal layers)")

@@ -65,5 +65,21 @@ def test_faces_agree_across_povray_cycles_and_exact_solutions(tmp_path):
     assert (cv.cycles_error_ratio <= 1).all() and cv.passed
     assert cv.values["n"].tolist() == [1.33, 1.45, 1.45] and cv.values["layers"].tolist() == [1, 1, 2]
     assert cv.cycles_samples == 65536
+    assert cv.within_cycles_budget.all()
     summary = faces_summary(cv, OrdersQuality())
     assert "| POV-Ray vs exact, R, T (3 leaves) | abs <= 0.005 |" in summary and "FAIL" not in summary
+    assert "| Cycles vs exact, its measured budget (tests/test_cycles.py) | <= 4 SE + 0.001 | 6 of 6 values" in summary
+    # the run folder: the table holds every answer, the manifest how to rerun it
+    import csv
+    import json
+
+    from harness.report.crossval import write_faces_crossval
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    outputs = write_faces_crossval(folder, cv, OrdersQuality(), ["crossval", "--faces", "--fast"])
+    assert sorted(outputs) == sorted(p.name for p in folder.iterdir())
+    rows = list(csv.DictReader((folder / "crossval_faces.csv").open()))
+    np.testing.assert_allclose([float(r["R_pov"]) for r in rows], cv.values["R_pov"], rtol=1e-8)  # 10 significant digits
+    assert [float(r["layers"]) for r in rows] == [1.0, 1.0, 2.0]
+    assert json.loads((folder / "manifest.json").read_text())["rerun"] == "python -m harness crossval --faces --fast"

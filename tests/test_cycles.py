@@ -257,7 +257,6 @@ def test_faces_sky_is_an_exact_reference_and_a_clear_slab_follows_fresnel():
     exact_r = np.array([dielectric_slab(tau[i:i + 1], np.zeros(1), 0.0, n).reflectance[0] for i in range(2)])
     assert np.all(np.abs(result.transmittance - exact_t) <= Z_MAX * result.transmittance_se + 1e-6)
     assert np.all(np.abs(result.reflectance - exact_r) <= Z_MAX * result.reflectance_se + 1e-6)
-    assert np.all(result.reflectance > 0.04)  # at least the top face's ((n - 1) / (n + 1))**2
 
 
 @pytest.mark.requires_bpy
@@ -305,6 +304,20 @@ def test_two_layers_are_seen_the_right_way_up():
                             (got.transmittance[0], got.transmittance_se[0], upright[1])):
         assert abs(value - want) <= _faces_allowance(se), (value, want, se)
     assert abs(turned[1] - upright[1]) > 3 * _faces_allowance(got.transmittance_se[0])
+
+
+@pytest.mark.requires_bpy
+def test_two_equal_layers_with_faces_are_the_slab():
+    """Two equal halves at n 1.45 (the open inner faces through a Transparent BSDF, glass
+    outside) against iadpython's one slab; the same halves without faces differ by 0.04 in
+    T (measured 0.0004 and 0.0014 from the slab at 2**16 paths)."""
+    half = LeafParams(0.05, 0.95, 0.5)
+    got = render_cycles_faces(half, 1.45, lower_layer=half, samples=2**16, seed=6)
+    exact = dielectric_slab(np.array([2.0]), np.array([0.95]), 0.5, 1.45)
+    assert abs(got.reflectance[0] - exact.reflectance[0]) <= _faces_allowance(got.reflectance_se[0])
+    assert abs(got.transmittance[0] - exact.transmittance[0]) <= _faces_allowance(got.transmittance_se[0])
+    matched = dielectric_slab(np.array([2.0]), np.array([0.95]), 0.5, 1.0)
+    assert abs(matched.transmittance[0] - exact.transmittance[0]) > 3 * _faces_allowance(got.transmittance_se[0])
 
 
 def test_a_lower_layer_must_match_the_slabs():

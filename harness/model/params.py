@@ -88,9 +88,9 @@ class LeafParams:
         self._check_bounds()
 
     def _check_bounds(self):
-        tau = self.optical_thickness
         if (self.sigma_a.min() >= 0.0 and self.sigma_s.min() >= 0.0 and self.thickness.min() > 0.0
-                and np.abs(self.g).max() <= MAX_ABS_ASYMMETRY and tau.max() <= MAX_OPTICAL_THICKNESS):
+                and np.abs(self.g).max() <= MAX_ABS_ASYMMETRY
+                and self.optical_thickness.max() <= MAX_OPTICAL_THICKNESS):
             return  # every field finite (checked before) and in bounds: the usual case, in five reductions
         for name in ("sigma_a", "sigma_s"):
             _require(name, getattr(self, name), getattr(self, name) >= 0.0, "must be >= 0")

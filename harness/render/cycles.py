@@ -319,14 +319,20 @@ def render_cycles_faces(
         Refractive index of both faces against air, 1-3 (unitless); 1: no surface.
     lower_layer : LeafParams, optional
         A second layer under each slab (its own coefficients, g and thickness): a second
-        box, :data:`LAYER_GAP` below the first, the faces between them open (no surface
-        shader), so light crosses from one layer to the other with no index step and its
-        angular distribution intact.  The gap is air, index matched: it only shifts light
+        box, :data:`LAYER_GAP` below the first, the faces between them open (a Transparent
+        BSDF where the outer faces are glass, no surface at n = 1), so light crosses from one
+        layer to the other with no index step and its angular distribution intact.  The gap is air, index matched: it only shifts light
         sideways, which a laterally uniform slab does not see; it keeps Cycles from
         meeting two coincident faces (where it may skip one).
-    samples, seed, volume_bounces, width_ratio, threads
-        As :func:`render_cycles`.  Reflections and refractions at the faces are not
-        counted against ``volume_bounces`` (they have caps of their own, 1024).
+    samples, seed, width_ratio, threads
+        As :func:`render_cycles`.
+    volume_bounces : int
+        Cycles' volume bounce limit.  No light is sampled directly here, so it admits
+        ``volume_bounces`` orders of scattering (0: none; not one as in :func:`render_cycles`);
+        the default, 1024, is all of them.  Reflections and refractions at the faces have
+        caps of their own, and every bounce counts against Cycles' total cap; all three are
+        1024, Cycles' largest (a path that reaches it carries albedo^1024 at most from its
+        volume bounces).
 
     Returns
     -------

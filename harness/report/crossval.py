@@ -28,7 +28,12 @@ from harness.validate.cross_validation import (
     CYCLES_TOLERANCE,
     CrossValidation,
 )
-from harness.validate.faces_cross_validation import FACES_COLUMNS, POV_TOLERANCE, FacesCrossValidation
+from harness.validate.faces_cross_validation import (
+    CYCLES_FACES_BUDGET,
+    FACES_COLUMNS,
+    POV_TOLERANCE,
+    FacesCrossValidation,
+)
 
 __all__ = ["crossval_summary", "faces_summary", "plot_crossval", "plot_faces_crossval", "write_crossval",
            "write_faces_crossval"]
@@ -176,7 +181,7 @@ def faces_summary(cv: FacesCrossValidation, quality: OrdersQuality) -> str:
         value = v[f"{q}_{name}"][i]
         return "-" if not np.isfinite(value) else f"{value:.5f}"
 
-    worst_pov = int(np.nanargmax(np.nanmax(pov, axis=1)))
+    worst_pov = int(np.argmax(np.nan_to_num(pov, nan=-1.0).max(axis=1)))  # among the leaves with an exact value
     worst_cy = int(np.argmax(ratio.max(axis=1)))
     n_leaves = v["tau"].size
     rows = [[f"{int(v['layers'][i])}", f"{v['tau'][i]:.3g}", f"{v['albedo'][i]:.4g}", f"{v['g'][i]:.2g}",
@@ -212,6 +217,10 @@ def faces_summary(cv: FacesCrossValidation, quality: OrdersQuality) -> str:
              f"{ratio.max():.3f} of the allowance ({leaf(worst_cy)})", "PASS" if (ratio <= 1).all() else "FAIL"],
             ["Cycles vs exact, in standard errors", "reported",
              f"largest {z.max():.2f} SE; {int((z > 2).sum())} of {z.size} values beyond 2 SE", "-"],
+            ["Cycles vs exact, its measured budget (tests/test_cycles.py)",
+             f"<= {CYCLES_FACES_BUDGET[0]:g} SE + {CYCLES_FACES_BUDGET[1]:g}",
+             f"{int(cv.within_cycles_budget[cv.exact].sum())} of {2 * int(cv.exact.sum())} values within",
+             "-"],
             [f"POV-Ray vs Cycles where there is no exact value ({int((~exact).sum())} leaves)", "reported",
              f"{pov_vs_cycles.max():.5f}" if pov_vs_cycles.size else "-", "-"],
         ]),

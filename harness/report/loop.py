@@ -452,7 +452,7 @@ def _stop_text(config: LoopConfig) -> str:
     """When the search for effects stops (as :func:`harness.loop.runner.analyse_leaf` sets it up)."""
     if config.model == "fixed-g":
         return "the loop stops as soon as a fit is explained within the noise"
-    text = ("the search goes on while a candidate passes both tests, whatever the noise ratio (an instrument's "
+    text = ("the search goes on while a candidate passes its tests, whatever the noise ratio (an instrument's "
             "bandpass can leave as little as 1.03 x the noise)")
     if "plate_stack" in config.candidates:
         text += (f"; where the slab's effects leave more than {STRUCTURE_RATIO:g} x the noise, the pile of plates "

@@ -18,11 +18,13 @@ layers of the same g, whose outer faces are an index step n against air:
   Two unequal layers with faces have none here: POV-Ray and Cycles are checked against
   each other.
 
-Agreement criteria: POV-Ray within :data:`POV_TOLERANCE` of the exact value; Cycles within
-``CYCLES_SIGMAS`` standard errors plus ``CYCLES_TOLERANCE`` of it (the allowance of the
-index-matched cross-validation, :mod:`harness.validate.cross_validation`), and of POV-Ray
-where there is no exact value.  The z-scores of Cycles against the exact values are
-reported too: they show a bias far below the allowance.
+Agreement criteria: POV-Ray within :data:`POV_TOLERANCE` of the exact value (the budget the
+scene components are held to against exact solutions); Cycles within ``CYCLES_SIGMAS``
+standard errors plus ``CYCLES_TOLERANCE`` of it, and of POV-Ray where there is no exact value
+(the allowance of the index-matched cross-validation, :mod:`harness.validate.cross_validation`,
+which also covers POV-Ray's own error).  Reported beside them: Cycles against the exact
+values in standard errors, and within :data:`CYCLES_FACES_BUDGET` (its measured error budget,
+``4 SE + 0.001``: tests/test_cycles.py), which is far tighter.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from harness.render.multiple_scattering import OrdersQuality
 from harness.validate.cross_validation import CYCLES_SIGMAS, CYCLES_TOLERANCE
 
 __all__ = [
+    "CYCLES_FACES_BUDGET",
     "FACES_COLUMNS",
     "POV_TOLERANCE",
     "FacesCrossValidation",
@@ -52,6 +55,9 @@ __all__ = [
 #: Largest |POV-Ray - exact| accepted, R and T (unitless): the exact-solution budget for
 #: scene components with dielectric faces.
 POV_TOLERANCE = 0.005
+#: (standard errors, absolute) of Cycles' measured error budget against exact values with
+#: faces: the statistical 4 SE and a systematic 0.001 not ruled out (tests/test_cycles.py).
+CYCLES_FACES_BUDGET = (4.0, 0.001)
 
 FACES_COLUMNS = (
     "tau", "albedo", "g", "n", "layers", "upper_absorption_share", "upper_scattering_share",
@@ -145,6 +151,13 @@ class FacesCrossValidation:
         return np.abs(diff) / (CYCLES_SIGMAS * se + CYCLES_TOLERANCE)
 
     @property
+    def within_cycles_budget(self) -> np.ndarray:
+        """(N, 2) |Cycles - exact| within CYCLES_FACES_BUDGET (True where there is no exact value)."""
+        diff, se = self._against("exact")
+        sigmas, bias = CYCLES_FACES_BUDGET
+        return ~self.exact[:, None] | (np.abs(diff) <= sigmas * se + bias)
+
+    @property
     def passed(self) -> bool:
         pov = np.abs(self.pov_error[self.exact])
         return bool((pov <= POV_TOLERANCE).all() and (self.cycles_error_ratio <= 1).all())
@@ -167,7 +180,7 @@ def _exact(leaves: FacesLeaves) -> np.ndarray:
             out[i] = stacked_slabs_fluxes(g, [[up.optical_thickness[0], low.optical_thickness[0]]],
                                           [[up.albedo[0], low.albedo[0]]])[0]
         elif np.allclose([up.sigma_a[0] * up.thickness[0], up.sigma_s[0] * up.thickness[0]],
-                         [low.sigma_a[0] * low.thickness[0], low.sigma_s[0] * low.thickness[0]], rtol=1e-12):
+                         [low.sigma_a[0] * low.thickness[0], low.sigma_s[0] * low.thickness[0]], rtol=1e-12, atol=0.0):
             e = dielectric_slab(up.optical_thickness + low.optical_thickness, up.albedo, g, n)
             out[i] = e.reflectance[0], e.transmittance[0]
     return out

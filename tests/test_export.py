@@ -169,6 +169,15 @@ def test_a_damaged_leaf_json_is_refused(tmp_path, edit, message):
         render_scene(folder, engine=AddingDoublingTable())
 
 
+def test_a_leaf_with_exact_faces_is_refused_in_words():
+    """The exact faces are iadpython's solution, not media slabs: a clear refusal, the same every run."""
+    effects = ("multiple_scattering", "sphere_detection", "dielectric_faces")
+    with pytest.raises(ExportError, match="dielectric_faces leaves are not exported") as refused:
+        plan_bands(EXAMPLE_LEAF["leaf"], [500.0, 900.0], effects, {"dielectric_faces.index_shift": 0.0,
+                                                                "dielectric_faces.dispersion": 1.0})
+    assert " at 0x" not in str(refused.value)
+
+
 def test_non_finite_parameters_never_reach_a_scene(tmp_path):
     plan = plan_bands(LEAF, [500.0], EFFECTS, PARAMS)
     with pytest.raises(ExportError, match="finite"):

@@ -24,7 +24,7 @@ from harness.report.html import (
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The committed run folders that carry a page (each rebuilt by ``python -m harness report-html``).
-COMMITTED = ("validation", "loop-angers", "loop-angers-free-g", "loop-generalisation", "crossval", "crossval-faces",
+COMMITTED = ("validation", "loop-angers", "loop-generalisation", "crossval", "crossval-faces",
              "reproduce-angers", "undeclared-effects")
 
 REPORT = """# A run

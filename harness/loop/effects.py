@@ -473,7 +473,8 @@ def _dielectric_faces(leaf, tau_a, tau_s, sub, table, values, effects, engine):
     if "multiple_scattering" not in effects:
         raise ValueError("dielectric_faces is a multiple-scattering solution: switch multiple_scattering on")
     if engine is not None:
-        raise ValueError(f"dielectric_faces is solved by adding-doubling; it cannot use the engine {engine!r}")
+        raise ValueError("dielectric_faces is solved by adding-doubling (its own slab table); it cannot use "
+                         f"another slab engine ({type(engine).__name__})")
     n = dielectric_faces_index(sub.refractive_index, table, values)
     tau = tau_a + tau_s
     albedo = np.divide(tau_s, tau, out=np.zeros_like(tau), where=tau > 0)

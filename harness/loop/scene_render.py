@@ -105,6 +105,9 @@ def plan_bands(leaf: LeafBiochemistry, wavelength_nm, effects: Sequence[str],
     name the wavelengths of the leaf's slabs, in the same order.
     """
     effects = tuple(effects)
+    if "dielectric_faces" in effects:
+        raise ExportError("dielectric_faces leaves are not exported: their faces are adding-doubling's exact "
+                          "solution (iadpython), which the media-slab scene does not draw")
     if "multiple_scattering" not in effects:
         raise ExportError("only leaves with multiple_scattering can be exported: render-scene renders every "
                           "order of scattering, and a first-order leaf is the closed form")

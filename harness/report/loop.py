@@ -366,8 +366,7 @@ def markdown(results: Sequence[LeafLoop], config: LoopConfig, tabs: Mapping[str,
         "# Closed loop on measured leaves",
         "",
         f"{n} leaves from {source}.  Wavelengths {config.wl_min:g}-{config.wl_max:g} nm every "
-        f"{config.step_nm:g} nm ({', '.join(map(str, points))} points per leaf, R and T each); the step was "
-        "chosen so that the whole run stays within about 20 minutes on a shared 2-core machine.",
+        f"{config.step_nm:g} nm ({', '.join(map(str, points))} points per leaf, R and T each; `--step`).",
         "",
         "Same settings for every leaf (no per-dataset tuning): baseline = single-scattering slab seen by an "
         f"integrating sphere; the loop starts from the declared base `{' + '.join(base_effects(config.model))}` "

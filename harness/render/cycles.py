@@ -273,7 +273,7 @@ def render_cycles(
                 raise CyclesError(f"the {name} white rendered {value!r}, not a positive radiance")
         _show_only(objects, objects.leaf)
         for i in range(len(params)):
-            _set_leaf(objects, params.sigma_a[i], params.sigma_s[i], params.g[i])
+            _set_box(objects.leaf, params.sigma_a[i], params.sigma_s[i], params.g[i])
             _place(objects, thickness=float(params.thickness[i]), width_ratio=width_ratio)
             above = renderer.render(objects.top, f"leaf{i}_above")
             below = renderer.render(objects.bottom, f"leaf{i}_below")
@@ -551,8 +551,6 @@ class _Objects:
     transmitter: object
     top: object
     bottom: object
-    scatter: object
-    absorption: object
 
 
 def _build_objects(bpy, scene) -> _Objects:
@@ -642,8 +640,7 @@ def _build_objects(bpy, scene) -> _Objects:
         return obj
 
     return _Objects(leaf=leaf, reflector=reflector, transmitter=transmitter,
-                    top=camera("above", False), bottom=camera("below", True),
-                    scatter=scatter, absorption=absorption)
+                    top=camera("above", False), bottom=camera("below", True))
 
 
 def _light_by_sky(bpy, scene, objects: _Objects):
@@ -660,16 +657,23 @@ def _light_by_sky(bpy, scene, objects: _Objects):
     nodes, links = world.node_tree.nodes, world.node_tree.links
     background = nodes["Background"]
     background.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    coordinates = nodes.new("ShaderNodeTexCoord")
-    split = nodes.new("ShaderNodeSeparateXYZ")
-    above = nodes.new("ShaderNodeMath")
-    above.operation = "GREATER_THAN"
-    above.inputs[1].default_value = 0.0
-    links.new(coordinates.outputs["Generated"], split.inputs[0])
-    links.new(split.outputs["Z"], above.inputs[0])
+    above = _z_test(world.node_tree, "Generated", "GREATER_THAN", 0.0)
     links.new(above.outputs["Value"], background.inputs["Strength"])  # 1 on the lit side, 0 on the other
     world.cycles.sampling_method = "NONE"
     return above
+
+
+def _z_test(tree, coordinate: str, operation: str, threshold: float):
+    """A Math node of ``tree``: 1 where the z of the ``coordinate`` output of a Texture Coordinate
+    node passes ``operation`` against ``threshold`` (GREATER_THAN, LESS_THAN), else 0."""
+    coordinates = tree.nodes.new("ShaderNodeTexCoord")
+    split = tree.nodes.new("ShaderNodeSeparateXYZ")
+    test = tree.nodes.new("ShaderNodeMath")
+    test.operation = operation
+    test.inputs[1].default_value = threshold
+    tree.links.new(coordinates.outputs[coordinate], split.inputs[0])
+    tree.links.new(split.outputs["Z"], test.inputs[0])
+    return test
 
 
 def _add_faces(bpy, scene, objects: _Objects, index: float) -> None:
@@ -725,17 +729,9 @@ def _stacked_boxes(bpy, scene, upper) -> list:
         faces = [link.from_socket for link in output.inputs["Surface"].links]
         if not faces:
             continue  # index matched: no surface anywhere
-        coordinates = tree.nodes.new("ShaderNodeTexCoord")
-        split = tree.nodes.new("ShaderNodeSeparateXYZ")
-        inner = tree.nodes.new("ShaderNodeMath")
-        inner.operation = "GREATER_THAN"
-        scaled = tree.nodes.new("ShaderNodeMath")
-        scaled.operation = "MULTIPLY"
-        scaled.inputs[1].default_value = inner_side
-        inner.inputs[1].default_value = 0.49  # the inner face at inner_side * z = 1/2; the others at most 0
-        tree.links.new(coordinates.outputs["Object"], split.inputs[0])
-        tree.links.new(split.outputs["Z"], scaled.inputs[0])
-        tree.links.new(scaled.outputs["Value"], inner.inputs[0])
+        # the inner face at object z = -1/2 (upper) or +1/2 (lower); the others at z >= 0 or <= 0
+        inner = (_z_test(tree, "Object", "LESS_THAN", -0.49) if inner_side < 0
+                 else _z_test(tree, "Object", "GREATER_THAN", 0.49))
         passing = tree.nodes.new("ShaderNodeBsdfTransparent")
         passing.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
         mix = tree.nodes.new("ShaderNodeMixShader")
@@ -767,12 +763,6 @@ def _place_stack(objects: _Objects, boxes: list, thicknesses: list[float], width
         box.scale = (width, width, thickness)
         box.location = (_CENTRE_OFFSET * width, 0.0, top - thickness / 2)
         top -= thickness + LAYER_GAP * total
-
-
-def _set_leaf(objects: _Objects, sigma_a: float, sigma_s: float, g: float) -> None:
-    objects.scatter.inputs["Density"].default_value = float(sigma_s)
-    objects.scatter.inputs["Anisotropy"].default_value = float(g)
-    objects.absorption.inputs["Density"].default_value = float(sigma_a)
 
 
 def _place(objects: _Objects, *, thickness: float, width_ratio: float) -> None:

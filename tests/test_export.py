@@ -169,13 +169,75 @@ def test_a_damaged_leaf_json_is_refused(tmp_path, edit, message):
         render_scene(folder, engine=AddingDoublingTable())
 
 
-def test_a_leaf_with_exact_faces_is_refused_in_words():
-    """The exact faces are iadpython's solution, not media slabs: a clear refusal, the same every run."""
-    effects = ("multiple_scattering", "sphere_detection", "dielectric_faces")
-    with pytest.raises(ExportError, match="dielectric_faces leaves are not exported") as refused:
-        plan_bands(EXAMPLE_LEAF["leaf"], [500.0, 900.0], effects, {"dielectric_faces.index_shift": 0.0,
-                                                                "dielectric_faces.dispersion": 1.0})
+FACES = ("multiple_scattering", "sphere_detection", "dielectric_faces")
+FACES_PARAMS = {"dielectric_faces.index_shift": 0.02, "dielectric_faces.dispersion": 1.0}
+
+
+@pytest.mark.parametrize("extra, extra_params", [((), {}), (("bandpass",), {"bandpass.fwhm_nm": 6.0,
+                                                                              "bandpass.offset_nm": 1.5})],
+                         ids=["faces", "faces+bandpass"])
+def test_a_leaf_with_exact_faces_exports_the_slab_its_faces_enclose(tmp_path, extra, extra_params):
+    """The chain solves the exact faces itself (adding-doubling): the folder holds the slab it
+    encloses, band for band the chain's optical depths, and says how to render the faces."""
+    from harness.loop.effects import run_chain
+
+    effects, params = FACES + extra, {**FACES_PARAMS, **extra_params}
+    folder = _export(tmp_path / "leaf", [550.0, 1450.0], effects, params)
+    exported = read_leaf_folder(folder)
+    stages = [run_chain(LEAF, [w], effects, params) for w in (550.0, 1450.0)]
+    grid = np.unique(np.concatenate([s.sub.wavelength_nm for s in stages]))
+    assert np.array_equal(exported.bands.wavelength_nm, grid)
+    assert exported.bands.layers == 1
+    for s in stages:
+        rows = np.searchsorted(grid, s.sub.wavelength_nm)
+        # (the chain's sums over a vector of one wavelength or several agree to rounding)
+        np.testing.assert_allclose(exported.bands.absorption_depth[rows, 0], s.tau_a, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(exported.bands.scattering_depth[rows, 0], s.tau_s, rtol=1e-12, atol=0)
+    # its model is the chain's own spectrum, and plain render-scene refuses it in words
+    again = simulate(LEAF, [550.0, 1450.0], effects, params)
+    assert np.array_equal(exported.model_r, again.reflectance)
+    readme = (folder / "README.md").read_text()
+    assert "render-scene --geometry ." in readme and "rt_geometry.csv" in readme and "Fresnel" in readme
+    with pytest.raises(ExportError, match="render-scene --geometry") as refused:
+        render_scene(folder, engine=AddingDoublingTable())
     assert " at 0x" not in str(refused.value)
+
+
+def test_a_fitted_leaf_with_exact_faces_exports_from_leaves_csv(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    with (run / "leaves.csv").open("w", newline="") as stream:
+        csv.writer(stream).writerows([["leaf", "added", "final_params"], [
+            "faces-leaf", "dielectric_faces", "chlorophyll=40 g=0.7 dielectric_faces.index_shift=0.03 "
+            "dielectric_faces.dispersion=1.2"]])
+    assert main(["export", str(run), "faces-leaf", "--wavelengths", "600", "900"]) == 0
+    exported = read_leaf_folder(run / "exports" / "faces-leaf")
+    assert exported.effects == FACES and exported.effect_params["dielectric_faces.dispersion"] == 1.2
+    assert main(["render-scene", str(run / "exports" / "faces-leaf")]) == 2
+    assert "render-scene --geometry" in capsys.readouterr().err
+    assert not (run / "exports" / "faces-leaf" / "rt.csv").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.requires_povray
+def test_geometry_render_of_a_leaf_with_exact_faces_is_its_model(tmp_path):
+    """The exported slab inside POV-Ray's dielectric faces, every order, against the loop's
+    adding-doubling of the same slab with the same faces (leaf.json's model); about 20 s.
+    Measured (2026-12-21, index 1.45-1.49) at 550, 800 and 1450 nm: |dR| <= 1.7e-4,
+    |dT| <= 2.0e-4 (the model within 2e-5 of iadpython run directly); 2e-3 is the
+    tolerance of the two-layer geometry render, four times the faces cross-validation's
+    largest slab error (5.2e-4, results/crossval-faces)."""
+    from harness.loop.scene_render import render_scene_geometry
+    from harness.render.cache import RenderCache
+
+    folder = _export(tmp_path / "leaf", [800.0, 1450.0], FACES, FACES_PARAMS)
+    got = render_scene_geometry(folder, cache=RenderCache(tmp_path / "c"))
+    np.testing.assert_allclose(got.reflectance, got.leaf.model_r, atol=2e-3)
+    np.testing.assert_allclose(got.transmittance, got.leaf.model_t, atol=2e-3)
+    assert main(["render-scene", str(folder), "--geometry", "--cache", str(tmp_path / "c")]) == 0
+    with (folder / "rt_geometry.csv").open() as stream:
+        rows = list(csv.DictReader(stream))
+    assert np.allclose([float(r["R"]) for r in rows], got.reflectance)
 
 
 def test_non_finite_parameters_never_reach_a_scene(tmp_path):

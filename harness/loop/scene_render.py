@@ -25,7 +25,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from harness.loop.effects import EFFECTS, effect_parameters, simulate
+from harness.loop.effects import EFFECTS, effect_parameters, run_chain, simulate
 from harness.loop.runner import BASE_EFFECTS
 from harness.model.biochemistry import REFERENCE_WAVELENGTH_NM, LeafBiochemistry
 from harness.model.params import LeafParams
@@ -105,9 +105,6 @@ def plan_bands(leaf: LeafBiochemistry, wavelength_nm, effects: Sequence[str],
     name the wavelengths of the leaf's slabs, in the same order.
     """
     effects = tuple(effects)
-    if "dielectric_faces" in effects:
-        raise ExportError("dielectric_faces leaves are not exported: their faces are adding-doubling's exact "
-                          "solution (iadpython), which the media-slab scene does not draw")
     if "multiple_scattering" not in effects:
         raise ExportError("only leaves with multiple_scattering can be exported: render-scene renders every "
                           "order of scattering, and a first-order leaf is the closed form")
@@ -119,13 +116,15 @@ def plan_bands(leaf: LeafBiochemistry, wavelength_nm, effects: Sequence[str],
     if wl[0] < lo or wl[-1] > hi:
         raise ExportError(f"wavelengths must lie in the coefficient table's {lo:g}-{hi:g} nm")
     params = dict(effect_params or {})
+    chunks_wl = [wl[k:k + 1] for k in range(wl.size)] if "bandpass" in effects else [wl]
+    if "dielectric_faces" in effects:
+        return _faces_plan(leaf, chunks_wl, effects, params, table)
     layers = 2 if "two_layer" in effects else 1
     share = {**effect_parameters(effects), **params}["two_layer.scattering_share"] if layers == 2 else 1.0
     probe = LeafBiochemistry(chlorophyll=0.0, carotenoids=0.0, anthocyanins=0.0, brown=0.0, water=0.0,
                              dry_matter=0.0, scattering=1.0, scattering_exponent=1.0, g=leaf.g,
                              thickness=leaf.thickness)
     candidates = np.union1d(table.wavelength_nm, wl)
-    chunks_wl = [wl[k:k + 1] for k in range(wl.size)] if "bandpass" in effects else [wl]
     found: dict[float, tuple[np.ndarray, np.ndarray]] = {}
     grids = []
     for chunk in chunks_wl:
@@ -144,11 +143,35 @@ def plan_bands(leaf: LeafBiochemistry, wavelength_nm, effects: Sequence[str],
                 raise ExportError(f"the chain asked for two different slabs at {w:g} nm")
             found.setdefault(float(w), (ra, rs))
         grids.append((chunk, nearest))
+    return _plan(leaf, found, grids)
+
+
+def _plan(leaf, found: Mapping[float, tuple[np.ndarray, np.ndarray]], grids) -> BandPlan:
+    """The plan of bands ``found`` ({wavelength: (absorption depths, scattering depths)}) and of
+    ``grids`` ((wavelengths of one call, the band wavelengths it reads), in call order)."""
     order = np.array(sorted(found))
     bands = SceneBands(order, np.array([found[w][0] for w in order]), np.array([found[w][1] for w in order]),
                        leaf.g, leaf.thickness)
     chunks = tuple((chunk, np.searchsorted(order, grid)) for chunk, grid in grids)
     return BandPlan(bands, chunks)
+
+
+def _faces_plan(leaf, chunks_wl, effects, params, table) -> BandPlan:
+    """The bands of a ``dielectric_faces`` leaf: its one slab on the chain's grid.  The chain
+    solves that slab with its faces itself (adding-doubling), so there is no slab engine to
+    record; its stages hold the grid and the optical depths the faces enclose."""
+    found: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    grids = []
+    for chunk in chunks_wl:
+        try:
+            stages = run_chain(leaf, chunk, effects, params, coefficients=table)
+        except ValueError as err:
+            raise ExportError(f"this leaf cannot be drawn as media slabs: {err}") from None
+        grid = stages.sub.wavelength_nm
+        for w, ra, rs in zip(grid, stages.tau_a, stages.tau_s):
+            found.setdefault(float(w), (np.array([ra]), np.array([rs])))
+        grids.append((chunk, grid))
+    return _plan(leaf, found, grids)
 
 
 def export_leaf(folder, leaf_id: str, leaf: LeafBiochemistry, effects: Sequence[str],
@@ -222,6 +245,10 @@ def render_scene(folder, engine: Callable[[LeafParams], SlabOptics] | None = Non
     from harness.render.slab_table import PovraySlabModel
 
     exported, plan = _checked_folder(folder)
+    if "dielectric_faces" in exported.effects:
+        raise ExportError(f"{folder}: this leaf's faces are exact Fresnel boundaries (dielectric_faces), which no "
+                          "formula after an index-matched slab reproduces; render them as POV-Ray geometry: "
+                          f"python -m harness render-scene --geometry {folder}")
     held = exported.bands
     engine = engine or PovraySlabModel()
     d = held.thickness

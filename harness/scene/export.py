@@ -388,6 +388,14 @@ _EFFECT_PLACES = {
         "incidence averaged over a cone of half-width alpha_deg: PROSPECT's plate formulas (Allen et al. 1969; "
         "Jacquemoud and Baret 1990), applied by the harness to the rendered fluxes "
         "(`harness.physics.plate.add_interfaces`); the scene's boxes are index-matched (transparent boundary)"),
+    "dielectric_faces": (
+        "after", "the leaf's two faces as smooth dielectric boundaries of index n(lambda) = n_P(800 nm) + "
+        "index_shift + dispersion (n_P(lambda) - n_P(800 nm)), n_P the coefficient table's index (PROSPECT-D's, "
+        "blended with PROSPECT-5's where coefficient_blend is on), with Fresnel "
+        "reflection, refraction and total internal reflection; the loop solves the slab with these faces by "
+        "adding-doubling (iadpython), and `python -m harness render-scene --geometry .` draws them as "
+        "POV-Ray geometry (`povscenes/dielectric/ms_transport_dielectric.pov` of the harness) and renders "
+        "every order inside them; the scene's box here is index-matched (transparent boundary)"),
     "bandpass": (
         "after", "the spectrometer's Gaussian slit function (fwhm_nm) and wavelength shift (offset_nm), an "
         "instrument effect applied to the rendered spectrum; the scene carries the 1 nm bands it averages"),
@@ -406,6 +414,7 @@ _EFFECT_PLACES = {
 def readme_text(leaf: ExportedLeaf) -> str:
     """Text of the folder's ``README.md``."""
     b = leaf.bands
+    faces = "dielectric_faces" in leaf.effects  # rendered in full only as geometry
     in_scene = ["the leaf's slab media: absorption and scattering optical thickness per band "
                 "(`bands.inc`), Henyey-Greenstein g = " + f"{b.g:g}" + ", index-matched boundary"]
     after = []
@@ -463,8 +472,11 @@ def readme_text(leaf: ExportedLeaf) -> str:
         "",
         *[f"* {x}." for x in in_scene],
         "",
-        "Not in this scene: computed by the harness (`python -m harness render-scene`) from the rendered slabs, exactly as "
-        "its closed loop does (`harness.loop.effects`):",
+        ("Not in this scene: computed by the harness (`python -m harness render-scene --geometry`, which renders "
+         "the faces as POV-Ray geometry; the loop solves them exactly by adding-doubling, `harness.loop.effects`):"
+         if faces else
+         "Not in this scene: computed by the harness (`python -m harness render-scene`) from the rendered slabs, "
+         "exactly as its closed loop does (`harness.loop.effects`):"),
         "",
         *([f"* {x}." for x in after] or ["* nothing."]),
         "",
@@ -474,9 +486,13 @@ def readme_text(leaf: ExportedLeaf) -> str:
         "R = pixel 0 / pixel 2 and T = pixel 1 / pixel 5 (the whites render to 1.0): nadir reflectance and "
         "transmittance factors of the first order of scattering only, without the effects above.  One band: "
         "`povray leaf.ini +KFI<k> +KFF<k>`.",
-        "* `python -m harness render-scene .` (the harness): every order of scattering with POV-Ray, and the "
-        "effects applied after rendering; writes `rt.csv` (wavelength_nm, R, T: hemispherical fractions of "
-        "the incident flux, as the loop models them)"
+        ("* `python -m harness render-scene --geometry .` (the harness): the slab inside its two dielectric "
+         "faces, every order of scattering with POV-Ray (the faces refract and reflect each ray); writes "
+         "`rt_geometry.csv` (wavelength_nm, R, T: hemispherical fractions of the incident flux, as the loop "
+         "models them)" if faces else
+         "* `python -m harness render-scene .` (the harness): every order of scattering with POV-Ray, and the "
+         "effects applied after rendering; writes `rt.csv` (wavelength_nm, R, T: hemispherical fractions of "
+         "the incident flux, as the loop models them)")
         + (", comparable with `leaf.json`'s `model`" if leaf.model_r is not None else "") + ".",
         "",
     ]

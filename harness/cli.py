@@ -120,8 +120,9 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--scattering", nargs="+", default=["single"],
                      help="scattering models: single and/or multiple")
     rep.add_argument("--multiple-model", choices=("table", "render"), default="table",
-                     help="multiple scattering: table = interpolate 630 rendered slabs (rendered once, then "
-                     "cached: about 20 min on 2 cores); render = every evaluation (1-3 s each on 2 cores)")
+                     help="multiple scattering: table = interpolate a 19 tau x 33 albedo x 10 g table read from the "
+                     "rendered orders of 19 x 10 conservative slabs (rendered once, then cached); render = every "
+                     "evaluation (1-3 s each on 2 cores)")
     rep.add_argument("--detector", choices=("nadir", "hemispherical"), default="nadir",
                      help="nadir: HyperBlend's cameras; hemispherical: an integrating sphere (multiple scattering only)")
     rep.add_argument("--grid-depths", type=float, nargs="+", default=None, help="optical depths of the start grid")

@@ -181,12 +181,17 @@ def test_tabulated_model_from_nadir_order_tables():
     from harness.render.order_table import tabulated_model
     from harness.render.tabulated import TableAxes
 
-    axes = TableAxes(tau=np.array([0.5, 1.0, 2.0, 4.0]), u=np.linspace(0, 1, 4), g=np.array([0.0, 0.2, 0.4, 0.6]))
+    # 4 tau x 5 u: a (tau, u) grid that is not square reads each slab where it lies
+    axes = TableAxes(tau=np.array([0.5, 1.0, 2.0, 4.0]), u=np.linspace(0, 1, 5), g=np.array([0.0, 0.2, 0.4, 0.6]))
     tables = [synthetic_table(axes.tau, g, "nadir") for g in axes.g]
     model = tabulated_model(tables, axes)
     tt, uu = np.meshgrid(axes.tau, axes.u, indexing="ij")
     expected = tables[2].slab(tt, 1 - uu**2)
     np.testing.assert_allclose(model.reflectance[:, :, 2], expected.reflectance, rtol=1e-12)
+    for i, j in ((0, 4), (3, 1), (2, 2)):
+        one = tables[2].slab(axes.tau[i], 1 - axes.u[j] ** 2)
+        assert model.reflectance[i, j, 2] == pytest.approx(float(one.reflectance), rel=1e-12)
+        assert model.transmittance[i, j, 2] == pytest.approx(float(one.transmittance), rel=1e-12)
     # nadir: the first order omega B_1 plus orders 2+ (the sum less its first order)
     lam = axes.tau / (1 + axes.tau)
     w = 0.75
@@ -230,3 +235,32 @@ def test_asymmetry_engine_reads_each_table_at_its_own_g():
 
     alone = RenderedSlabTable.from_orders(tables[2], n_albedo=4)(leaf)
     np.testing.assert_allclose(engine(leaf).reflectance, alone.reflectance, rtol=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.requires_povray
+def test_a_table_built_from_orders_is_its_direct_renders_at_other_albedos(tmp_path):
+    """``build_tabulated_model`` at a coarse discretisation (4 streams, 16 height nodes) on
+    5 tau x 9 u x 4 g nodes, read at its tau and g nodes but albedos 0.9 and 0.97 (between its
+    u nodes), against :func:`harness.render.forward.forward` of the same discretisation: what
+    is left is the spline in u, the orders' spline in ln tau* and their tail.  Measured
+    (2026-12-21, 8 slabs): |dR| <= 8.1e-4, |dT| <= 1.7e-3 (tau 4, albedo 0.97, g 0.6); 5e-3
+    allows three times that."""
+    from harness.render.forward import forward
+    from harness.render.order_table import build_tabulated_model
+    from harness.render.tabulated import TableAxes
+
+    cache = RenderCache(tmp_path)
+    axes = TableAxes(tau=np.geomspace(0.1, 4.0, 5), u=np.linspace(0.0, 1.0, 9), g=np.array([0.0, 0.3, 0.6, 0.8]))
+    model = build_tabulated_model(axes, quality=COARSE, cache=cache, workers=2)
+    assert model.reflectance.shape == axes.shape and model.render_seconds > 0
+    tau = np.repeat(axes.tau[1:], 2)
+    omega = np.tile([0.9, 0.97], 4)
+    g = np.array([0.3, 0.3, 0.6, 0.6, 0.0, 0.0, 0.3, 0.6])
+    slabs = LeafParams(tau * (1 - omega), tau * omega, g)
+    direct = forward(slabs, scattering="multiple", detector="nadir", orders=COARSE, cache=cache)
+    got = model(slabs)
+    np.testing.assert_allclose(got.reflectance, direct.reflectance, atol=5e-3, rtol=0)
+    np.testing.assert_allclose(got.transmittance, direct.transmittance, atol=5e-3, rtol=0)
+    with pytest.raises(ParameterError, match="detector"):
+        build_tabulated_model(axes, detector="sphere", quality=COARSE, cache=cache)

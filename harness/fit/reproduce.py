@@ -23,9 +23,11 @@ Cost: single scattering renders about 5,000 evaluations a second, so a
 28-leaf, 5 nm reproduction takes minutes.  Multiple scattering
 (``scattering=("single", "multiple")``) costs about 1 s per evaluation on 2
 cores, so by default (``multiple_model="table"``) it is fitted on a
-:class:`harness.render.tabulated.TabulatedModel` of 630 rendered slabs (about 20 min
-on 2 cores from an empty cache, then cached), checked against held-out renders and against fitted points
-rendered for real; ``multiple_model="render"`` renders every evaluation.
+:class:`harness.render.tabulated.TabulatedModel` of 19 tau x 33 albedo x 10 g nodes read from
+the rendered orders of its 19 x 10 conservative slabs
+(:func:`harness.render.order_table.build_tabulated_model`: every albedo from one set of orders,
+then cached), checked against held-out renders and against fitted points rendered for real;
+``multiple_model="render"`` renders every evaluation.
 HyperBlend's own scene settings are rendered one by one on a few slabs
 (:mod:`harness.render.hyperblend_profile`).
 
@@ -64,6 +66,7 @@ from harness.model.params import LeafParams
 from harness.scene.batch import MediaQuality
 from harness.io.spectra import Spectra, read_angers, read_spectra
 from harness.render.hyperblend_profile import PROFILE_SLABS, setting_effects
+from harness.render.order_table import build_tabulated_model
 from harness.render.tabulated import TabulatedModel, held_out_slabs
 from harness.progress import NO_PROGRESS, Progress
 
@@ -404,11 +407,11 @@ def forward_model(scattering: str, config: ReproduceConfig, *, progress: Progres
     detector = config.detector if scattering == "multiple" else "nadir"
     if scattering == "multiple" and config.multiple_model == "table":
         start = time.perf_counter()
-        model = TabulatedModel.build(scattering, detector, quality=config.quality, cache=config.cache,
-                                     workers=config.workers, scheduler=config.scheduler,
-                                     progress=StageProgress(progress, "table"))
-        _log.info(f"{scattering}: table of {model.reflectance.size} rendered slabs, "
-                  f"{time.perf_counter() - start:.1f} s")
+        model = build_tabulated_model(detector=detector, first_order_media=config.quality, cache=config.cache,
+                                      workers=config.workers,
+                                      scheduler=config.scheduler, progress=StageProgress(progress, "table"))
+        _log.info(f"{scattering}: table of {model.reflectance.size} slabs from the orders of "
+                  f"{model.axes.tau.size} x {model.axes.g.size} conservative slabs, {time.perf_counter() - start:.1f} s")
         return model
     return make_model(scattering, config.quality, cache=config.cache, workers=config.workers,
                       scheduler=config.scheduler, detector=detector)

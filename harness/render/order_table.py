@@ -82,7 +82,9 @@ W. J. Wiscombe (1977), J. Atmos. Sci. 34, 1408.
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Sequence
 
@@ -91,14 +93,18 @@ from scipy.interpolate import CubicSpline
 
 from harness.model.params import MAX_OPTICAL_THICKNESS, LeafParams, ParameterError
 from harness.model.result import ReflectanceTransmittance
+from harness.progress import NO_PROGRESS, Progress
 from harness.physics.phase import delta_m_fraction, delta_m_scaling
 from harness.physics.slab_table import table_nodes
 from harness.render.cache import RenderCache, default_cache_dir
 from harness.render.multiple_scattering import OrdersQuality, successive_orders
+from harness.scene.batch import MediaQuality
 
 __all__ = [
     "ORDER_TABLE_QUALITY",
     "OrderTable",
+    "TABULATED_ORDERS_QUALITY",
+    "build_tabulated_model",
     "hemispherical_nodes",
     "order_sum",
     "asymmetry_engine",
@@ -113,6 +119,10 @@ __all__ = [
 #: At g 0.5, albedo 0.999, hemispherical R was 0.0038 below adding-doubling at tau 20 with
 #: 96 nodes, 0.0016 with 200; at tau 7.26 and albedo 1, 0.0036 below with 48 nodes.
 ORDER_TABLE_QUALITY = OrdersQuality(max_orders=200, thick_depth_nodes=200, thick_optical_depth=4.0)
+#: Orders of :func:`build_tabulated_model`'s conservative slabs: the forward model's
+#: discretisation (:class:`OrdersQuality`'s defaults, what a point rendered for real gets), up
+#: to 200 orders (a conservative slab's modes decay the slowest).
+TABULATED_ORDERS_QUALITY = OrdersQuality(max_orders=200)
 _DETECTORS = ("hemispherical", "nadir")
 _COLUMNS = {"nadir": (0, 1), "hemispherical": (2, 3)}  # in SuccessiveOrdersResult.order_exits
 
@@ -246,6 +256,7 @@ class OrderTable:
         tau: Sequence[float] | None = None,
         quality: OrdersQuality = ORDER_TABLE_QUALITY,
         cache: RenderCache | None = None,
+        first_order_media: MediaQuality | None = None,
         **orders_kwargs,
     ) -> "OrderTable":
         """Render the conservative slabs' orders (and, for nadir, their first order).
@@ -264,6 +275,9 @@ class OrderTable:
         quality : OrdersQuality
         cache : RenderCache, optional
             Default :func:`harness.render.cache.default_cache_dir`.
+        first_order_media : MediaQuality, optional
+            The nadir first order's media sampling (:func:`harness.render.forward.forward`'s
+            ``quality``; default its default).
         **orders_kwargs
             To :func:`harness.render.multiple_scattering.successive_orders`
             (workers, timeout_s, progress, backend).
@@ -289,7 +303,8 @@ class OrderTable:
         if detector == "nadir":
             from harness.render.forward import forward
 
-            single = forward(LeafParams(np.zeros(tau.size), tau, float(g)), cache=cache)
+            single = forward(LeafParams(np.zeros(tau.size), tau, float(g)), cache=cache,
+                             **({} if first_order_media is None else {"quality": first_order_media}))
             first = np.stack([single.reflectance, single.transmittance], axis=-1)
             renders += len(single.renders)
         return cls(float(g), detector, f, tau, tau_star, result.order_exits.transpose(1, 0, 2), result.krylov,
@@ -340,7 +355,8 @@ class OrderTable:
                 sums = sums - w * self.exits[:, 0, columns]
             out[:, sel] = CubicSpline(log_nodes, sums, axis=0)(np.log(tau_star[sel])).T
         if self.detector == "nadir":
-            out += omega * CubicSpline(np.log(self.tau), self.first_order, axis=0)(np.log(tau)).T
+            # (..., 2) -> (2, ...): R and T first, whatever the shape of tau
+            out += omega * np.moveaxis(CubicSpline(np.log(self.tau), self.first_order, axis=0)(np.log(tau)), -1, 0)
         else:
             out[1] += np.exp(-tau_star) - np.exp(-tau)
         return ReflectanceTransmittance(out[0], out[1])
@@ -373,18 +389,23 @@ def hemispherical_nodes(table: OrderTable, n_tau: int = 16, n_albedo: int = 12) 
     return np.stack([rt.reflectance, rt.transmittance], axis=-1)
 
 
-def tabulated_model(tables: Sequence[OrderTable], axes=None):
-    """A nadir :class:`harness.render.tabulated.TabulatedModel` from nadir order tables, one per g node.
+def tabulated_model(tables: Sequence[OrderTable], axes=None, detector: str = "nadir"):
+    """A :class:`harness.render.tabulated.TabulatedModel` from order tables, one per g node.
 
     Parameters
     ----------
     tables : sequence of OrderTable
-        Nadir tables at the g nodes of ``axes``, each covering its tau nodes.
+        Tables at the g nodes of ``axes``, each covering its tau nodes (with a rendered
+        first order for the nadir detector).
     axes : harness.render.tabulated.TableAxes, optional
-        Default: the reproduction's (10 tau x 9 u x 7 g).
+        Default: the albedo-by-albedo table's (10 tau x 9 u x 7 g).
+    detector : {"nadir", "hemispherical"}
+        What the model returns (:func:`harness.render.forward.forward`'s detectors).
     """
     from harness.render.tabulated import TableAxes, TabulatedModel
 
+    if detector not in _DETECTORS:
+        raise ParameterError(f"detector must be one of {_DETECTORS}, got {detector!r}")
     axes = axes or TableAxes()
     by_g = {round(t.g, 9): t for t in tables}
     missing = [g for g in axes.g if round(float(g), 9) not in by_g]
@@ -394,10 +415,65 @@ def tabulated_model(tables: Sequence[OrderTable], axes=None):
     r, t = np.empty(shape), np.empty(shape)
     tt, uu = np.meshgrid(axes.tau, axes.u, indexing="ij")
     for j, g in enumerate(axes.g):
-        values = by_g[round(float(g), 9)].with_detector("nadir").slab(tt, 1.0 - uu**2)
+        values = by_g[round(float(g), 9)].with_detector(detector).slab(tt, 1.0 - uu**2)
         r[:, :, j], t[:, :, j] = values.reflectance, values.transmittance
     seconds = sum(table.seconds for table in tables)
-    return TabulatedModel(axes, r, t, "multiple", "nadir", seconds)
+    return TabulatedModel(axes, r, t, "multiple", detector, seconds)
+
+
+def build_tabulated_model(axes=None, detector: str = "nadir", *, quality: OrdersQuality = TABULATED_ORDERS_QUALITY,
+                          first_order_media: MediaQuality | None = None, cache: RenderCache | None = None,
+                          workers: int | None = None, scheduler: str | None = None,
+                          progress: Progress = NO_PROGRESS):
+    """The multiple-scattering :class:`harness.render.tabulated.TabulatedModel` of ``axes``, from one
+    :class:`OrderTable` per g node: the conservative slabs of each g are rendered once, and every
+    albedo node is read from their orders, so the albedo axis costs no render.
+
+    Parameters
+    ----------
+    axes : harness.render.tabulated.TableAxes, optional
+        Default :data:`harness.render.tabulated.ORDER_AXES` (19 tau x 33 u x 10 g).
+    detector : {"nadir", "hemispherical"}
+    quality : OrdersQuality
+        The orders' discretisation (default :data:`TABULATED_ORDERS_QUALITY`, the forward
+        model's, so a point rendered for real by :func:`harness.render.forward.forward`
+        differs from the table by its interpolation alone).
+    first_order_media : MediaQuality, optional
+        The nadir first order's media sampling (:meth:`OrderTable.build`).
+    cache, workers, scheduler
+        As :func:`harness.render.forward.forward`; the g nodes are built side by side, two at a
+        time per worker.
+    progress : Progress
+        Counts the g nodes built.
+
+    Returns
+    -------
+    harness.render.tabulated.TabulatedModel
+        ``render_seconds``: the build's wall time.
+    """
+    from harness.render.backend import get_backend
+    from harness.render.tabulated import ORDER_AXES
+
+    if detector not in _DETECTORS:
+        raise ParameterError(f"detector must be one of {_DETECTORS}, got {detector!r}")
+    axes = axes or ORDER_AXES
+    cache = cache if cache is not None else RenderCache(default_cache_dir())
+    start = time.perf_counter()
+    progress.start(len(axes.g), "order tables (one per g)")
+    with get_backend(scheduler, workers, cluster=False) as backend:
+        def one(g: float) -> OrderTable:
+            table = OrderTable.build(float(g), detector=detector, tau=axes.tau, quality=quality, cache=cache,
+                                     first_order_media=first_order_media, backend=backend)
+            progress.advance()
+            return table
+
+        with ThreadPoolExecutor(max_workers=max(1, 2 * (workers or os.cpu_count() or 1))) as pool:
+            try:
+                tables = list(pool.map(one, axes.g))
+            finally:
+                progress.close()
+    model = tabulated_model(tables, axes, detector)
+    return replace(model, render_seconds=time.perf_counter() - start)
 
 
 def asymmetry_engine(tables: Sequence[OrderTable], n_albedo: int = 12, quad_pts: int = 32):

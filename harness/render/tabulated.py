@@ -30,8 +30,11 @@ optimiser's difference step at the bound) the splines are extrapolated, beyond
 that the model refuses.
 
 The table is built by :meth:`TabulatedModel.build` through :func:`harness.render.forward.forward`,
-so its renders are cached like any other: the first build renders (for multiple
-scattering about 20 min on 2 cores from an empty cache), later builds read the cache.
+node by node, so its renders are cached like any other: the first build renders (for the
+10 x 9 x 7 multiple-scattering table about 20 min on 2 cores from an empty cache), later
+builds read the cache.  A multiple-scattering table is cheaper read from the orders of its
+conservative slabs (:func:`harness.render.order_table.build_tabulated_model`, the
+reproduction's): every albedo node then costs nothing, on the denser :data:`ORDER_AXES`.
 :meth:`TabulatedModel.check` renders held-out slabs and reports the interpolation
 error (``results/reproduce-*/table_check.csv``).
 """
@@ -52,6 +55,10 @@ from harness.tools import rmse
 
 __all__ = [
     "EXTRAPOLATION",
+    "ORDER_AXES",
+    "ORDER_AXES_G",
+    "ORDER_AXES_TAU",
+    "ORDER_AXES_U",
     "TABLE_G",
     "TABLE_TAU",
     "TABLE_U",
@@ -69,6 +76,15 @@ TABLE_TAU = np.geomspace(0.02, 12.0, 10)
 TABLE_U = np.linspace(0.0, 1.0, 9)
 #: Henyey-Greenstein asymmetry nodes, denser towards HyperBlend's upper limit.
 TABLE_G = np.array([0.0, 0.25, 0.5, 0.7, 0.85, 0.95, MAX_ABS_ASYMMETRY])
+#: The axes of a table read from rendered orders (:func:`harness.render.order_table.build_tabulated_model`):
+#: an albedo node costs no render there, so u is dense; 19 tau nodes over the same range and 10
+#: g nodes.  Measured on a smooth stand-in (adding-doubling's delta-M orders above the exact first
+#: order, at 300 random slabs of g <= 0.8, 2026-12-21): the splines of the 10 x 9 x 7 table are
+#: off by RMSE 6.6e-4 (R), 9.7e-4 (T); with these axes by 2e-5 and 3e-5, g being the last
+#: axis to refine (19 x 33 with the 7 g nodes: 1.0e-4, 3.0e-4).
+ORDER_AXES_TAU = np.geomspace(0.02, 12.0, 19)
+ORDER_AXES_U = np.linspace(0.0, 1.0, 33)
+ORDER_AXES_G = np.array([0.0, 0.15, 0.3, 0.45, 0.6, 0.7, 0.8, 0.88, 0.95, MAX_ABS_ASYMMETRY])
 #: Largest relative step beyond the last tau node that is extrapolated.
 EXTRAPOLATION = 0.05
 
@@ -101,6 +117,10 @@ class TableAxes:
         tau, u, g = (a.reshape(-1) for a in np.meshgrid(self.tau, self.u, self.g, indexing="ij"))
         albedo = 1.0 - u**2
         return LeafParams(sigma_a=tau * (1.0 - albedo), sigma_s=tau * albedo, g=g)
+
+
+#: :class:`TableAxes` of :data:`ORDER_AXES_TAU`, :data:`ORDER_AXES_U`, :data:`ORDER_AXES_G`.
+ORDER_AXES = TableAxes(ORDER_AXES_TAU, ORDER_AXES_U, ORDER_AXES_G)
 
 
 def slab_coordinates(params: LeafParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -389,9 +389,9 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
         lines += ["", f"**{run.label}, fitted points rendered for real**: {c.params.sigma_a.size} converged "
                   f"(leaf, wavelength) fits, rendered with POV-Ray's successive orders, against the table the fit "
                   f"used: RMSE {c.rms_error[0]:.4f} in R, {c.rms_error[1]:.4f} in T (max {c.max_error[0]:.4f}, "
-                  f"{c.max_error[1]:.4f}).  The table ({run.table_seconds:.0f} s to build here, shared by all "
-                  "leaves and both parameterisations; about 20 min on 2 cores from an empty render cache) is not in "
-                  "the wall time per leaf above."]
+                  f"{c.max_error[1]:.4f}).  The table (read from the rendered orders of its conservative slabs, every "
+                  f"albedo without a render of its own; {run.table_seconds:.0f} s to build here, shared by all "
+                  "leaves and both parameterisations) is not in the wall time per leaf above."]
     checked = {run.scattering: run.table_check for run in rep.runs if run.table_check is not None}
     for scattering, check in checked.items():
         leaf_r, leaf_t = check.max_error_leaf_range

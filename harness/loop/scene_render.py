@@ -169,7 +169,9 @@ def _faces_plan(leaf, chunks_wl, effects, params, table) -> BandPlan:
             raise ExportError(f"this leaf cannot be drawn as media slabs: {err}") from None
         grid = stages.sub.wavelength_nm
         for w, ra, rs in zip(grid, stages.tau_a, stages.tau_s):
-            found.setdefault(float(w), (np.array([ra]), np.array([rs])))
+            held = found.setdefault(float(w), (np.array([ra]), np.array([rs])))
+            if not (np.isclose(held[0][0], ra, rtol=1e-12, atol=0) and np.isclose(held[1][0], rs, rtol=1e-12, atol=0)):
+                raise ExportError(f"the chain asked for two different slabs at {w:g} nm")
         grids.append((chunk, grid))
     return _plan(leaf, found, grids)
 

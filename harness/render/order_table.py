@@ -303,7 +303,9 @@ class OrderTable:
         if detector == "nadir":
             from harness.render.forward import forward
 
-            single = forward(LeafParams(np.zeros(tau.size), tau, float(g)), cache=cache,
+            # on the orders' backend (its concurrency and scheduler), with their timeout
+            shared = {k: orders_kwargs[k] for k in ("backend", "timeout_s") if k in orders_kwargs}
+            single = forward(LeafParams(np.zeros(tau.size), tau, float(g)), cache=cache, **shared,
                              **({} if first_order_media is None else {"quality": first_order_media}))
             first = np.stack([single.reflectance, single.transmittance], axis=-1)
             renders += len(single.renders)
@@ -436,8 +438,9 @@ def build_tabulated_model(axes=None, detector: str = "nadir", *, quality: Orders
     detector : {"nadir", "hemispherical"}
     quality : OrdersQuality
         The orders' discretisation (default :data:`TABULATED_ORDERS_QUALITY`, the forward
-        model's, so a point rendered for real by :func:`harness.render.forward.forward`
-        differs from the table by its interpolation alone).
+        model's but for up to 200 orders instead of 80, so a point rendered for real by
+        :func:`harness.render.forward.forward` differs from the table by the table's
+        interpolation and by how each sums the orders' tail).
     first_order_media : MediaQuality, optional
         The nadir first order's media sampling (:meth:`OrderTable.build`).
     cache, workers, scheduler
@@ -467,11 +470,15 @@ def build_tabulated_model(axes=None, detector: str = "nadir", *, quality: Orders
             progress.advance()
             return table
 
-        with ThreadPoolExecutor(max_workers=max(1, 2 * (workers or os.cpu_count() or 1))) as pool:
-            try:
-                tables = list(pool.map(one, axes.g))
-            finally:
-                progress.close()
+        pool = ThreadPoolExecutor(max_workers=max(1, 2 * (workers or os.cpu_count() or 1)))
+        try:
+            tables = list(pool.map(one, axes.g))
+        except BaseException:  # a failed or interrupted g: the nodes not started are not built either
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        finally:
+            progress.close()
+        pool.shutdown()
     model = tabulated_model(tables, axes, detector)
     return replace(model, render_seconds=time.perf_counter() - start)
 

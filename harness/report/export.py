@@ -85,7 +85,7 @@ def export_loop_leaves(run_folder, results: Sequence[LeafLoop], argv: Sequence[s
         wl = np.asarray(wavelength_nm, dtype=float)
         wl = wl[(wl >= fit.wavelength_nm.min()) & (wl <= fit.wavelength_nm.max())]
         folder = Path(run_folder) / "exports" / r.leaf.sample_id
-        try:  # e.g. a pile of plates or exact faces: no media slab to draw; the run keeps its tables
+        try:  # e.g. a pile of plates: no media slab to draw; the run keeps its tables
             plan_bands(fit.leaf, wl, fit.effects, fit.effect_params)
             folder.mkdir(parents=True, exist_ok=True)
             write_export(folder, r.leaf.sample_id, fit.leaf, fit.effects, fit.effect_params, wl, argv=argv,

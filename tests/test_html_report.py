@@ -128,6 +128,9 @@ def test_page_is_byte_identical_on_rebuild_and_independent_of_the_folder_name(tm
     assert write_index_html(tmp_path / "a").read_bytes() == first  # run.json changes nothing
     shutil.copytree(tmp_path / "a", tmp_path / ".staging-xyz")
     assert index_html(tmp_path / ".staging-xyz").encode() == first  # a writer's staging folder gives the same page
+    # the reproduction's fits hold measured spectra and stay out of git: a clone rebuilds the page without them
+    (tmp_path / "a" / "fits_multiple_physical.csv").write_text("leaf,R\na,0.1\n")
+    assert write_index_html(tmp_path / "a").read_bytes() == first
 
 
 def test_the_page_is_listed_in_the_manifest_once(tmp_path):

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import base64
 import csv
+import fnmatch
 import html
 import json
 import re
@@ -29,6 +30,7 @@ from harness.report.manifest import write_manifest
 
 __all__ = [
     "INDEX_NAME",
+    "NEVER_COMMITTED",
     "REBUILD_COMMAND",
     "REPORT_PAGE_NOTE",
     "VERDICT_COLUMNS",
@@ -41,6 +43,10 @@ __all__ = [
 ]
 
 INDEX_NAME = "index.html"
+#: Files a run writes that never go into the repository, so the page leaves them out: the
+#: reproduction's per-(leaf, wavelength) fits hold the measured spectra (.gitignore).  With
+#: them listed, the page a run writes differs from the one its committed files rebuild.
+NEVER_COMMITTED = ("fits_*.csv",)
 #: How a run folder's page is rebuilt from its files (shown on the page and in the manifests).
 REBUILD_COMMAND = "python -m harness report-html RUN_FOLDER"
 #: The manifest entry of the writers that call :func:`write_index_html`.
@@ -88,11 +94,13 @@ class RunFolder:
 
     @classmethod
     def scan(cls, folder) -> "RunFolder":
-        """The folder's files (not hidden ones, not ``run.json``: it differs between runs of one command)."""
+        """The folder's files (not hidden ones, not ``run.json``: it differs between runs of one command;
+        not :data:`NEVER_COMMITTED`: a clone of the repository lacks them)."""
         folder = Path(folder)
         if not folder.is_dir():
             raise FileNotFoundError(f"{folder}: no such run folder")
-        names = sorted(p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith("."))
+        names = sorted(p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")
+                       and not any(fnmatch.fnmatchcase(p.name, pattern) for pattern in NEVER_COMMITTED))
         md = [n for n in names if n.endswith(".md")]
         reports = [n for n in _REPORT_ORDER if n in md] + [n for n in md if n not in _REPORT_ORDER]
         exports = sorted(str(p.relative_to(folder)) for p in (folder / "exports").glob("*/README.md"))

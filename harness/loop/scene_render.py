@@ -138,12 +138,17 @@ def plan_bands(leaf: LeafBiochemistry, wavelength_nm, effects: Sequence[str],
         a = real.absorption_depth.reshape(layers, n).T
         s = real.scattering_depth.reshape(layers, n).T
         for w, ra, rs in zip(nearest, a, s):
-            if w in found and not (np.allclose(found[w][0], ra, rtol=1e-12, atol=0)
-                                   and np.allclose(found[w][1], rs, rtol=1e-12, atol=0)):
-                raise ExportError(f"the chain asked for two different slabs at {w:g} nm")
-            found.setdefault(float(w), (ra, rs))
+            _add_band(found, w, ra, rs)
         grids.append((chunk, nearest))
     return _plan(leaf, found, grids)
+
+
+def _add_band(found: dict, wavelength: float, absorption: np.ndarray, scattering: np.ndarray) -> None:
+    """Record the band at ``wavelength`` (depths per layer); refused if another call of the chain
+    asked for a different slab there."""
+    held = found.setdefault(float(wavelength), (absorption, scattering))
+    if not (np.allclose(held[0], absorption, rtol=1e-12, atol=0) and np.allclose(held[1], scattering, rtol=1e-12, atol=0)):
+        raise ExportError(f"the chain asked for two different slabs at {wavelength:g} nm")
 
 
 def _plan(leaf, found: Mapping[float, tuple[np.ndarray, np.ndarray]], grids) -> BandPlan:
@@ -169,9 +174,7 @@ def _faces_plan(leaf, chunks_wl, effects, params, table) -> BandPlan:
             raise ExportError(f"this leaf cannot be drawn as media slabs: {err}") from None
         grid = stages.sub.wavelength_nm
         for w, ra, rs in zip(grid, stages.tau_a, stages.tau_s):
-            held = found.setdefault(float(w), (np.array([ra]), np.array([rs])))
-            if not (np.isclose(held[0][0], ra, rtol=1e-12, atol=0) and np.isclose(held[1][0], rs, rtol=1e-12, atol=0)):
-                raise ExportError(f"the chain asked for two different slabs at {w:g} nm")
+            _add_band(found, w, np.array([ra]), np.array([rs]))
         grids.append((chunk, grid))
     return _plan(leaf, found, grids)
 

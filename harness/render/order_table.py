@@ -127,6 +127,11 @@ _DETECTORS = ("hemispherical", "nadir")
 _COLUMNS = {"nadir": (0, 1), "hemispherical": (2, 3)}  # in SuccessiveOrdersResult.order_exits
 
 
+def _check_detector(detector: str) -> None:
+    if detector not in _DETECTORS:
+        raise ParameterError(f"detector must be one of {_DETECTORS}, got {detector!r}")
+
+
 def scaled_variables(tau, omega, f):
     """The delta-M problem's (tau*, omega*) of physical slabs.
 
@@ -282,8 +287,7 @@ class OrderTable:
             To :func:`harness.render.multiple_scattering.successive_orders`
             (workers, timeout_s, progress, backend).
         """
-        if detector not in _DETECTORS:
-            raise ParameterError(f"detector must be one of {_DETECTORS}, got {detector!r}")
+        _check_detector(detector)
         if not (isinstance(g, (int, float)) and np.isfinite(g) and 0.0 <= g < 1.0):
             raise ParameterError(f"g must be a number in [0, 1), got {g!r}")
         tau = np.exp(table_nodes(n_tau, 2)[0]) if tau is None else np.asarray(tau, dtype=float)
@@ -391,7 +395,7 @@ def hemispherical_nodes(table: OrderTable, n_tau: int = 16, n_albedo: int = 12) 
     return np.stack([rt.reflectance, rt.transmittance], axis=-1)
 
 
-def tabulated_model(tables: Sequence[OrderTable], axes=None, detector: str = "nadir"):
+def tabulated_model(tables: Sequence[OrderTable], axes=None, detector: str = "nadir", seconds: float | None = None):
     """A :class:`harness.render.tabulated.TabulatedModel` from order tables, one per g node.
 
     Parameters
@@ -403,11 +407,12 @@ def tabulated_model(tables: Sequence[OrderTable], axes=None, detector: str = "na
         Default: the albedo-by-albedo table's (10 tau x 9 u x 7 g).
     detector : {"nadir", "hemispherical"}
         What the model returns (:func:`harness.render.forward.forward`'s detectors).
+    seconds : float, optional
+        The model's ``render_seconds`` (default: the sum of the tables' build times).
     """
     from harness.render.tabulated import TableAxes, TabulatedModel
 
-    if detector not in _DETECTORS:
-        raise ParameterError(f"detector must be one of {_DETECTORS}, got {detector!r}")
+    _check_detector(detector)
     axes = axes or TableAxes()
     by_g = {round(t.g, 9): t for t in tables}
     missing = [g for g in axes.g if round(float(g), 9) not in by_g]
@@ -419,7 +424,7 @@ def tabulated_model(tables: Sequence[OrderTable], axes=None, detector: str = "na
     for j, g in enumerate(axes.g):
         values = by_g[round(float(g), 9)].with_detector(detector).slab(tt, 1.0 - uu**2)
         r[:, :, j], t[:, :, j] = values.reflectance, values.transmittance
-    seconds = sum(table.seconds for table in tables)
+    seconds = sum(table.seconds for table in tables) if seconds is None else seconds
     return TabulatedModel(axes, r, t, "multiple", detector, seconds)
 
 
@@ -457,10 +462,8 @@ def build_tabulated_model(axes=None, detector: str = "nadir", *, quality: Orders
     from harness.render.backend import get_backend
     from harness.render.tabulated import ORDER_AXES
 
-    if detector not in _DETECTORS:
-        raise ParameterError(f"detector must be one of {_DETECTORS}, got {detector!r}")
+    _check_detector(detector)
     axes = axes or ORDER_AXES
-    cache = cache if cache is not None else RenderCache(default_cache_dir())
     start = time.perf_counter()
     progress.start(len(axes.g), "order tables (one per g)")
     with get_backend(scheduler, workers, cluster=False) as backend:
@@ -479,8 +482,7 @@ def build_tabulated_model(axes=None, detector: str = "nadir", *, quality: Orders
         finally:
             progress.close()
         pool.shutdown()
-    model = tabulated_model(tables, axes, detector)
-    return replace(model, render_seconds=time.perf_counter() - start)
+    return tabulated_model(tables, axes, detector, seconds=time.perf_counter() - start)
 
 
 def asymmetry_engine(tables: Sequence[OrderTable], n_albedo: int = 12, quad_pts: int = 32):

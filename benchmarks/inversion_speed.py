@@ -1,7 +1,7 @@
 """Per-wavelength inversion speed: wall time per leaf at 1 nm over 400-2450 nm, with real renders.
 
 Run: python benchmarks/inversion_speed.py [--repeats 3] [--leaves 1] [--angers DIR --leaf ID]
-        [--parameterisation hyperblend] [--jacobian broyden] [--scattering single] [--scipy]
+        [--parameterisation hyperblend] [--jacobian broyden] [--scattering single] [--scipy] [--mapped]
 
 Each repeat fits the leaf (or ``--leaves`` copies of the leaf set, batched
 together) from an empty render cache: the grid of real renders that gives the
@@ -9,6 +9,13 @@ starting points, then the batched Levenberg-Marquardt (one forward call per
 iteration for every wavelength).  Printed: medians over repeats of the wall time
 per leaf, evaluations per wavelength (grid included, and the fit alone),
 forward calls, renders per forward call, and the fit's RMSE and convergence.
+
+``--mapped`` times, in the same repeats and alternating with it, the fit searched
+on the closed-form single scattering and corrected by renders (``invert(...,
+surrogate=closed_form_model)``, output space mapping: a few render calls of one
+evaluation per wavelength), with its start grid on the closed form too; printed
+beside the direct fit with the ratio of medians, and how far the two fits' (R, T)
+distances to the targets differ.
 
 ``--scipy`` adds a count on the closed-form model (no renders): the same
 targets fitted per wavelength by ``scipy.optimize.least_squares`` (dogbox,
@@ -57,16 +64,21 @@ def load_leaf(args):
     return leaf.sample_id, leaf.wavelength_nm[sel], leaf.reflectance[sel], leaf.transmittance[sel]
 
 
-def one_run(args, r, t) -> dict:
+def one_run(args, r, t, mapped: bool = False) -> dict:
     p = get_parameterisation(args.parameterisation)
     with tempfile.TemporaryDirectory(prefix="povleaf-bench-") as cache_dir, PeakMemory() as memory:
         with make_model(args.scattering, cache=RenderCache(cache_dir), workers=args.workers) as base:
             model = CountingModel(base)
             start = time.perf_counter()
-            grid = RenderedGrid.build(p, model=model)
-            grid_s = time.perf_counter() - start
+            if mapped:
+                grid, grid_s = None, 0.0  # the surrogate's grid: inside the fit, no render
+                options = {"surrogate": closed_form_model}
+            else:
+                grid = RenderedGrid.build(p, model=model)
+                grid_s = time.perf_counter() - start
+                options = {}
             fit = invert(np.tile(r, args.leaves), np.tile(t, args.leaves), p, model=model, start=grid,
-                         jacobian=args.jacobian, max_iterations=args.max_iterations, tol=args.tol)
+                         jacobian=args.jacobian, max_iterations=args.max_iterations, tol=args.tol, **options)
             wall = time.perf_counter() - start
     valid = fit.status != "skipped"
     problems = int(valid.sum())
@@ -84,6 +96,7 @@ def one_run(args, r, t) -> dict:
         "rmse_t": fit.rmse()[1],
         "forward_wall_share": model.wall_s / wall,
         "peak_rss_mib": memory.peak_mib,
+        "distance": fit.distance,
     }
 
 
@@ -150,25 +163,44 @@ def main() -> None:
     parser.add_argument("--tol", type=float, default=2.5e-4)
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--scipy", action="store_true", help="also count scipy per wavelength on the closed form")
+    parser.add_argument("--mapped", action="store_true",
+                        help="also time the fit searched on the closed form and corrected by renders")
     args = parser.parse_args()
+    if args.mapped and args.scattering != "single":
+        parser.error("--mapped corrects the closed-form single scattering: it needs --scattering single")
 
     leaf, wl, r, t = load_leaf(args)
     print(f"# inversion speed: {leaf}, {wl.size} wavelengths {wl[0]:g}-{wl[-1]:g} nm, {args.parameterisation}, "
           f"{args.scattering} scattering, {args.jacobian} Jacobian, {args.leaves} leaf/leaves per batch")
     print(f"# {platform.platform()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}; medians of {args.repeats}, "
           "each from an empty render cache\n")
-    runs = []
+    methods = ("direct", "mapped") if args.mapped else ("direct",)
+    runs = {method: [] for method in methods}
     for k in range(args.repeats):
-        runs.append(one_run(args, r, t))
-        print(f"repeat {k + 1}: {runs[-1]['wall_s_per_leaf']:.1f} s per leaf, {runs[-1]['forward_calls']} forward calls, "
-              f"load {os.getloadavg()[0]:.2f}", flush=True)
-    if runs:
-        print()
-        print("| quantity | median | min | max |")
-        print("|---|---|---|---|")
-    for key in (runs[0] if runs else ()):
-        values = [run[key] for run in runs]
-        print(f"| {key} | {statistics.median(values):.4g} | {min(values):.4g} | {max(values):.4g} |")
+        # alternate the order, so that neither method always runs first on a warm machine
+        for method in (methods if k % 2 == 0 else methods[::-1]):
+            runs[method].append(one_run(args, r, t, mapped=method == "mapped"))
+            print(f"repeat {k + 1}, {method}: {runs[method][-1]['wall_s_per_leaf']:.1f} s per leaf, "
+                  f"{runs[method][-1]['forward_calls']} forward calls, load {os.getloadavg()[0]:.2f}", flush=True)
+    for method in methods:
+        if runs[method]:
+            print(f"\n{method} fit:\n")
+            print("| quantity | median | min | max |")
+            print("|---|---|---|---|")
+            for key in runs[method][0]:
+                if key == "distance":
+                    continue
+                values = [run[key] for run in runs[method]]
+                print(f"| {key} | {statistics.median(values):.4g} | {min(values):.4g} | {max(values):.4g} |")
+    if args.mapped and args.repeats:
+        ratio = (statistics.median(run["wall_s_per_leaf"] for run in runs["direct"])
+                 / statistics.median(run["wall_s_per_leaf"] for run in runs["mapped"]))
+        gap = runs["mapped"][0]["distance"] - runs["direct"][0]["distance"]
+        gap = gap[np.isfinite(gap)]
+        print(f"\nmapped vs direct: x{ratio:.2f} faster (ratio of medians); (R, T) distance to the target, mapped "
+              f"minus direct: median {np.median(gap):.2g}, 99th percentile {np.percentile(gap, 99):.2g}, largest "
+              f"{gap.max():.2g}, smallest {gap.min():.2g}; mean distance {np.mean(runs['mapped'][0]['distance']):.6f} "
+              f"vs {np.mean(runs['direct'][0]['distance']):.6f}")
     if args.scipy:
         scipy_comparison(args, r, t)
 

@@ -378,6 +378,7 @@ class InversionResult:
     wall_s: float  # wall time of the inversion, s
     scattering: str = "custom"
     history: tuple = field(default=())  # per batch: dict(active=, evaluations=, wall_s=)
+    surrogate_evaluations: int = 0  # evaluations of invert's ``surrogate`` (0 without one)
 
     @property
     def error_r(self) -> np.ndarray:
@@ -438,6 +439,9 @@ def invert(
     ftol: float = 1e-3,
     refresh: int = 8,
     patience: int = 10,
+    prior=None,
+    surrogate: ForwardModel | None = None,
+    corrections: int = 5,
     quality: MediaQuality | None = None,
     cache=None,
     workers: int | None = None,
@@ -481,6 +485,18 @@ def invert(
     patience : int
         A problem whose (R, T) distance fell by less than
         max(tol / 10, ftol * distance / 10) over this many batches is stationary.
+    prior : None or array_like of shape (n,) or (W, n)
+        Centre of the prior term, in the parameterisation's units; default the
+        starting points.
+    surrogate : callable, optional
+        A cheap model of the same physics (such as :func:`closed_form_model` for
+        POV-Ray's single scattering).  The optimiser then runs on it, and
+        ``model`` only corrects it: output space mapping
+        (:func:`harness.fit.space_mapping.mapped_inversion`), a few model calls
+        of one evaluation per target instead of one call per iteration.  The
+        start defaults to a :class:`RenderedGrid` of the surrogate.
+    corrections : int
+        With a ``surrogate``: the largest number of corrections by ``model``.
     quality, cache, workers
         Passed to the default ``model``.
     progress : Progress
@@ -499,13 +515,26 @@ def invert(
     p = get_parameterisation(parameterisation)
     if jacobian not in ("broyden", "fd"):
         raise ValueError(f"jacobian must be 'broyden' or 'fd', got {jacobian!r}")
+    options = dict(tol=tol, max_iterations=max_iterations, jacobian=jacobian, step=step, prior_weight=prior_weight,
+                   ftol=ftol, refresh=refresh, patience=patience)
+    if surrogate is not None:
+        from harness.fit.space_mapping import mapped_inversion
+
+        own = make_model(scattering, quality, cache=cache, workers=workers) if model is None else None
+        try:
+            return mapped_inversion(reflectance, transmittance, p, model=own or model, surrogate=surrogate,
+                                    start=start, prior=prior, corrections=corrections, progress=progress, **options)
+        finally:
+            if own is not None:
+                own.close()
     settings = _Settings(tol, max_iterations, jacobian, step * PHYSICAL_SCALE, prior_weight**2, ftol, refresh, patience)
     r_all, t_all, valid = check_targets(reflectance, transmittance)
     x0_all = _starting_points(start, p, r_all, t_all, valid)
+    prior_all = x0_all if prior is None else _starting_points(prior, p, r_all, t_all, valid, "prior")
     own = model is None
     counting = CountingModel(make_model(scattering, quality, cache=cache, workers=workers) if own else model)
     start_time = time.perf_counter()
-    state = _start(p, r_all, t_all, valid, x0_all, settings)
+    state = _start(p, r_all, t_all, valid, x0_all, prior_all, settings)
     progress.start(state.size, f"fit {state.size} targets")
     try:
         _iterate(state, counting, settings, progress)
@@ -543,7 +572,7 @@ class _State:
 
     p: Parameterisation
     y: np.ndarray  # (W, 2) target R, T
-    u_prior: np.ndarray  # (W, n) starting points, the prior's centre
+    u_prior: np.ndarray  # (W, n) the prior's centre (by default the starting points)
     u_cur: np.ndarray  # (W, n) current (accepted) point
     u_trial: np.ndarray  # (W, n) point the next batch evaluates
     q_cur: np.ndarray  # (W, 3) q = (tau_a, tau_s, g) of u_cur
@@ -601,18 +630,18 @@ class _Judgement:
     accept: np.ndarray  # (A,)
 
 
-def _start(p: Parameterisation, r, t, valid, x0, settings: _Settings) -> _State:
+def _start(p: Parameterisation, r, t, valid, x0, prior, settings: _Settings) -> _State:
     """The state before the first batch: every valid problem at its start, a stencil due."""
     idx = np.flatnonzero(valid)
     W = idx.size
     lo, span = p.search_lower, p.search_upper - p.search_lower
-    u_prior = np.clip((x0[idx] - lo) / span, 0.0, 1.0)
+    u_start = np.clip((x0[idx] - lo) / span, 0.0, 1.0)
     return _State(
         p=p,
         y=np.column_stack([r[idx], t[idx]]),
-        u_prior=u_prior,
-        u_cur=u_prior.copy(),
-        u_trial=u_prior.copy(),
+        u_prior=np.clip((prior[idx] - lo) / span, 0.0, 1.0),
+        u_cur=u_start.copy(),
+        u_trial=u_start.copy(),
         q_cur=np.zeros((W, 3)),
         f_cur=np.full((W, 2), np.nan),
         c_cur=np.full(W, np.inf),
@@ -828,7 +857,7 @@ def _finish(s: _State, counting: CountingModel, r_all, t_all, valid, x0_all, wal
 _Q_UPPER = np.array([np.inf, np.inf, MAX_G])
 
 
-def _starting_points(start, p: Parameterisation, r, t, valid) -> np.ndarray:
+def _starting_points(start, p: Parameterisation, r, t, valid, name: str = "start") -> np.ndarray:
     """(W, n) starting points inside the search box (NaN rows for skipped targets)."""
     W = r.size
     if start is None:
@@ -841,11 +870,11 @@ def _starting_points(start, p: Parameterisation, r, t, valid) -> np.ndarray:
         x0 = np.asarray(start, dtype=float)
         x0 = np.tile(x0, (W, 1)) if x0.shape == (p.size,) else x0
         if x0.shape != (W, p.size):
-            raise ValueError(f"start must have shape ({p.size},) or ({W}, {p.size}), got {x0.shape}")
+            raise ValueError(f"{name} must have shape ({p.size},) or ({W}, {p.size}), got {x0.shape}")
     x0 = x0.copy()
     bad = valid & ~np.isfinite(x0).all(axis=1)
     if bad.any():
-        raise ValueError(f"starting point {int(np.flatnonzero(bad)[0])} is not finite")
+        raise ValueError(f"{name} point {int(np.flatnonzero(bad)[0])} is not finite")
     x0[valid] = p.clip(x0[valid])
     return x0
 

@@ -1,0 +1,222 @@
+"""Output space mapping: the per-wavelength inversion run on a cheap surrogate, corrected by the real model.
+
+POV-Ray's single scattering and its closed form
+(:func:`harness.fit.inversion.closed_form_model`) are the same physics up to
+the media's sampling error: within 3e-5 in R and 1.2e-4 in T at the fitted
+points of an ANGERS leaf (an03r0001, 2,051 wavelengths).  So the batched
+Levenberg-Marquardt of :func:`harness.fit.inversion.invert` can search on the
+surrogate s, with no render, and the renderer m only corrects it, one
+evaluation per target and call:
+
+    x_0     = argmin |s(x) - y|^2 + prior
+    d_k     = m(x_k) - s(x_k)                           (one call of m)
+    x_{k+1} = argmin |s(x) + d_k - y|^2 + prior,  started at x_k
+
+A fixed point x* has m(x*) = s(x*) + d_k and J_s(x*)^T (m(x*) - y) = 0.  For a
+target within reach that is m(x*) = y, the direct fit's answer; out of reach
+the two optimality conditions differ by (J_m - J_s)^T (m - y), the slope of
+the defect times the residual.  Every value reported is the model's own, and
+a correction that moves a target farther from its model value is undone.
+
+Statuses, judged on the model's values: ``converged`` (max(|dR|, |dT|) <= tol),
+``stationary`` (a correction gained less than max(tol / 10, ftol * distance / 10)
+of (R, T) distance, the rule of the direct fit's ``patience``, or lost), and
+``max-iterations`` (``corrections`` ran out).
+
+References
+----------
+J. W. Bandler, Q. S. Cheng, S. A. Dakroury, A. S. Mohamed, M. H. Bakr,
+K. Madsen, J. Sondergaard (2004), "Space mapping: the state of the art",
+IEEE Trans. Microwave Theory Tech. 52(1), 337-361 (output space mapping).
+K. Bohmer, P. Hemker, H. J. Stetter (1984), "The defect correction approach",
+Computing Suppl. 5, 1-32.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from harness.fit.inversion import (
+    CONVERGED,
+    MAX_ITERATIONS,
+    RUNNING,
+    SKIPPED,
+    STATIONARY,
+    CountingModel,
+    ForwardModel,
+    InversionResult,
+    RenderedGrid,
+    _starting_points,
+    check_targets,
+    invert,
+)
+from harness.model.hyperblend import Parameterisation, parameterisation as get_parameterisation
+from harness.progress import NO_PROGRESS, Progress
+
+__all__ = ["feasible_targets", "mapped_inversion"]
+
+
+def feasible_targets(targets: np.ndarray) -> np.ndarray:
+    """(W, 2) targets (R, T) moved into R, T >= 0 and R + T <= 1.
+
+    A corrected target y - d may fall just outside what any leaf can have when
+    the true target sits on the edge; the surrogate's fit needs a valid one.
+    R and T are clipped at 0, and a pair summing above 1 is scaled down onto R + T = 1.
+    """
+    out = np.clip(np.asarray(targets, dtype=float), 0.0, None)
+    total = out.sum(axis=1, keepdims=True)
+    return np.where(total > 1.0, out / np.where(total > 0, total, 1.0), out)
+
+
+def _values(model: ForwardModel, p: Parameterisation, x: np.ndarray) -> np.ndarray:
+    """(K, 2) R and T of ``model`` at the points x (K, n); no call for K = 0."""
+    if x.shape[0] == 0:
+        return np.empty((0, 2))
+    out = model(p.to_leaf(x))
+    return np.column_stack([np.asarray(out.reflectance, float), np.asarray(out.transmittance, float)])
+
+
+def mapped_inversion(
+    reflectance,
+    transmittance,
+    parameterisation: Parameterisation | str,
+    *,
+    model: ForwardModel,
+    surrogate: ForwardModel,
+    start=None,
+    prior=None,
+    corrections: int = 5,
+    tol: float = 2.5e-4,
+    ftol: float = 1e-3,
+    progress: Progress = NO_PROGRESS,
+    **lm_options,
+) -> InversionResult:
+    """Fit W targets on ``surrogate`` and correct the fit by ``model`` (output space mapping).
+
+    :func:`harness.fit.inversion.invert` with ``surrogate=`` calls this; use that.
+
+    Parameters
+    ----------
+    reflectance, transmittance : array_like, shape (W,)
+        Target R and T factors (dimensionless), as for :func:`~harness.fit.inversion.invert`.
+    parameterisation : {"hyperblend", "physical"} or Parameterisation
+    model : callable
+        The model whose values are reported (POV-Ray renders): ``model(LeafParams)``.
+    surrogate : callable
+        A cheap model of the same physics that the optimiser runs on.
+    start : optional
+        Starting points as for ``invert``; default a :class:`~harness.fit.inversion.RenderedGrid`
+        evaluated on the surrogate.
+    prior : optional
+        Centre of the prior term (default the starting points), kept through every correction.
+    corrections : int
+        Largest number of corrections after the first model call (>= 0).
+    tol, ftol : float
+        Convergence on the model's values, and the stationary gain (see the module docstring).
+    progress : Progress
+        Counts the targets that finish.
+    **lm_options
+        ``invert``'s optimiser options for the surrogate fits (max_iterations, jacobian, ...).
+
+    Returns
+    -------
+    InversionResult
+        R and T are the model's; ``iterations`` and ``evaluations`` count model
+        evaluations per target (one per call), ``surrogate_evaluations`` the
+        surrogate's in all.
+    """
+    if corrections < 0:
+        raise ValueError(f"corrections must be >= 0, got {corrections}")
+    p = get_parameterisation(parameterisation)
+    r_all, t_all, valid = check_targets(reflectance, transmittance)
+    started = time.perf_counter()
+    counting = CountingModel(model)
+    cheap = CountingModel(surrogate)
+    if start is None and valid.any():
+        start = RenderedGrid.build(p, model=cheap)
+    x0_all = _starting_points(start, p, r_all, t_all, valid)
+    prior_all = x0_all if prior is None else _starting_points(prior, p, r_all, t_all, valid, "prior")
+    idx = np.flatnonzero(valid)
+    y = np.column_stack([r_all[idx], t_all[idx]])
+    centre = prior_all[idx]
+    options = dict(lm_options, tol=tol, ftol=ftol, model=cheap)
+
+    def surrogate_fit(targets, at, rows):
+        return invert(targets[:, 0], targets[:, 1], p, start=at, prior=centre[rows], **options).x
+
+    W = idx.size
+    status = np.full(W, RUNNING, dtype=object)
+    batches = np.zeros(W, int)
+    history: list[dict] = []
+    progress.start(W, f"fit {W} targets")
+    try:
+        x = surrogate_fit(y, x0_all[idx], np.arange(W)) if W else np.empty((0, p.size))
+        f = _timed(counting, p, x, history)
+        batches += 1
+        finished = 0
+        for k in range(corrections + 1):
+            status[(status == RUNNING) & (np.abs(f - y).max(axis=1) <= tol)] = CONVERGED
+            run = np.flatnonzero(status == RUNNING)
+            if k == corrections:
+                status[run] = MAX_ITERATIONS
+            progress.advance(int((status != RUNNING).sum()) - finished)
+            finished = int((status != RUNNING).sum())
+            if finished == W:
+                break
+            defect = f[run] - _values(cheap, p, x[run])
+            trial = surrogate_fit(feasible_targets(y[run] - defect), x[run], run)
+            f_trial = _timed(counting, p, trial, history)
+            batches[run] += 1
+            d_old = np.hypot(*(f[run] - y[run]).T)
+            d_new = np.hypot(*(f_trial - y[run]).T)
+            better = d_new < d_old
+            x[run[better]], f[run[better]] = trial[better], f_trial[better]
+            small = d_old - d_new < np.maximum(0.1 * tol, 0.1 * ftol * d_old)
+            within = np.abs(f[run] - y[run]).max(axis=1) <= tol
+            status[run[small & ~within]] = STATIONARY
+    finally:
+        progress.close()
+    return _result(p, valid, x0_all, x, f, r_all, t_all, status, batches, counting, cheap, history,
+                   time.perf_counter() - started)
+
+
+def _timed(model: CountingModel, p: Parameterisation, x: np.ndarray, history: list) -> np.ndarray:
+    """The model's values at x, with one history row."""
+    begin = time.perf_counter()
+    values = _values(model, p, x)
+    history.append({"active": int(x.shape[0]), "evaluations": int(x.shape[0]), "wall_s": time.perf_counter() - begin})
+    return values
+
+
+def _result(p, valid, x0_all, x, f, r_all, t_all, status, batches, counting, cheap, history,
+            wall_s) -> InversionResult:
+    """The result over all targets: NaN and ``skipped`` where a target was not valid."""
+    W_all = r_all.size
+    idx = np.flatnonzero(valid)
+    x_all = np.full((W_all, p.size), np.nan)
+    values = np.full((W_all, 2), np.nan)
+    status_all = np.full(W_all, SKIPPED, dtype=object)
+    batches_all = np.zeros(W_all, int)
+    x_all[idx], values[idx], status_all[idx], batches_all[idx] = x, f, status, batches
+    return InversionResult(
+        parameterisation=p,
+        x=x_all,
+        x0=x0_all,
+        reflectance=values[:, 0],
+        transmittance=values[:, 1],
+        target_reflectance=r_all,
+        target_transmittance=t_all,
+        status=status_all.astype(str),
+        iterations=batches_all,
+        evaluations=batches_all.copy(),
+        forward_calls=counting.calls,
+        total_evaluations=counting.evaluations,
+        renders=counting.render_count,
+        rendered=counting.rendered,
+        wall_s=wall_s,
+        scattering=counting.scattering,
+        history=tuple(history),
+        surrogate_evaluations=cheap.evaluations,
+    )

@@ -1,0 +1,127 @@
+"""The inversion searched on a surrogate and corrected by the model (output space mapping)."""
+
+import numpy as np
+import pytest
+
+from harness.fit.inversion import (
+    CONVERGED,
+    MAX_ITERATIONS,
+    SKIPPED,
+    STATIONARY,
+    CountingModel,
+    RenderedGrid,
+    closed_form_model,
+    invert,
+    make_model,
+)
+from harness.fit.space_mapping import feasible_targets
+from harness.model.hyperblend import HYPERBLEND, PHYSICAL
+from harness.model.params import LeafParams
+from harness.render.cache import RenderCache
+
+
+def biased(params: LeafParams):
+    """A surrogate that is not the model: the closed form with 2% more scattering and g raised by 0.01."""
+    return closed_form_model(LeafParams(params.sigma_a, params.sigma_s * 1.02, np.minimum(params.g + 0.01, 0.99),
+                                        params.thickness))
+
+
+def _targets(p, count, seed, model=closed_form_model):
+    """Targets of ``model`` at parameters spread over the search box (g 0-0.8), those with R + T <= 1."""
+    rng = np.random.default_rng(seed)
+    x = p.search_lower + (p.search_upper - p.search_lower) * rng.uniform(0.05, 0.95, (count, p.size))
+    x[:, 2] = rng.uniform(0.5, 0.9, count) if p is HYPERBLEND else rng.uniform(0.0, 0.8, count)
+    out = model(p.to_leaf(x))
+    keep = out.reflectance + out.transmittance <= 1
+    return out.reflectance[keep], out.transmittance[keep]
+
+
+def test_feasible_targets_clip_at_zero_and_scale_onto_r_plus_t_one():
+    y = np.array([[0.2, 0.3], [-0.01, 0.5], [0.7, 0.5], [0.0, 1.2]])
+    np.testing.assert_allclose(feasible_targets(y), [[0.2, 0.3], [0.0, 0.5], [0.7 / 1.2, 0.5 / 1.2], [0.0, 1.0]])
+
+
+@pytest.mark.parametrize("p", [HYPERBLEND, PHYSICAL], ids=lambda p: p.name)
+def test_a_biased_surrogate_corrected_by_the_model_converges_like_the_direct_fit(p):
+    r, t = _targets(p, 60, seed=3)
+    r, t = np.append(r, [0.45, np.nan]), np.append(t, [0.45, 0.2])  # out of reach; skipped
+    model = CountingModel(closed_form_model)
+    fit = invert(r, t, p, model=model, surrogate=biased)
+    direct = invert(r, t, p, model=closed_form_model, start=RenderedGrid.build(p, model=closed_form_model))
+    reachable = slice(0, r.size - 2)
+    # as many targets reached as the direct fit, each within tol on the model itself
+    assert (fit.status[reachable] == CONVERGED).sum() >= (direct.status[reachable] == CONVERGED).sum()
+    done = fit.status == CONVERGED
+    assert np.maximum(np.abs(fit.error_r[done]), np.abs(fit.error_t[done])).max() <= 2.5e-4
+    # out of reach, as close as the direct fit to first order in the surrogate's 2% error: measured
+    # 1.6e-5 closer (hyperblend) and 2.6e-5 farther (physical), of a distance of 0.42
+    assert fit.status[-2] == STATIONARY and fit.distance[-2] <= direct.distance[-2] + 5e-5
+    assert fit.status[-1] == SKIPPED and np.isnan(fit.x[-1]).all()
+    # the reported values are the model's, at the reported parameters
+    ok = fit.status != SKIPPED
+    again = closed_form_model(p.to_leaf(fit.x[ok]))
+    np.testing.assert_array_equal(again.reflectance, fit.reflectance[ok])
+    # a few model calls of one evaluation per target, not one call per iteration
+    assert fit.forward_calls == model.calls == len(fit.history) <= 6
+    assert fit.forward_calls < direct.forward_calls / 3
+    assert fit.total_evaluations == fit.evaluations.sum() == sum(h["evaluations"] for h in fit.history)
+    assert fit.surrogate_evaluations > fit.total_evaluations
+
+
+def test_the_model_as_its_own_surrogate_needs_one_correction_at_most():
+    r, t = _targets(HYPERBLEND, 20, seed=5)
+    r, t = np.append(r, 0.45), np.append(t, 0.45)
+    fit = invert(r, t, HYPERBLEND, model=closed_form_model, surrogate=closed_form_model)
+    # no defect: the correction refits the same targets and gains nothing
+    assert fit.forward_calls <= 2
+    assert fit.status[-1] == STATIONARY
+    plain = invert(r, t, HYPERBLEND, model=closed_form_model, start=RenderedGrid.build(HYPERBLEND, model=closed_form_model))
+    assert (fit.status == CONVERGED).sum() == (plain.status == CONVERGED).sum()
+
+
+def test_no_correction_left_ends_the_unconverged_targets_as_max_iterations():
+    fit = invert([0.45, 0.05], [0.45, 0.02], HYPERBLEND, model=closed_form_model, surrogate=biased, corrections=0)
+    assert fit.forward_calls == 1
+    assert fit.status[0] == MAX_ITERATIONS
+    with pytest.raises(ValueError, match="corrections must be >= 0"):
+        invert([0.1], [0.1], HYPERBLEND, model=closed_form_model, surrogate=biased, corrections=-1)
+
+
+def test_all_targets_skipped_calls_no_model():
+    model = CountingModel(closed_form_model)
+    fit = invert([np.nan, np.nan], [0.1, 0.2], HYPERBLEND, model=model, surrogate=biased)
+    assert model.calls == 0 and (fit.status == SKIPPED).all()
+
+
+def test_prior_defaults_to_the_start_and_otherwise_pulls_along_the_degenerate_set():
+    r, t = _targets(HYPERBLEND, 12, seed=7)
+    start = RenderedGrid.build(HYPERBLEND, model=closed_form_model)(r, t)
+    plain = invert(r, t, HYPERBLEND, model=closed_form_model, start=start)
+    same = invert(r, t, HYPERBLEND, model=closed_form_model, start=start, prior=start)
+    np.testing.assert_array_equal(plain.x, same.x)
+    # a heavy prior elsewhere moves the fit towards it, and costs fit
+    elsewhere = np.clip(start + 0.2 * (HYPERBLEND.search_upper - HYPERBLEND.search_lower), HYPERBLEND.search_lower,
+                        HYPERBLEND.search_upper)
+    pulled = invert(r, t, HYPERBLEND, model=closed_form_model, start=start, prior=elsewhere, prior_weight=0.3)
+    assert np.abs(pulled.x - elsewhere).sum() < np.abs(plain.x - elsewhere).sum()
+    with pytest.raises(ValueError, match=r"prior must have shape \(4,\)"):
+        invert(r, t, HYPERBLEND, model=closed_form_model, start=start, prior=[0.1, 0.2])
+
+
+@pytest.mark.requires_povray
+def test_renders_corrected_closed_form_matches_the_rendered_fit_in_fewer_calls(tmp_path):
+    p = HYPERBLEND
+    with make_model("single", cache=RenderCache(tmp_path)) as rendered:
+        r, t = _targets(p, 16, seed=11, model=rendered)
+        r, t = np.append(r, [0.45, 0.30]), np.append(t, [0.45, 0.10])  # out of reach of single scattering
+        counting = CountingModel(rendered)
+        fit = invert(r, t, p, model=counting, surrogate=closed_form_model)
+        direct = invert(r, t, p, model=rendered, start=RenderedGrid.build(p, model=rendered))
+        assert (fit.status[:-2] == CONVERGED).all() and (direct.status[:-2] == CONVERGED).all()
+        # out of reach: on an ANGERS leaf (2,051 wavelengths) the corrected fit was at most 6.1e-4
+        # farther in (R, T) than the rendered fit, and closer on average
+        assert (fit.distance[-2:] <= direct.distance[-2:] + 6.1e-4).all()
+        again = rendered(p.to_leaf(fit.x))
+        np.testing.assert_array_equal(again.reflectance, fit.reflectance)
+        np.testing.assert_array_equal(again.transmittance, fit.transmittance)
+        assert fit.forward_calls == counting.calls < direct.forward_calls / 3

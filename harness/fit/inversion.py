@@ -103,7 +103,7 @@ __all__ = [
     "CONVERGED", "GRID_DEPTHS", "GRID_G", "GRID_LOG_OFFSET", "GRID_WINDOW", "MAX_ITERATIONS", "RUNNING",
     "SCATTERING_MODELS", "SKIPPED", "STATIONARY", "CountingModel", "ForwardModel", "InversionResult", "RenderModel",
     "RenderedGrid", "StartingGuess", "TargetError", "check_targets", "closed_form_model", "fit_starting_guess",
-    "invert", "make_model", "polynomials_from_fit", "starting_guess_targets",
+    "invert", "make_model", "polynomials_from_fit", "result_over_targets", "starting_guess_targets", "starting_points",
 ]
 
 ForwardModel = Callable[[LeafParams], ReflectanceTransmittance]
@@ -529,8 +529,8 @@ def invert(
                 own.close()
     settings = _Settings(tol, max_iterations, jacobian, step * PHYSICAL_SCALE, prior_weight**2, ftol, refresh, patience)
     r_all, t_all, valid = check_targets(reflectance, transmittance)
-    x0_all = _starting_points(start, p, r_all, t_all, valid)
-    prior_all = x0_all if prior is None else _starting_points(prior, p, r_all, t_all, valid, "prior")
+    x0_all = starting_points(start, p, r_all, t_all, valid)
+    prior_all = x0_all if prior is None else starting_points(prior, p, r_all, t_all, valid, "prior")
     own = model is None
     counting = CountingModel(make_model(scattering, quality, cache=cache, workers=workers) if own else model)
     start_time = time.perf_counter()
@@ -819,37 +819,47 @@ def _next_step(s: _State, run: np.ndarray, settings: _Settings) -> None:
 
 def _finish(s: _State, counting: CountingModel, r_all, t_all, valid, x0_all, wall_s: float) -> InversionResult:
     """The result over all W_all targets: the state's rows where valid, NaN and ``skipped`` elsewhere."""
-    W_all, n = r_all.size, s.p.size
+    return result_over_targets(s.p, valid, x0_all, s.lo + s.span * s.u_cur, s.f_cur, r_all, t_all, s.status,
+                               s.iterations, s.evaluations, counting, wall_s, s.history)
+
+
+def result_over_targets(p: Parameterisation, valid, x0_all, x, values, r_all, t_all, status, iterations, evaluations,
+                        counting: CountingModel, wall_s: float, history, surrogate_evaluations: int = 0
+                        ) -> InversionResult:
+    """An :class:`InversionResult` over all W_all targets from the rows of the valid ones.
+
+    ``x`` (V, n), ``values`` (V, 2: R, T), ``status``, ``iterations`` and
+    ``evaluations`` (V,) belong to the V targets where ``valid``; the others get
+    NaN and ``skipped``.  The totals are ``counting``'s.
+    """
+    W_all = r_all.size
     idx = np.flatnonzero(valid)
-    x = np.full((W_all, n), np.nan)
-    fit_r = np.full(W_all, np.nan)
-    fit_t = np.full(W_all, np.nan)
+    x_all = np.full((W_all, p.size), np.nan)
+    fit = np.full((W_all, 2), np.nan)
     status_all = np.full(W_all, SKIPPED, dtype=object)
-    iters_all = np.zeros(W_all, int)
-    evals_all = np.zeros(W_all, int)
-    x[idx] = s.lo + s.span * s.u_cur
-    fit_r[idx], fit_t[idx] = s.f_cur[:, 0], s.f_cur[:, 1]
-    status_all[idx] = s.status
-    iters_all[idx] = s.iterations
-    evals_all[idx] = s.evaluations
+    iterations_all = np.zeros(W_all, int)
+    evaluations_all = np.zeros(W_all, int)
+    x_all[idx], fit[idx], status_all[idx] = x, values, status
+    iterations_all[idx], evaluations_all[idx] = iterations, evaluations
     return InversionResult(
-        parameterisation=s.p,
-        x=x,
+        parameterisation=p,
+        x=x_all,
         x0=x0_all,
-        reflectance=fit_r,
-        transmittance=fit_t,
+        reflectance=fit[:, 0],
+        transmittance=fit[:, 1],
         target_reflectance=r_all,
         target_transmittance=t_all,
         status=status_all.astype(str),
-        iterations=iters_all,
-        evaluations=evals_all,
+        iterations=iterations_all,
+        evaluations=evaluations_all,
         forward_calls=counting.calls,
         total_evaluations=counting.evaluations,
         renders=counting.render_count,
         rendered=counting.rendered,
         wall_s=wall_s,
         scattering=counting.scattering,
-        history=tuple(s.history),
+        history=tuple(history),
+        surrogate_evaluations=surrogate_evaluations,
     )
 
 
@@ -857,8 +867,25 @@ def _finish(s: _State, counting: CountingModel, r_all, t_all, valid, x0_all, wal
 _Q_UPPER = np.array([np.inf, np.inf, MAX_G])
 
 
-def _starting_points(start, p: Parameterisation, r, t, valid, name: str = "start") -> np.ndarray:
-    """(W, n) starting points inside the search box (NaN rows for skipped targets)."""
+def starting_points(start, p: Parameterisation, r, t, valid, name: str = "start") -> np.ndarray:
+    """(W, n) points inside the search box (NaN rows for skipped targets), from :func:`invert`'s ``start``.
+
+    Parameters
+    ----------
+    start : None, array_like of shape (n,) or (W, n), or callable
+        None (the parameterisation's ``default_start``), points, or ``start(R, T) -> (W, n)``.
+    p : Parameterisation
+    r, t : ndarray, shape (W,)
+        Targets (R, T factors, dimensionless); ``start`` is called on the valid ones.
+    valid : ndarray of bool, shape (W,)
+    name : str
+        What the points are, for error messages ("start", "prior").
+
+    Returns
+    -------
+    ndarray, shape (W, n)
+        In the parameterisation's units, clipped to its search box.
+    """
     W = r.size
     if start is None:
         x0 = np.tile(p.default_start, (W, 1))

@@ -42,15 +42,15 @@ from harness.fit.inversion import (
     CONVERGED,
     MAX_ITERATIONS,
     RUNNING,
-    SKIPPED,
     STATIONARY,
     CountingModel,
     ForwardModel,
     InversionResult,
     RenderedGrid,
-    _starting_points,
+    starting_points,
     check_targets,
     invert,
+    result_over_targets,
 )
 from harness.model.hyperblend import Parameterisation, parameterisation as get_parameterisation
 from harness.progress import NO_PROGRESS, Progress
@@ -136,8 +136,8 @@ def mapped_inversion(
     cheap = CountingModel(surrogate)
     if start is None and valid.any():
         start = RenderedGrid.build(p, model=cheap)
-    x0_all = _starting_points(start, p, r_all, t_all, valid)
-    prior_all = x0_all if prior is None else _starting_points(prior, p, r_all, t_all, valid, "prior")
+    x0_all = starting_points(start, p, r_all, t_all, valid)
+    prior_all = x0_all if prior is None else starting_points(prior, p, r_all, t_all, valid, "prior")
     idx = np.flatnonzero(valid)
     y = np.column_stack([r_all[idx], t_all[idx]])
     centre = prior_all[idx]
@@ -178,8 +178,8 @@ def mapped_inversion(
             status[run[small & ~within]] = STATIONARY
     finally:
         progress.close()
-    return _result(p, valid, x0_all, x, f, r_all, t_all, status, batches, counting, cheap, history,
-                   time.perf_counter() - started)
+    return result_over_targets(p, valid, x0_all, x, f, r_all, t_all, status, batches, batches, counting,
+                               time.perf_counter() - started, history, surrogate_evaluations=cheap.evaluations)
 
 
 def _timed(model: CountingModel, p: Parameterisation, x: np.ndarray, history: list) -> np.ndarray:
@@ -188,35 +188,3 @@ def _timed(model: CountingModel, p: Parameterisation, x: np.ndarray, history: li
     values = _values(model, p, x)
     history.append({"active": int(x.shape[0]), "evaluations": int(x.shape[0]), "wall_s": time.perf_counter() - begin})
     return values
-
-
-def _result(p, valid, x0_all, x, f, r_all, t_all, status, batches, counting, cheap, history,
-            wall_s) -> InversionResult:
-    """The result over all targets: NaN and ``skipped`` where a target was not valid."""
-    W_all = r_all.size
-    idx = np.flatnonzero(valid)
-    x_all = np.full((W_all, p.size), np.nan)
-    values = np.full((W_all, 2), np.nan)
-    status_all = np.full(W_all, SKIPPED, dtype=object)
-    batches_all = np.zeros(W_all, int)
-    x_all[idx], values[idx], status_all[idx], batches_all[idx] = x, f, status, batches
-    return InversionResult(
-        parameterisation=p,
-        x=x_all,
-        x0=x0_all,
-        reflectance=values[:, 0],
-        transmittance=values[:, 1],
-        target_reflectance=r_all,
-        target_transmittance=t_all,
-        status=status_all.astype(str),
-        iterations=batches_all,
-        evaluations=batches_all.copy(),
-        forward_calls=counting.calls,
-        total_evaluations=counting.evaluations,
-        renders=counting.render_count,
-        rendered=counting.rendered,
-        wall_s=wall_s,
-        scattering=counting.scattering,
-        history=tuple(history),
-        surrogate_evaluations=cheap.evaluations,
-    )

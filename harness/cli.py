@@ -129,6 +129,10 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--grid-g", type=float, nargs="+", default=None, help="asymmetries of the start grid")
     rep.add_argument("--parameterisation", nargs="+", default=["hyperblend", "physical"], help="parameterisations")
     rep.add_argument("--start", choices=("grid", "polynomial"), default="grid", help="starting points")
+    rep.add_argument("--search", choices=("renders", "closed-form"), default="renders",
+                     help="single scattering's fits: renders = every iteration rendered (HyperBlend's way); "
+                     "closed-form = searched on the closed-form single scattering and corrected by a few renders "
+                     "(output space mapping, about 8x faster at 1 nm; every reported R, T is a render's)")
     rep.add_argument("--tol", type=float, default=2.5e-4, help="max(|dR|, |dT|) that counts as fitted")
     rep.add_argument("--max-iterations", type=int, default=30, help="optimiser iterations at most")
     rep.add_argument("--no-surfaces", action="store_true", help="skip parameter surfaces and the inversion comparison")
@@ -462,7 +466,7 @@ def _reproduce(args, argv) -> int:
             targets=target_set, target_files=files, columns=args.columns, scale=args.scale, angers_dir=args.angers,
             leaves=args.leaves, step_nm=args.step,
             wavelength_min=args.wl_min, wavelength_max=args.wl_max, scattering=tuple(args.scattering),
-            parameterisations=tuple(args.parameterisation), start=args.start, tol=args.tol,
+            parameterisations=tuple(args.parameterisation), start=args.start, search=args.search, tol=args.tol,
             max_iterations=args.max_iterations, quality=quality, workers=args.workers, cache=cache,
             surfaces=not args.no_surfaces, lattice_step=tuple(args.lattice_step),
             comparison_targets=args.comparison_targets, degeneracy_starts=args.degeneracy_starts,

@@ -276,3 +276,11 @@ def test_reproduce_on_a_pipe_draws_no_bar(tmp_path, monkeypatch, capsys):
     manifest = json.loads((tmp_path / "results" / "reproduce-leafA" / "manifest.json").read_text())
     assert manifest["targets"]["ids"] == ["leafA"]
     assert "leafA.csv" in manifest["targets"]["description"] and str(tmp_path / "leafA.csv") in manifest["command"]
+
+
+def test_reproduce_search_reaches_the_config(tmp_path, monkeypatch):
+    seen = _stop_at_the_first_render(monkeypatch)
+    assert main(_reproduce_argv(tmp_path, "prospect", extra=["--leaves", "1"])) == 2
+    assert seen["config"].search == "renders"
+    assert main(_reproduce_argv(tmp_path, "prospect", extra=["--leaves", "1", "--search", "closed-form"])) == 2
+    assert seen["config"].search == "closed-form"

@@ -125,3 +125,26 @@ def test_renders_corrected_closed_form_matches_the_rendered_fit_in_fewer_calls(t
         np.testing.assert_array_equal(again.reflectance, fit.reflectance)
         np.testing.assert_array_equal(again.transmittance, fit.transmittance)
         assert fit.forward_calls == counting.calls < direct.forward_calls / 3
+
+
+def test_the_reproduction_searches_single_scattering_on_the_closed_form_when_asked():
+    from harness.fit.reproduce import ReproduceConfig, reproduce
+    from harness.report.reproduce import summary
+
+    counted = {}
+
+    def factory(scattering):
+        counted[scattering] = CountingModel(biased)  # a model that is not the surrogate
+        return counted[scattering]
+
+    config = ReproduceConfig(targets="prospect", leaves=1, step_nm=50, scattering=("single",),
+                             parameterisations=("physical",), search="closed-form", surfaces=False,
+                             degeneracy_starts=0, profile_effects=False)
+    rep = reproduce(config, model_factory=factory)
+    fit = rep.run("single", "physical").fit
+    assert fit.surrogate_evaluations > 0 and fit.forward_calls <= 6
+    # the grid, then the model's corrections only: one evaluation per target and call
+    assert counted["single"].calls == 1 + fit.forward_calls
+    assert "corrected by renders" in summary(rep)
+    with pytest.raises(ValueError, match="search must be one of"):
+        ReproduceConfig(search="scipy")

@@ -57,6 +57,7 @@ from harness.fit.inversion import (
     InversionResult,
     RenderedGrid,
     StartingGuess,
+    closed_form_model,
     invert,
     make_model,
     polynomials_from_fit,
@@ -72,12 +73,14 @@ from harness.progress import NO_PROGRESS, Progress
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["MIN_SURFACE_POINTS", "TARGET_SETS", "DegeneracyExperiment", "ModelRun", "ReproduceConfig", "Reproduction",
+__all__ = ["MIN_SURFACE_POINTS", "SEARCHES", "TARGET_SETS", "DegeneracyExperiment", "ModelRun", "ReproduceConfig", "Reproduction",
            "StageProgress", "TargetSet", "default_angers_dir", "degeneracy_experiment", "forward_model", "load_targets",
            "reproduce"]
 
 #: Values of :attr:`ReproduceConfig.targets`.
 TARGET_SETS = ("auto", "angers", "prospect", "files")
+#: Values of :attr:`ReproduceConfig.search`.
+SEARCHES = ("renders", "closed-form")
 #: Fewest converged lattice points that make parameter surfaces.
 MIN_SURFACE_POINTS = 12
 
@@ -107,6 +110,9 @@ class ReproduceConfig:
     scattering: tuple[str, ...] = ("single",)  # add "multiple" explicitly: ~1-3 s per evaluation on 2 cores
     parameterisations: tuple[str, ...] = ("hyperblend", "physical")
     start: str = "grid"
+    # single scattering's fits: "renders" (every iteration rendered) or "closed-form" (searched on the
+    # closed form and corrected by renders, harness.fit.space_mapping); multiple scattering keeps its model
+    search: str = "renders"
     tol: float = 2.5e-4
     max_iterations: int = 30
     quality: MediaQuality = field(default_factory=MediaQuality)
@@ -134,6 +140,8 @@ class ReproduceConfig:
             raise ValueError(f"multiple_model must be table or render, got {self.multiple_model!r}")
         if self.start not in ("grid", "polynomial"):
             raise ValueError(f"start must be grid or polynomial, got {self.start!r}")
+        if self.search not in SEARCHES:
+            raise ValueError(f"search must be one of {SEARCHES}, got {self.search!r}")
         if self.leaves < 1 or self.step_nm <= 0 or self.wavelength_max < self.wavelength_min:
             raise ValueError("need leaves >= 1, step_nm > 0 and wavelength_max >= wavelength_min")
         for p in self.parameterisations:
@@ -328,6 +336,8 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
             r_all, t_all = targets.reflectance.reshape(-1), targets.transmittance.reshape(-1)
             t1 = time.perf_counter()
             options = dict(model=model, tol=config.tol, max_iterations=config.max_iterations, progress=stage)
+            if scattering == "single" and config.search == "closed-form":
+                options["surrogate"] = closed_form_model
             if config.start == "grid":
                 # the synthetic targets of Figure 3 ride in the same batches as the leaves
                 both = invert(np.concatenate([ra, r_all]), np.concatenate([ta, t_all]), p, start=grid, **options)

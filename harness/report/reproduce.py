@@ -348,7 +348,9 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
         f"{rep.targets.wavelength_nm[-1]:g} nm at {cfg.step_nm:g} nm.  Start: {cfg.start} "
         f"({'nearest of a grid of real renders' if cfg.start == 'grid' else 'polynomials in absorption, as in the paper'}); "
         f"tolerance max(|dR|, |dT|) <= {cfg.tol:g}; at most {cfg.max_iterations} iterations.  Detector: nadir "
-        f"(HyperBlend's cameras){'' if cfg.detector == 'nadir' else f'; multiple scattering: {cfg.detector}'}.",
+        f"(HyperBlend's cameras){'' if cfg.detector == 'nadir' else f'; multiple scattering: {cfg.detector}'}."
+        + ("  Single scattering searched on its closed form and corrected by renders (output space mapping); "
+           "every reported R and T is a render's." if cfg.search == "closed-form" else ""),
         "",
     ]
     paper = [f"paper (Blender, {PAPER['leaves']} birch leaves)", "hyperblend", PAPER["rmse_r"], PAPER["rmse_t"], "",

@@ -2,6 +2,7 @@
 
 Run: python benchmarks/inversion_speed.py [--repeats 3] [--leaves 1] [--angers DIR --leaf ID]
         [--parameterisation hyperblend] [--jacobian broyden] [--scattering single] [--scipy] [--mapped]
+        [--anchors]
 
 Each repeat fits the leaf (or ``--leaves`` copies of the leaf set, batched
 together) from an empty render cache: the grid of real renders that gives the
@@ -16,6 +17,14 @@ surrogate=closed_form_model)``, output space mapping: a few render calls of one
 evaluation per wavelength), with its start grid on the closed form too; printed
 beside the direct fit with the ratio of medians, and how far the two fits' (R, T)
 distances to the targets differ.
+
+``--anchors`` times, in the same run and on the same leaf, what the field would use
+instead: PROSPECT-D inverted on the whole spectrum (prosail, the loop's anchor,
+:func:`harness.fit.prospect_anchor.invert_prospect`), and iadpython's inverse
+adding-doubling (IAD; Prahl et al. 1993) per wavelength with g held at 0.5 (two
+measurements, two unknowns), one ``Experiment`` for every wavelength so that its
+start grid is computed once, on every ``--iad-every``-th wavelength and scaled to the
+leaf.  HyperBlend 0.1's published figure is about 11 s per wavelength (Blender).
 
 ``--scipy`` adds a count on the closed-form model (no renders): the same
 targets fitted per wavelength by ``scipy.optimize.least_squares`` (dogbox,
@@ -147,6 +156,35 @@ def scipy_comparison(args, r, t) -> None:
               f"{rounds[reach].max()} | {(err[reach] <= args.tol).mean():.1%} | {dist[reach].mean():.2g} | |")
 
 
+def anchors(args, wl, r, t) -> None:
+    """Wall time of a PROSPECT-D inversion and of IAD on the same leaf, this run."""
+    import iadpython
+
+    from harness.fit.prospect_anchor import invert_prospect
+
+    start = time.perf_counter()
+    fit = invert_prospect(wl, r, t)
+    prospect_s = time.perf_counter() - start
+    pick = np.arange(0, wl.size, args.iad_every)
+    sample = iadpython.Sample(a=0.5, b=1.0, g=0.5, n=1.0, n_above=1.0, n_below=1.0, quad_pts=8)
+    experiment = iadpython.Experiment(r=float(r[0]), t=float(t[0]), sample=sample)
+    experiment.num_spheres = 0  # R and T are already the leaf's total factors
+    experiment.default_g = 0.5
+    start = time.perf_counter()
+    for k in pick:
+        experiment.m_r, experiment.m_t = float(r[k]), float(t[k])
+        experiment.invert_scalar_rt()
+    iad_s = (time.perf_counter() - start) / pick.size
+    print("\nanchors, same run, same leaf:\n")
+    print("| method | wall s per leaf | s per wavelength |")
+    print("|---|---|---|")
+    print(f"| PROSPECT-D whole-spectrum inversion (prosail; {len(fit.values)} parameters, {fit.evaluations} runs, "
+          f"{wl.size} wavelengths) | {prospect_s:.2f} | |")
+    print(f"| iadpython inverse adding-doubling, g 0.5 ({pick.size} wavelengths timed) | {iad_s * wl.size:.0f} "
+          f"(scaled) | {iad_s:.3f} |")
+    print(f"| HyperBlend 0.1 (published, Blender, 4-core CPU) | {11.0 * wl.size:.0f} (scaled) | about 11 |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3, help="timed runs with renders (0: none, e.g. with --scipy)")
@@ -165,6 +203,9 @@ def main() -> None:
     parser.add_argument("--scipy", action="store_true", help="also count scipy per wavelength on the closed form")
     parser.add_argument("--mapped", action="store_true",
                         help="also time the fit searched on the closed form and corrected by renders")
+    parser.add_argument("--anchors", action="store_true",
+                        help="also time PROSPECT-D's inversion and iadpython's IAD on the same leaf")
+    parser.add_argument("--iad-every", type=int, default=20, help="IAD on every k-th wavelength (scaled to the leaf)")
     args = parser.parse_args()
     if args.mapped and args.scattering != "single":
         parser.error("--mapped corrects the closed-form single scattering: it needs --scattering single")
@@ -203,6 +244,8 @@ def main() -> None:
               f"vs {np.mean(runs['direct'][0]['distance']):.6f}")
     if args.scipy:
         scipy_comparison(args, r, t)
+    if args.anchors:
+        anchors(args, wl, r, t)
 
 
 if __name__ == "__main__":

@@ -80,7 +80,7 @@ def one_run(args, r, t, mapped: bool = False) -> dict:
             model = CountingModel(base)
             start = time.perf_counter()
             if mapped:
-                grid, grid_s = None, 0.0  # the surrogate's grid: inside the fit, no render
+                grid, grid_s = None, float("nan")  # the surrogate's grid: inside the fit, no render
                 options = {"surrogate": closed_form_model}
             else:
                 grid = RenderedGrid.build(p, model=model)
@@ -167,22 +167,25 @@ def anchors(args, wl, r, t) -> None:
     prospect_s = time.perf_counter() - start
     pick = np.arange(0, wl.size, args.iad_every)
     sample = iadpython.Sample(a=0.5, b=1.0, g=0.5, n=1.0, n_above=1.0, n_below=1.0, quad_pts=8)
-    experiment = iadpython.Experiment(r=float(r[0]), t=float(t[0]), sample=sample)
-    experiment.num_spheres = 0  # R and T are already the leaf's total factors
-    experiment.default_g = 0.5
+    experiment = iadpython.Experiment(r=float(r[0]), t=float(t[0]), sample=sample, default_g=0.5)
+    start = time.perf_counter()
+    experiment.invert_scalar_rt()  # the first inversion computes the start grid of g 0.5
+    grid_s = time.perf_counter() - start
     start = time.perf_counter()
     for k in pick:
         experiment.m_r, experiment.m_t = float(r[k]), float(t[k])
         experiment.invert_scalar_rt()
     iad_s = (time.perf_counter() - start) / pick.size
-    print("\nanchors, same run, same leaf:\n")
+    print("\nanchors on the same leaf, this run:\n")
     print("| method | wall s per leaf | s per wavelength |")
     print("|---|---|---|")
     print(f"| PROSPECT-D whole-spectrum inversion (prosail; {len(fit.values)} parameters, {fit.evaluations} runs, "
           f"{wl.size} wavelengths) | {prospect_s:.2f} | |")
-    print(f"| iadpython inverse adding-doubling, g 0.5 ({pick.size} wavelengths timed) | {iad_s * wl.size:.0f} "
-          f"(scaled) | {iad_s:.3f} |")
-    print(f"| HyperBlend 0.1 (published, Blender, 4-core CPU) | {11.0 * wl.size:.0f} (scaled) | about 11 |")
+    print(f"| iadpython inverse adding-doubling, g 0.5, 8 quadrature points, index-matched faces (grid "
+          f"{grid_s:.2f} s once, then {pick.size} wavelengths timed) | {grid_s + iad_s * wl.size:.0f} "
+          f"(grid + {wl.size} x per wavelength) | {iad_s:.3f} |")
+    print(f"\npublished, not run: HyperBlend 0.1 (Blender, 4-core CPU) about 11 s per wavelength, "
+          f"{11.0 * wl.size:.0f} s for {wl.size} wavelengths")
 
 
 def main() -> None:
@@ -240,8 +243,8 @@ def main() -> None:
         gap = gap[np.isfinite(gap)]
         print(f"\nmapped vs direct: x{ratio:.2f} faster (ratio of medians); (R, T) distance to the target, mapped "
               f"minus direct: median {np.median(gap):.2g}, 99th percentile {np.percentile(gap, 99):.2g}, largest "
-              f"{gap.max():.2g}, smallest {gap.min():.2g}; mean distance {np.mean(runs['mapped'][0]['distance']):.6f} "
-              f"vs {np.mean(runs['direct'][0]['distance']):.6f}")
+              f"{gap.max():.2g}, smallest {gap.min():.2g}; mean distance {np.nanmean(runs['mapped'][0]['distance']):.6f} "
+              f"vs {np.nanmean(runs['direct'][0]['distance']):.6f}")
     if args.scipy:
         scipy_comparison(args, r, t)
     if args.anchors:

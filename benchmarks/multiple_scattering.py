@@ -5,10 +5,13 @@ Leaf-like slabs (albedo 0.5-0.999, tau 0.5-10, three shared g values) through
 ``forward(params, scattering="multiple")`` with a fresh cache each repeat.  The
 cost is linear in the number of tiles (up to three slabs each), so the time per
 1,000 evaluations is the measured time scaled by 1000 / sets (printed as such).
-``--table``: the multiple-scattering table of :mod:`harness.render.tabulated` (630 rendered
-slabs) from the render cache (default cache; it renders what is missing, about
-20 minutes on 2 cores from an empty one), and the rate at which it evaluates
-100,000 slabs by interpolation.
+``--table``: the reproduction's multiple-scattering table
+(:func:`harness.render.order_table.build_tabulated_model`: 19 tau x 33 albedo x 10 g
+nodes read from the orders of 190 conservative slabs; about 9 minutes on 2 cores from an
+empty cache) from the render cache (default cache; it renders what is missing), and the
+rate at which it evaluates 100,000 slabs by interpolation.  ``--albedo-table``: the same
+for the earlier table of 630 slabs rendered albedo by albedo
+(``TabulatedModel.build()``, about 20 minutes from an empty cache).
 Not a timed test: it prints medians on whatever machine it runs on.
 """
 
@@ -31,6 +34,7 @@ from peak_memory import PeakMemory  # noqa: E402
 from harness.render.cache import RenderCache  # noqa: E402
 from harness.render.forward import forward  # noqa: E402
 from harness.model.params import LeafParams  # noqa: E402
+from harness.render.order_table import build_tabulated_model  # noqa: E402
 from harness.render.tabulated import TabulatedModel, held_out_slabs  # noqa: E402
 
 
@@ -46,10 +50,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sets", type=int, default=48)
     parser.add_argument("--repeats", type=int, default=1)
-    parser.add_argument("--table", action="store_true", help="the rendered table instead (see above)")
+    parser.add_argument("--table", action="store_true", help="the table from rendered orders instead (see above)")
+    parser.add_argument("--albedo-table", action="store_true", help="the table rendered albedo by albedo instead")
     args = parser.parse_args()
-    if args.table:
-        table_rate()
+    if args.table or args.albedo_table:
+        table_rate(build_tabulated_model if args.table else TabulatedModel.build)
         return
     params = leaf_like_sets(args.sets)
     times, renders, orders, peak = [], [], None, 0.0
@@ -71,17 +76,17 @@ def main() -> None:
     print(f"peak RSS (this process and its POV-Ray children): {peak:.0f} MiB")
 
 
-def table_rate(evaluations: int = 100_000) -> None:
+def table_rate(build, evaluations: int = 100_000) -> None:
     with PeakMemory() as memory:
         start = time.perf_counter()
-        table = TabulatedModel.build()
+        table = build()
         built = time.perf_counter() - start
         slabs = held_out_slabs(evaluations)
         start = time.perf_counter()
         table(slabs)
         rate = evaluations / (time.perf_counter() - start)
     print(f"{platform.node()} ({os.cpu_count()} CPUs), {time.strftime('%Y-%m-%d')}")
-    print(f"table of {table.reflectance.size} slabs: {built:.1f} s to build from the render cache")
+    print(f"table of {table.reflectance.size} nodes: {built:.1f} s to build with the render cache")
     print(f"{evaluations:,} evaluations by interpolation: {rate:,.0f} per second; peak RSS {memory.peak_mib:.0f} MiB")
 
 

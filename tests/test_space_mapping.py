@@ -52,7 +52,7 @@ def test_a_biased_surrogate_corrected_by_the_model_converges_like_the_direct_fit
     # as many targets reached as the direct fit, each within tol on the model itself
     assert (fit.status[reachable] == CONVERGED).sum() >= (direct.status[reachable] == CONVERGED).sum()
     done = fit.status == CONVERGED
-    assert np.maximum(np.abs(fit.error_r[done]), np.abs(fit.error_t[done])).max() <= 2.5e-4
+    assert np.abs(fit.error_r[done]).max() <= 2.5e-4 and np.abs(fit.error_t[done]).max() <= 2.5e-4
     # out of reach, as close as the direct fit to first order in the surrogate's 2% error: measured
     # 1.6e-5 closer (hyperblend) and 2.6e-5 farther (physical), of a distance of 0.42
     assert fit.status[-2] == STATIONARY and fit.distance[-2] <= direct.distance[-2] + 5e-5
@@ -65,7 +65,6 @@ def test_a_biased_surrogate_corrected_by_the_model_converges_like_the_direct_fit
     assert fit.forward_calls == model.calls == len(fit.history) <= 6
     assert fit.forward_calls < direct.forward_calls / 3
     assert fit.total_evaluations == fit.evaluations.sum() == sum(h["evaluations"] for h in fit.history)
-    assert fit.surrogate_evaluations > fit.total_evaluations
 
 
 def test_the_model_as_its_own_surrogate_needs_one_correction_at_most():
@@ -91,6 +90,79 @@ def test_all_targets_skipped_calls_no_model():
     model = CountingModel(closed_form_model)
     fit = invert([np.nan, np.nan], [0.1, 0.2], HYPERBLEND, model=model, surrogate=biased)
     assert model.calls == 0 and (fit.status == SKIPPED).all()
+    assert fit.forward_calls == len(fit.history) == 0
+
+
+def wrong(params: LeafParams):
+    """A poor surrogate: absorption 1.3 times too strong, scattering 1.3 times too weak."""
+    return closed_form_model(LeafParams(params.sigma_a * 1.3, params.sigma_s / 1.3, params.g, params.thickness))
+
+
+@pytest.mark.parametrize("p", [HYPERBLEND, PHYSICAL], ids=lambda p: p.name)
+def test_a_correction_that_moves_a_target_farther_is_undone(p):
+    calls = []
+
+    def model(params):
+        calls.append(closed_form_model(params))
+        return calls[-1]
+
+    r, t = _targets(p, 60, seed=3)
+    r, t = np.append(r, [0.45, 0.3, 0.5]), np.append(t, [0.45, 0.4, 0.1])
+    fit = invert(r, t, p, model=model, surrogate=wrong)
+    first = np.hypot(calls[0].reflectance - r, calls[0].transmittance - t)  # the surrogate's optimum
+    # without the undo, 3 targets of each set ended farther than the first call left them
+    assert (fit.distance <= first).all()
+    assert (fit.distance < first).sum() >= 0.9 * r.size  # and the corrections help nearly everywhere
+
+
+class _Counted:
+    """A Progress that records what it is told."""
+
+    def __init__(self):
+        self.starts, self.advanced, self.closed = [], 0, 0
+
+    def start(self, total, label):
+        self.starts.append(total)
+
+    def advance(self, n=1):
+        self.advanced += n
+
+    def close(self):
+        self.closed += 1
+
+
+@pytest.mark.parametrize("corrections", [0, 1, 5])
+def test_progress_counts_every_valid_target_once(corrections):
+    r, t = _targets(HYPERBLEND, 30, seed=9)
+    r, t = np.append(r, [0.45, np.nan]), np.append(t, [0.45, 0.1])
+    progress = _Counted()
+    fit = invert(r, t, HYPERBLEND, model=closed_form_model, surrogate=wrong, corrections=corrections,
+                 progress=progress)
+    valid = int((fit.status != SKIPPED).sum())
+    assert progress.starts == [valid] and progress.advanced == valid and progress.closed == 1
+
+
+def test_every_surrogate_fit_keeps_the_original_prior(monkeypatch):
+    import harness.fit.space_mapping as space_mapping
+
+    priors = []
+    real = space_mapping.invert
+
+    def spy(*args, **kwargs):
+        priors.append(np.array(kwargs["prior"]))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(space_mapping, "invert", spy)
+    r, t = _targets(HYPERBLEND, 20, seed=13)
+    r, t = np.append(r, 0.45), np.append(t, 0.45)
+    start = RenderedGrid.build(HYPERBLEND, model=closed_form_model)(r, t)
+    elsewhere = np.clip(start + 0.1, HYPERBLEND.search_lower, HYPERBLEND.search_upper)
+    invert(r, t, HYPERBLEND, model=closed_form_model, surrogate=wrong, start=start, prior=elsewhere)
+    assert len(priors) >= 2  # the first fit and at least one correction
+    for prior in priors:  # each correction's rows are a subset of the targets, in order
+        rows = [int(np.flatnonzero((elsewhere == row).all(axis=1))[0]) for row in prior]
+        assert rows == sorted(rows)
+        np.testing.assert_array_equal(prior, elsewhere[rows])
 
 
 def test_prior_defaults_to_the_start_and_otherwise_pulls_along_the_degenerate_set():
@@ -118,8 +190,8 @@ def test_renders_corrected_closed_form_matches_the_rendered_fit_in_fewer_calls(t
         fit = invert(r, t, p, model=counting, surrogate=closed_form_model)
         direct = invert(r, t, p, model=rendered, start=RenderedGrid.build(p, model=rendered))
         assert (fit.status[:-2] == CONVERGED).all() and (direct.status[:-2] == CONVERGED).all()
-        # out of reach: on an ANGERS leaf (2,051 wavelengths) the corrected fit was at most 6.1e-4
-        # farther in (R, T) than the rendered fit, and closer on average
+        # out of reach: here 6.9e-3 closer and 2e-7 farther than the rendered fit; the bound is the
+        # largest gap over the 2,051 wavelengths of an ANGERS leaf (an03r0001), 6.1e-4 farther
         assert (fit.distance[-2:] <= direct.distance[-2:] + 6.1e-4).all()
         again = rendered(p.to_leaf(fit.x))
         np.testing.assert_array_equal(again.reflectance, fit.reflectance)

@@ -103,7 +103,8 @@ __all__ = [
     "CONVERGED", "GRID_DEPTHS", "GRID_G", "GRID_LOG_OFFSET", "GRID_WINDOW", "MAX_ITERATIONS", "RUNNING",
     "SCATTERING_MODELS", "SKIPPED", "STATIONARY", "CountingModel", "ForwardModel", "InversionResult", "RenderModel",
     "RenderedGrid", "StartingGuess", "TargetError", "check_targets", "closed_form_model", "fit_starting_guess",
-    "invert", "make_model", "polynomials_from_fit", "result_over_targets", "starting_guess_targets", "starting_points",
+    "invert", "make_model", "negligible_gain", "polynomials_from_fit", "result_over_targets", "starting_guess_targets",
+    "starting_points", "within_tolerance",
 ]
 
 ForwardModel = Callable[[LeafParams], ReflectanceTransmittance]
@@ -447,7 +448,8 @@ def invert(
     workers: int | None = None,
     progress: Progress = NO_PROGRESS,
 ) -> InversionResult:
-    """Fit leaf parameters to W targets (R, T) at once; one forward batch per iteration.
+    """Fit leaf parameters to W targets (R, T) at once; one forward batch per iteration (with a
+    ``surrogate``: one batch per correction).
 
     Parameters
     ----------
@@ -485,9 +487,9 @@ def invert(
     patience : int
         A problem whose (R, T) distance fell by less than
         max(tol / 10, ftol * distance / 10) over this many batches is stationary.
-    prior : None or array_like of shape (n,) or (W, n)
-        Centre of the prior term, in the parameterisation's units; default the
-        starting points.
+    prior : None, array_like of shape (n,) or (W, n), or callable
+        Centre of the prior term, in the parameterisation's units, as ``start``
+        (clipped to the search box); default the starting points.
     surrogate : callable, optional
         A cheap model of the same physics (such as :func:`closed_form_model` for
         POV-Ray's single scattering).  The optimiser then runs on it, and
@@ -505,7 +507,10 @@ def invert(
     Returns
     -------
     InversionResult
-        Fitted parameters, their R and T, statuses and evaluation counts.
+        Fitted parameters, their R and T, statuses and evaluation counts.  With
+        a ``surrogate``, R and T are ``model``'s, ``iterations`` and
+        ``evaluations`` count its calls per target, and ``surrogate_evaluations``
+        the surrogate's evaluations.
 
     Raises
     ------
@@ -515,6 +520,8 @@ def invert(
     p = get_parameterisation(parameterisation)
     if jacobian not in ("broyden", "fd"):
         raise ValueError(f"jacobian must be 'broyden' or 'fd', got {jacobian!r}")
+    if corrections < 0:
+        raise ValueError(f"corrections must be >= 0, got {corrections}")
     options = dict(tol=tol, max_iterations=max_iterations, jacobian=jacobian, step=step, prior_weight=prior_weight,
                    ftol=ftol, refresh=refresh, patience=patience)
     if surrogate is not None:
@@ -522,7 +529,8 @@ def invert(
 
         own = make_model(scattering, quality, cache=cache, workers=workers) if model is None else None
         try:
-            return mapped_inversion(reflectance, transmittance, p, model=own or model, surrogate=surrogate,
+            return mapped_inversion(reflectance, transmittance, p, model=model if own is None else own,
+                                    surrogate=surrogate,
                                     start=start, prior=prior, corrections=corrections, progress=progress, **options)
         finally:
             if own is not None:
@@ -754,12 +762,22 @@ def _move(s: _State, b: _Batch, j: _Judgement) -> None:
     s.nu[act] = np.where(j.accept, 2.0, s.nu[act] * 2.0)
 
 
+def within_tolerance(values: np.ndarray, targets: np.ndarray, tol: float) -> np.ndarray:
+    """(K,) whether max(|R - R_target|, |T - T_target|) <= tol, for (K, 2) values and targets."""
+    return np.abs(values - targets).max(axis=1) <= tol
+
+
+def negligible_gain(before: np.ndarray, after: np.ndarray, tol: float, ftol: float) -> np.ndarray:
+    """Whether an (R, T) distance that went from ``before`` to ``after`` gained less than
+    max(tol / 10, ftol * after / 10): no progress worth another batch (unitless distances)."""
+    return (before - after) < np.maximum(0.1 * tol, 0.1 * ftol * after)
+
+
 def _check_convergence(s: _State, b: _Batch, j: _Judgement, iteration: int, settings: _Settings) -> None:
     """Final statuses (converged, stationary) and, for the problems still running, whether the
     next trial needs a stencil."""
     act, tol, ftol = b.act, settings.tol, settings.ftol
-    err = np.abs(s.f_cur[act] - s.y[act]).max(1)
-    done = err <= tol
+    done = within_tolerance(s.f_cur[act], s.y[act], tol)
     s.status[act[done]] = CONVERGED
     # "no progress": the step gained (and the model promised) less than a fraction ftol of the
     # cost, or less than tol / 10 of (R, T) distance
@@ -778,7 +796,7 @@ def _check_convergence(s: _State, b: _Batch, j: _Judgement, iteration: int, sett
     s.d_hist[act, 0] = d_now
     if iteration >= settings.patience:
         behind = s.d_hist[act, settings.patience]
-        creeping = (behind - d_now) < np.maximum(0.1 * tol, 0.1 * ftol * d_now)
+        creeping = negligible_gain(behind, d_now, tol, ftol)
         s.status[act[creeping & ~done & (s.status[act] == RUNNING)]] = STATIONARY
     if settings.jacobian == "fd":
         s.stencil[act] = True
@@ -826,11 +844,33 @@ def _finish(s: _State, counting: CountingModel, r_all, t_all, valid, x0_all, wal
 def result_over_targets(p: Parameterisation, valid, x0_all, x, values, r_all, t_all, status, iterations, evaluations,
                         counting: CountingModel, wall_s: float, history, surrogate_evaluations: int = 0
                         ) -> InversionResult:
-    """An :class:`InversionResult` over all W_all targets from the rows of the valid ones.
+    """An :class:`InversionResult` over all W_all targets from the rows of the V valid ones.
 
-    ``x`` (V, n), ``values`` (V, 2: R, T), ``status``, ``iterations`` and
-    ``evaluations`` (V,) belong to the V targets where ``valid``; the others get
-    NaN and ``skipped``.  The totals are ``counting``'s.
+    Parameters
+    ----------
+    p : Parameterisation
+    valid : ndarray of bool, shape (W_all,)
+        The targets that were fitted; the others get NaN and ``skipped``.
+    x0_all : ndarray, shape (W_all, n)
+        Starting points.
+    x : ndarray, shape (V, n)
+        Fitted parameters, in the parameterisation's units.
+    values : ndarray, shape (V, 2)
+        The model's R and T at ``x`` (unitless).
+    r_all, t_all : ndarray, shape (W_all,)
+        Targets.
+    status, iterations, evaluations : ndarray, shape (V,)
+    counting : CountingModel
+        The model whose calls, evaluations and renders are the totals.
+    wall_s : float
+        Wall time, s.
+    history : sequence of dict
+        Per model call: active, evaluations, wall_s.
+    surrogate_evaluations : int
+
+    Returns
+    -------
+    InversionResult
     """
     W_all = r_all.size
     idx = np.flatnonzero(valid)

@@ -12,15 +12,21 @@ evaluation per target and call:
     d_k     = m(x_k) - s(x_k)                           (one call of m)
     x_{k+1} = argmin |s(x) + d_k - y|^2 + prior,  started at x_k
 
-A fixed point x* has m(x*) = s(x*) + d_k and J_s(x*)^T (m(x*) - y) = 0.  For a
-target within reach that is m(x*) = y, the direct fit's answer; out of reach
-the two optimality conditions differ by (J_m - J_s)^T (m - y), the slope of
-the defect times the residual.  Every value reported is the model's own, and
-a correction that moves a target farther from its model value is undone.
+The prior's centre u_prior stays the original start through every correction,
+so that every correction solves the same regularised problem as the direct fit.  A
+fixed point x* has m(x*) = s(x*) + d_k and, inside the bounds,
+J_s(x*)^T (m(x*) - y) + w^2 (u* - u_prior) = 0, the direct fit's condition with
+J_s for J_m.  For a target within reach that is m(x*) = y, the direct fit's
+answer; out of reach the two differ by (J_m - J_s)^T (m - y), the slope of the
+defect times the residual.  Every value reported is the model's own, and a
+correction that moves a target's model values farther from it, in (R, T)
+distance, is undone.  The surrogate fits converge to tol / 10, so that a
+correction is not cut short by the surrogate fit's own stopping.
 
 Statuses, judged on the model's values: ``converged`` (max(|dR|, |dT|) <= tol),
-``stationary`` (a correction gained less than max(tol / 10, ftol * distance / 10)
-of (R, T) distance, the rule of the direct fit's ``patience``, or lost), and
+``stationary`` (a correction gained less (R, T) distance than the direct fit's
+``patience`` rule asks over its batches,
+:func:`~harness.fit.inversion.negligible_gain`, or lost), and
 ``max-iterations`` (``corrections`` ran out).
 
 References
@@ -50,7 +56,9 @@ from harness.fit.inversion import (
     starting_points,
     check_targets,
     invert,
+    negligible_gain,
     result_over_targets,
+    within_tolerance,
 )
 from harness.model.hyperblend import Parameterisation, parameterisation as get_parameterisation
 from harness.progress import NO_PROGRESS, Progress
@@ -59,11 +67,20 @@ __all__ = ["feasible_targets", "mapped_inversion"]
 
 
 def feasible_targets(targets: np.ndarray) -> np.ndarray:
-    """(W, 2) targets (R, T) moved into R, T >= 0 and R + T <= 1.
+    """Targets (R, T) moved into R, T >= 0 and R + T <= 1.
 
     A corrected target y - d may fall just outside what any leaf can have when
     the true target sits on the edge; the surrogate's fit needs a valid one.
-    R and T are clipped at 0, and a pair summing above 1 is scaled down onto R + T = 1.
+
+    Parameters
+    ----------
+    targets : array_like, shape (W, 2)
+        R and T factors (unitless).
+
+    Returns
+    -------
+    ndarray, shape (W, 2)
+        R and T clipped at 0; a pair summing above 1 scaled down onto R + T = 1.
     """
     out = np.clip(np.asarray(targets, dtype=float), 0.0, None)
     total = out.sum(axis=1, keepdims=True)
@@ -102,6 +119,7 @@ def mapped_inversion(
     reflectance, transmittance : array_like, shape (W,)
         Target R and T factors (dimensionless), as for :func:`~harness.fit.inversion.invert`.
     parameterisation : {"hyperblend", "physical"} or Parameterisation
+        The coordinates x that are fitted (:mod:`harness.model.hyperblend`).
     model : callable
         The model whose values are reported (POV-Ray renders): ``model(LeafParams)``.
     surrogate : callable
@@ -113,8 +131,10 @@ def mapped_inversion(
         Centre of the prior term (default the starting points), kept through every correction.
     corrections : int
         Largest number of corrections after the first model call (>= 0).
-    tol, ftol : float
-        Convergence on the model's values, and the stationary gain (see the module docstring).
+    tol : float
+        Convergence on the model's values: max(|dR|, |dT|) <= tol (unitless).
+    ftol : float
+        Relative part of the stationary gain (module docstring), and the surrogate fits' ``ftol``.
     progress : Progress
         Counts the targets that finish.
     **lm_options
@@ -141,23 +161,27 @@ def mapped_inversion(
     idx = np.flatnonzero(valid)
     y = np.column_stack([r_all[idx], t_all[idx]])
     centre = prior_all[idx]
-    options = dict(lm_options, tol=tol, ftol=ftol, model=cheap)
+    options = dict(lm_options, tol=tol / 10, ftol=ftol, model=cheap)
 
     def surrogate_fit(targets, at, rows):
-        return invert(targets[:, 0], targets[:, 1], p, start=at, prior=centre[rows], **options).x
+        """The surrogate's optimum for ``targets`` from ``at``, and its R, T there."""
+        fit = invert(targets[:, 0], targets[:, 1], p, start=at, prior=centre[rows], **options)
+        return fit.x, np.column_stack([fit.reflectance, fit.transmittance])
 
     W = idx.size
     status = np.full(W, RUNNING, dtype=object)
     batches = np.zeros(W, int)
     history: list[dict] = []
+    x, f = np.empty((0, p.size)), np.empty((0, 2))
     progress.start(W, f"fit {W} targets")
     try:
-        x = surrogate_fit(y, x0_all[idx], np.arange(W)) if W else np.empty((0, p.size))
-        f = _timed(counting, p, x, history)
-        batches += 1
+        if W:
+            x, s_x = surrogate_fit(y, x0_all[idx], np.arange(W))
+            f = _timed(counting, p, x, history)
+            batches += 1
         finished = 0
         for k in range(corrections + 1):
-            status[(status == RUNNING) & (np.abs(f - y).max(axis=1) <= tol)] = CONVERGED
+            status[(status == RUNNING) & within_tolerance(f, y, tol)] = CONVERGED
             run = np.flatnonzero(status == RUNNING)
             if k == corrections:
                 status[run] = MAX_ITERATIONS
@@ -165,17 +189,16 @@ def mapped_inversion(
             finished = int((status != RUNNING).sum())
             if finished == W:
                 break
-            defect = f[run] - _values(cheap, p, x[run])
-            trial = surrogate_fit(feasible_targets(y[run] - defect), x[run], run)
+            trial, s_trial = surrogate_fit(feasible_targets(y[run] - (f[run] - s_x[run])), x[run], run)
             f_trial = _timed(counting, p, trial, history)
             batches[run] += 1
             d_old = np.hypot(*(f[run] - y[run]).T)
             d_new = np.hypot(*(f_trial - y[run]).T)
             better = d_new < d_old
-            x[run[better]], f[run[better]] = trial[better], f_trial[better]
-            small = d_old - d_new < np.maximum(0.1 * tol, 0.1 * ftol * d_old)
-            within = np.abs(f[run] - y[run]).max(axis=1) <= tol
-            status[run[small & ~within]] = STATIONARY
+            keep = run[better]
+            x[keep], s_x[keep], f[keep] = trial[better], s_trial[better], f_trial[better]
+            stalled = negligible_gain(d_old, np.minimum(d_old, d_new), tol, ftol)
+            status[run[stalled & ~within_tolerance(f[run], y[run], tol)]] = STATIONARY
     finally:
         progress.close()
     return result_over_targets(p, valid, x0_all, x, f, r_all, t_all, status, batches, batches, counting,

@@ -350,7 +350,8 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
         f"tolerance max(|dR|, |dT|) <= {cfg.tol:g}; at most {cfg.max_iterations} iterations.  Detector: nadir "
         f"(HyperBlend's cameras){'' if cfg.detector == 'nadir' else f'; multiple scattering: {cfg.detector}'}."
         + ("  Single scattering searched on its closed form and corrected by renders (output space mapping); "
-           "every reported R and T is a render's." if cfg.search == "closed-form" else ""),
+           "every reported R and T is a render's."
+           if cfg.search == "closed-form" and "single" in cfg.scattering else ""),
         "",
     ]
     paper = [f"paper (Blender, {PAPER['leaves']} birch leaves)", "hyperblend", PAPER["rmse_r"], PAPER["rmse_t"], "",

@@ -53,11 +53,11 @@ from harness.fit.inversion import (
     ForwardModel,
     InversionResult,
     RenderedGrid,
-    starting_points,
     check_targets,
     invert,
     negligible_gain,
     result_over_targets,
+    starting_points,
     within_tolerance,
 )
 from harness.model.hyperblend import Parameterisation, parameterisation as get_parameterisation
@@ -85,14 +85,6 @@ def feasible_targets(targets: np.ndarray) -> np.ndarray:
     out = np.clip(np.asarray(targets, dtype=float), 0.0, None)
     total = out.sum(axis=1, keepdims=True)
     return np.where(total > 1.0, out / np.where(total > 0, total, 1.0), out)
-
-
-def _values(model: ForwardModel, p: Parameterisation, x: np.ndarray) -> np.ndarray:
-    """(K, 2) R and T of ``model`` at the points x (K, n); no call for K = 0."""
-    if x.shape[0] == 0:
-        return np.empty((0, 2))
-    out = model(p.to_leaf(x))
-    return np.column_stack([np.asarray(out.reflectance, float), np.asarray(out.transmittance, float)])
 
 
 def mapped_inversion(
@@ -206,8 +198,9 @@ def mapped_inversion(
 
 
 def _timed(model: CountingModel, p: Parameterisation, x: np.ndarray, history: list) -> np.ndarray:
-    """The model's values at x, with one history row."""
+    """(K, 2) R and T of ``model`` at the K points x, with one history row."""
     begin = time.perf_counter()
-    values = _values(model, p, x)
+    out = model(p.to_leaf(x))
+    values = np.column_stack([np.asarray(out.reflectance, float), np.asarray(out.transmittance, float)])
     history.append({"active": int(x.shape[0]), "evaluations": int(x.shape[0]), "wall_s": time.perf_counter() - begin})
     return values

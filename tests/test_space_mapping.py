@@ -220,3 +220,30 @@ def test_the_reproduction_searches_single_scattering_on_the_closed_form_when_ask
     assert "corrected by renders" in summary(rep)
     with pytest.raises(ValueError, match="search must be one of"):
         ReproduceConfig(search="scipy")
+
+
+@pytest.mark.slow  # about 90 s: a coarse order table, then multiple-scattering renders
+@pytest.mark.requires_povray
+def test_multiple_scattering_fitted_on_a_coarse_order_table_and_corrected_by_its_renders(tmp_path):
+    """The order table (4 streams, 16 depth nodes, 8 tau x 9 u x 6 g nodes; 15 s to build) as
+    the surrogate, POV-Ray's multiple scattering at the default discretisation as the model.
+    Measured (2026-12-21): 4 of 4 rendered targets converged in 6 render calls, where the table
+    alone is 2.7e-3 off the renders at the fitted points."""
+    from harness.render.multiple_scattering import OrdersQuality
+    from harness.render.order_table import build_tabulated_model
+    from harness.render.tabulated import TableAxes
+
+    cache = RenderCache(tmp_path)
+    coarse = OrdersQuality(streams=4, forward_streams=4, depth_nodes=16, thick_depth_nodes=16)
+    axes = TableAxes(tau=np.geomspace(0.02, 12.0, 8), u=np.linspace(0.0, 1.0, 9),
+                     g=np.array([0.0, 0.3, 0.6, 0.8, 0.95, 0.99]))  # the physical search box: tau <= 12
+    table = build_tabulated_model(axes, quality=coarse, cache=cache, workers=2)
+    with make_model("multiple", cache=cache) as rendered:
+        q = np.array([[0.3, 1.5, 0.3], [0.5, 2.5, 0.5], [1.0, 1.0, 0.2], [0.3, 0.8, 0.6]])  # tau_a, tau_s, g
+        truth = rendered(PHYSICAL.to_leaf(PHYSICAL.from_physical(q)))
+        counting = CountingModel(rendered)
+        fit = invert(truth.reflectance, truth.transmittance, PHYSICAL, model=counting, surrogate=table)
+        assert (fit.status == CONVERGED).all() and fit.forward_calls == counting.calls <= 6
+        off = table(PHYSICAL.to_leaf(fit.x))
+        gap = np.maximum(np.abs(off.reflectance - fit.reflectance), np.abs(off.transmittance - fit.transmittance))
+        assert gap.max() > 2.5e-4  # the table alone would not have reached the targets

@@ -51,7 +51,9 @@ scattering (successive orders, :mod:`harness.render.multiple_scattering`);
 :class:`harness.render.tabulated.TabulatedModel` interpolates a table of such
 renders.  :class:`CountingModel` counts calls, evaluations and renders.
 :func:`closed_form_model` is the exact single-scattering solution (no renders),
-for optimiser logic and evaluation counts.
+for optimiser logic and evaluation counts, and the surrogate of ``invert(...,
+surrogate=closed_form_model)``: the search runs on it and renders only correct
+it (:mod:`harness.fit.space_mapping`).
 
 Progress and messages.  :func:`invert` counts finished problems on a
 :class:`harness.progress.Progress` and logs each batch at DEBUG level to this
@@ -522,11 +524,11 @@ def invert(
         raise ValueError(f"jacobian must be 'broyden' or 'fd', got {jacobian!r}")
     if corrections < 0:
         raise ValueError(f"corrections must be >= 0, got {corrections}")
-    options = dict(tol=tol, max_iterations=max_iterations, jacobian=jacobian, step=step, prior_weight=prior_weight,
-                   ftol=ftol, refresh=refresh, patience=patience)
     if surrogate is not None:
         from harness.fit.space_mapping import mapped_inversion
 
+        options = dict(tol=tol, max_iterations=max_iterations, jacobian=jacobian, step=step,
+                       prior_weight=prior_weight, ftol=ftol, refresh=refresh, patience=patience)
         own = make_model(scattering, quality, cache=cache, workers=workers) if model is None else None
         try:
             return mapped_inversion(reflectance, transmittance, p, model=model if own is None else own,

@@ -1,4 +1,4 @@
-"""What a test needs that a machine may lack: markers that skip, and the ANGERS folder.
+"""What a test needs that a machine may lack (markers that skip, the ANGERS folder), and helpers tests share.
 
 A test marked ``requires_povray``, ``requires_angers``, ``requires_bpy``,
 ``requires_landlock`` or ``requires_chromium`` (registered in pyproject.toml) is skipped where that is
@@ -95,3 +95,15 @@ def angers_dir() -> Path:
     if reason is not None:
         pytest.skip(reason)
     return _angers_folder()
+
+
+def spread_parameters(p, count: int, seed: int):
+    """(count, n) parameters of the parameterisation ``p`` spread over its search box, g 0-0.8
+    (HyperBlend's anisotropy 0.5-0.9): the inversion tests' targets are the renders of these."""
+    import numpy as np
+    from harness.model.hyperblend import HYPERBLEND
+
+    rng = np.random.default_rng(seed)
+    x = p.search_lower + (p.search_upper - p.search_lower) * rng.uniform(0.05, 0.95, (count, p.size))
+    x[:, 2] = rng.uniform(0.5, 0.9, count) if p is HYPERBLEND else rng.uniform(0.0, 0.8, count)
+    return x

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import spread_parameters
 
 from harness.render.cache import RenderCache
 from harness.model.hyperblend import HYPERBLEND, PHYSICAL
@@ -25,20 +26,9 @@ def model(tmp_path_factory):
         yield rendered
 
 
-def _synthetic(p, count, seed):
-    """Parameters spread over the search box and their targets, from the closed form (the render's oracle)."""
-    rng = np.random.default_rng(seed)
-    x = p.search_lower + (p.search_upper - p.search_lower) * rng.uniform(0.05, 0.95, (count, p.size))
-    if p is HYPERBLEND:
-        x[:, 2] = rng.uniform(0.5, 0.9, count)  # g up to 0.8
-    else:
-        x[:, 2] = rng.uniform(0.0, 0.8, count)
-    return x
-
-
 @pytest.mark.parametrize("p", [HYPERBLEND, PHYSICAL], ids=lambda p: p.name)
 def test_recovers_targets_rendered_by_the_forward_model(model, p):
-    x_true = _synthetic(p, 18, seed=11)
+    x_true = spread_parameters(p, 18, seed=11)
     rendered = model(p.to_leaf(x_true))
     r, t = rendered.reflectance, rendered.transmittance
     keep = r + t <= 1
@@ -86,7 +76,7 @@ def test_impossible_targets_are_refused(r, t, message):
 
 
 def test_broyden_and_finite_differences_agree_and_broyden_is_cheaper():
-    x_true = _synthetic(PHYSICAL, 60, seed=2)
+    x_true = spread_parameters(PHYSICAL, 60, seed=2)
     rt = closed_form_model(PHYSICAL.to_leaf(x_true))
     keep = rt.reflectance + rt.transmittance <= 1
     r, t = rt.reflectance[keep], rt.transmittance[keep]

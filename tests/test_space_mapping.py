@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import spread_parameters
 
 from harness.fit.inversion import (
     CONVERGED,
@@ -28,10 +29,7 @@ def biased(params: LeafParams):
 
 def _targets(p, count, seed, model=closed_form_model):
     """Targets of ``model`` at parameters spread over the search box (g 0-0.8), those with R + T <= 1."""
-    rng = np.random.default_rng(seed)
-    x = p.search_lower + (p.search_upper - p.search_lower) * rng.uniform(0.05, 0.95, (count, p.size))
-    x[:, 2] = rng.uniform(0.5, 0.9, count) if p is HYPERBLEND else rng.uniform(0.0, 0.8, count)
-    out = model(p.to_leaf(x))
+    out = model(p.to_leaf(spread_parameters(p, count, seed)))
     keep = out.reflectance + out.transmittance <= 1
     return out.reflectance[keep], out.transmittance[keep]
 

@@ -73,9 +73,9 @@ from harness.progress import NO_PROGRESS, Progress
 
 _log = logging.getLogger(__name__)
 
-__all__ = ["MIN_SURFACE_POINTS", "SEARCHES", "TARGET_SETS", "DegeneracyExperiment", "ModelRun", "ReproduceConfig", "Reproduction",
-           "StageProgress", "TargetSet", "default_angers_dir", "degeneracy_experiment", "forward_model", "load_targets",
-           "reproduce"]
+__all__ = ["MIN_SURFACE_POINTS", "SEARCHES", "TARGET_SETS", "DegeneracyExperiment", "ModelRun", "ReproduceConfig",
+           "Reproduction", "StageProgress", "TargetSet", "default_angers_dir", "degeneracy_experiment", "forward_model",
+           "load_targets", "reproduce"]
 
 #: Values of :attr:`ReproduceConfig.targets`.
 TARGET_SETS = ("auto", "angers", "prospect", "files")

@@ -147,7 +147,9 @@ def _add_band(found: dict, wavelength: float, absorption: np.ndarray, scattering
     """Record the band at ``wavelength`` (depths per layer); refused if another call of the chain
     asked for a different slab there."""
     held = found.setdefault(float(wavelength), (absorption, scattering))
-    if not (np.allclose(held[0], absorption, rtol=1e-12, atol=0) and np.allclose(held[1], scattering, rtol=1e-12, atol=0)):
+    same = (np.allclose(held[0], absorption, rtol=1e-12, atol=0)
+            and np.allclose(held[1], scattering, rtol=1e-12, atol=0))
+    if not same:
         raise ExportError(f"the chain asked for two different slabs at {wavelength:g} nm")
 
 

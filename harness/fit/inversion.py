@@ -104,7 +104,7 @@ _log = logging.getLogger(__name__)
 __all__ = [
     "CONVERGED", "GRID_DEPTHS", "GRID_G", "GRID_LOG_OFFSET", "GRID_WINDOW", "MAX_ITERATIONS", "RUNNING",
     "SCATTERING_MODELS", "SKIPPED", "STATIONARY", "CountingModel", "ForwardModel", "InversionResult", "RenderModel",
-    "RenderedGrid", "StartingGuess", "TargetError", "check_targets", "closed_form_model", "fit_starting_guess",
+    "RenderedGrid", "StartingGuess", "TargetError", "check_targets", "closed_form_model", "fit_starting_guess", "in_reach",
     "invert", "make_model", "negligible_gain", "polynomials_from_fit", "result_over_targets", "starting_guess_targets",
     "starting_points", "within_tolerance",
 ]
@@ -1040,7 +1040,7 @@ class RenderedGrid:
         p = get_parameterisation(parameterisation)
         ta, ts, gg = (a.reshape(-1) for a in np.meshgrid(depths, depths, g, indexing="ij"))
         q = np.column_stack([ta, ts, gg])
-        x = p.from_physical(q[_in_reach(p, q)])
+        x = p.from_physical(q[in_reach(p, q)])
         if model is None:
             with make_model(scattering, **model_kwargs) as own:
                 out = own(p.to_leaf(x))
@@ -1084,8 +1084,8 @@ class RenderedGrid:
         return self.x[self.nearest(reflectance, transmittance)]
 
 
-def _in_reach(p: Parameterisation, q: np.ndarray) -> np.ndarray:
-    """Grid points the parameterisation can express."""
+def in_reach(p: Parameterisation, q: np.ndarray) -> np.ndarray:
+    """(N,) whether the parameterisation can express each q = (tau_a, tau_s, g) of the (N, 3) array."""
     if isinstance(p, HyperBlendParameterisation):
         return q[:, 0] + q[:, 1] <= MAX_DEPTH + 1e-12
     return np.ones(q.shape[0], bool)

@@ -233,6 +233,7 @@ class ModelRun:
     surface_model: object = None  # harness.fit.surfaces.SurfaceModel
     table: object = None  # harness.fit.surfaces.ParameterTable
     comparison: object = None  # harness.fit.surfaces.Comparison
+    inverse_table: object = None  # harness.fit.inverse_table.InverseTable (None: no cheap model to build it on)
     surfaces_wall_s: float = 0.0
     degeneracy: object = None  # Degeneracy experiment: see degeneracy_experiment
     transport_renders: int = 0  # multiple-scattering transport renders (not in ``renders``)
@@ -360,7 +361,7 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), *, targets: TargetSet
                 _log.info(f"{scattering}/{p.name}: degeneracy experiment, {time.perf_counter() - t2:.1f} s")
             if config.surfaces:
                 extra.update(_surfaces(config, p, model, grid, guess, f"{scattering}/{p.name}",
-                                       StageProgress(stage, "surfaces")))
+                                       StageProgress(stage, "surfaces"), table_model=_inverse_table_model(base, scattering)))
             if isinstance(base, TabulatedModel) and config.fit_check_points > 0:
                 extra["table_seconds"] = base.render_seconds
                 extra["fit_check"] = _render_fitted(base, fit, config, StageProgress(stage, "fitted points"))
@@ -472,8 +473,20 @@ def degeneracy_experiment(p: Parameterisation, model, fit: InversionResult, targ
     return DegeneracyExperiment(p, targets.wavelength_nm[pick], again, starts)
 
 
-def _surfaces(config: ReproduceConfig, p, model, grid, guess, label, progress: Progress = NO_PROGRESS) -> dict:
-    """Surface data (lattice fitted from the polynomials), functions, table and the comparison."""
+def _inverse_table_model(base, scattering: str):
+    """The cheap model an inverse table is built on: the closed form for single scattering (the same
+    physics as POV-Ray's media within 3e-5 in R and 1.2e-4 in T at fitted points), the rendered table
+    itself for multiple scattering; None where every evaluation is a render."""
+    if scattering == "single":
+        return closed_form_model
+    return base if isinstance(base, TabulatedModel) else None
+
+
+def _surfaces(config: ReproduceConfig, p, model, grid, guess, label, progress: Progress = NO_PROGRESS,
+              table_model=None) -> dict:
+    """Surface data (lattice fitted from the polynomials), functions, table, the inverse table built on
+    ``table_model`` (none if None) and the comparison, scored on ``model``."""
+    from harness.fit.inverse_table import InverseTable
     from harness.fit.surfaces import ParameterTable, compare_inversions, fit_surface_data, fit_surface_functions, held_out_targets
 
     t0 = time.perf_counter()
@@ -487,12 +500,17 @@ def _surfaces(config: ReproduceConfig, p, model, grid, guess, label, progress: P
         return {"surface_data": None, "surfaces_wall_s": time.perf_counter() - t0}
     surface_model = fit_surface_functions(data)
     table = ParameterTable.from_surface_data(data)
+    inverse_table = None
+    if table_model is not None:
+        inverse_table = InverseTable.build(p, model=table_model)
+        _log.info(f"{label}: inverse table, {inverse_table.evaluations} evaluations, {inverse_table.build_s:.1f} s")
     comparison = None
     if config.comparison_targets > 0:
         r, t = held_out_targets(grid, table, config.comparison_targets)
         comparison = compare_inversions(r, t, p, model=model, grid=grid, surfaces=surface_model, table=table,
-                                        tol=config.tol, max_iterations=config.max_iterations,
+                                        inverse_table=inverse_table, tol=config.tol,
+                                        max_iterations=config.max_iterations,
                                         progress=StageProgress(progress, "comparison"))
         _log.info(f"{label}: inversion comparison on {r.size} targets, {time.perf_counter() - t0:.1f} s")
     return {"surface_data": data, "surface_model": surface_model, "table": table, "comparison": comparison,
-            "surfaces_wall_s": time.perf_counter() - t0}
+            "inverse_table": inverse_table, "surfaces_wall_s": time.perf_counter() - t0}

@@ -22,7 +22,8 @@ This module does the same for a forward model of this harness:
   Delaunay triangulation of the data, nearest point outside it), usable as the
   optimiser's start (``invert(..., start=table)``);
 * :func:`compare_inversions` -- accuracy and speed of exact optimisation,
-  surface functions, the table, and the table as a start.
+  surface functions, the table, the table as a start, and the inverse table of
+  exact nodes (:class:`harness.fit.inverse_table.InverseTable`).
 
 The figures of the surfaces are drawn by :mod:`harness.report.surfaces`.
 """
@@ -279,10 +280,15 @@ class MethodScore:
     rmse_t: float
     max_error: float
     within_tol: float  # fraction with max(|dR|, |dT|) <= tol
-    predict_s: float  # producing the parameters (no render)
+    predict_s: float  # producing the parameters outside the model (median of repeats for the fast methods)
     total_s: float  # parameters and their rendered R, T
     evaluations: int
     forward_calls: int
+    parameters_s: float  # wall time to the parameters: an optimisation's model calls included, no render after
+
+    def speedup(self, other: "MethodScore") -> float:
+        """How many times faster than ``other`` this method gets its parameters."""
+        return other.parameters_s / max(self.parameters_s, 1e-12)
 
 
 @dataclass(frozen=True, eq=False)
@@ -322,18 +328,24 @@ def held_out_targets(grid: RenderedGrid, table: ParameterTable, count: int = 200
 
 
 def compare_inversions(r, t, parameterisation, *, model: ForwardModel, grid: RenderedGrid, surfaces: SurfaceModel,
-                       table: ParameterTable, tol: float = 2.5e-4, **invert_kwargs) -> Comparison:
-    """Score exact optimisation (grid start), surface functions, the table, and the table as a start."""
+                       table: ParameterTable, inverse_table=None, tol: float = 2.5e-4, repeats: int = 9,
+                       **invert_kwargs) -> Comparison:
+    """Score exact optimisation (grid start), surface functions, the table, the table as a start, and
+    ``inverse_table`` (a :class:`harness.fit.inverse_table.InverseTable`) if given.
+
+    Each fast method's parameters are rendered once by ``model``; their time is the median
+    of ``repeats`` predictions (a batch takes microseconds, below the clock's noise for one).
+    """
     p = get_parameterisation(parameterisation)
     r = np.asarray(r, dtype=float)
     t = np.asarray(t, dtype=float)
     scores, results = [], {}
 
-    def score(method, x, rr, tt, predict_s, total_s, evaluations, calls):
+    def score(method, x, rr, tt, predict_s, total_s, evaluations, calls, parameters_s):
         er, et = rr - r, tt - t
         e = np.maximum(np.abs(er), np.abs(et))
-        scores.append(MethodScore(method, int(r.size), rmse(er), rmse(et),
-                                  float(e.max()), float((e <= tol).mean()), predict_s, total_s, evaluations, calls))
+        scores.append(MethodScore(method, int(r.size), rmse(er), rmse(et), float(e.max()), float((e <= tol).mean()),
+                                  predict_s, total_s, evaluations, calls, parameters_s))
         results[method] = (x, rr, tt)
 
     for method, start in (("optimisation (grid start)", grid), ("optimisation (table start)", table)):
@@ -342,14 +354,19 @@ def compare_inversions(r, t, parameterisation, *, model: ForwardModel, grid: Ren
         fit = invert(r, t, p, model=counting, start=start, tol=tol, **invert_kwargs)
         elapsed = time.perf_counter() - t0
         score(method, fit.x, fit.reflectance, fit.transmittance, elapsed - counting.wall_s, elapsed,
-              counting.evaluations, counting.calls)
-    for method, predictor in (("surface functions", surfaces), ("lookup table", table)):
+              counting.evaluations, counting.calls, elapsed)
+    fast = [("surface functions", surfaces), ("lookup table", table)]
+    if inverse_table is not None:
+        fast.append(("inverse table", inverse_table))
+    for method, predictor in fast:
+        timings = []
+        for _ in range(max(1, repeats)):
+            t0 = time.perf_counter()
+            x = predictor(r, t)
+            timings.append(time.perf_counter() - t0)
+        predict_s = float(np.median(timings))
         counting = CountingModel(model)
-        t0 = time.perf_counter()
-        x = predictor(r, t)
-        t1 = time.perf_counter()
         out = counting(p.to_leaf(x))
-        t2 = time.perf_counter()
-        score(method, x, np.asarray(out.reflectance), np.asarray(out.transmittance), t1 - t0, t2 - t0,
-              counting.evaluations, counting.calls)
+        score(method, x, np.asarray(out.reflectance), np.asarray(out.transmittance), predict_s,
+              predict_s + counting.wall_s, counting.evaluations, counting.calls, predict_s)
     return Comparison(tuple(scores), r, t, tol, results)

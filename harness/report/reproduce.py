@@ -208,7 +208,8 @@ def surface_function_rows(rep: Reproduction) -> tuple[list[str], list[list]]:
 
 def comparison_rows(rep: Reproduction) -> tuple[list[str], list[list]]:
     header = ["scattering", "parameterisation", "method", "targets", "rmse_r", "rmse_t", "max_error", "within_tol",
-              "predict_s", "total_s", "evaluations", "forward_calls", "speedup_vs_optimisation", "error_ratio_vs_optimisation"]
+              "predict_s", "total_s", "evaluations", "forward_calls", "parameters_s", "speedup_vs_optimisation",
+              "parameter_speedup_vs_optimisation", "error_ratio_vs_optimisation"]
     rows = []
     for run in rep.runs:
         if run.comparison is None:
@@ -218,7 +219,8 @@ def comparison_rows(rep: Reproduction) -> tuple[list[str], list[list]]:
         for sc in run.comparison.scores:
             rows.append([run.scattering, run.parameterisation.name, sc.method, sc.targets, sc.rmse_r, sc.rmse_t,
                          sc.max_error, sc.within_tol, sc.predict_s, sc.total_s, sc.evaluations, sc.forward_calls,
-                         base.total_s / max(sc.total_s, 1e-12), np.hypot(sc.rmse_r, sc.rmse_t) / base_error])
+                         sc.parameters_s, base.total_s / max(sc.total_s, 1e-12), sc.speedup(base),
+                         np.hypot(sc.rmse_r, sc.rmse_t) / base_error])
     return header, rows
 
 
@@ -452,24 +454,37 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
             f"Evenly spaced (r, t) (steps {cfg.lattice_step[0]:g}, {cfg.lattice_step[1]:g}, r + t <= 1, near what the "
             "grid of renders reached) were fitted from the starting-guess polynomials; the converged ones are the "
             "surface data (`surface_points_*.csv`, `surface_*.png` / `.html`).  Surface functions "
-            "(`surface_functions.csv`) and a linear lookup table on their triangulation were built from them and "
-            f"compared on {cfg.comparison_targets} reachable targets inside the table's hull.  'Total s' includes the "
-            "render that turns the predicted parameters into R and T (one batch for the fast methods).",
+            "(`surface_functions.csv`) and a linear lookup table on their triangulation were built from them.  "
+            "The inverse table (`harness.fit.inverse_table`) is built instead from branches of fixed g whose nodes "
+            "Newton's method puts on a cheap model of the same physics (the closed form for single scattering, "
+            "the rendered table for multiple), each cell keeping the branch that lands nearest its centre.  "
+            f"All were compared on {cfg.comparison_targets} reachable targets inside the lookup table's hull, "
+            "each method's parameters rendered by the run's model.  'To parameters' is the time to the parameters "
+            "(for an optimisation, its whole run; for a fast method, the median of 9 predictions of the batch), "
+            "'total' adds the render that turns them into R and T; the speed-ups divide the grid-start "
+            "optimisation's time by them, and the error ratio is hypot(RMSE R, RMSE T) over the optimisation's.",
             "",
         ]
-        shown = ["scattering", "parameterisation", "method", "rmse_r", "rmse_t", "within_tol", "total_s",
-                 "forward_calls", "speedup_vs_optimisation", "error_ratio_vs_optimisation"]
+        builds = [f"{run.scattering}/{run.parameterisation.name} {run.inverse_table.build_s:.0f} s, "
+                  f"{run.inverse_table.evaluations:,} evaluations" for run in rep.runs if run.inverse_table is not None]
+        if builds:
+            lines += ["Building the inverse tables (once, no render): " + "; ".join(builds) + ".", ""]
+        shown = ["scattering", "parameterisation", "method", "rmse_r", "rmse_t", "within_tol", "parameters_s",
+                 "total_s", "forward_calls", "parameter_speedup_vs_optimisation", "speedup_vs_optimisation",
+                 "error_ratio_vs_optimisation"]
         lines += markdown_lines(
-            ["scattering", "parameters", "method", "RMSE R", "RMSE T", "within tol", "total s", "forward calls",
-             "speed-up", "error ratio"],
+            ["scattering", "parameters", "method", "RMSE R", "RMSE T", "within tol", "to parameters s", "total s",
+             "forward calls", "speed-up to parameters", "speed-up, total", "error ratio"],
             [[row[c[h]] for h in shown] for row in rows],
-            formats=[None, None, None, "{:.4f}", "{:.4f}", "{:.0%}", "{:.2f}", None, "{:.0f}x", "{:.1f}"])
+            formats=[None, None, None, "{:.4f}", "{:.4f}", "{:.0%}", "{:.2g}", "{:.2g}", None, "{:.0f}x", "{:.0f}x",
+                     "{:.1f}"])
         lines += [
             "",
             "HyperBlend 0.2 reports its fast methods about 200x faster with 2-4x the error.  The surface functions were "
             "designed for Blender's multiple scattering; fitted to the single-scattering surfaces they are a poor "
             "description (see `rmse_on_points`), and interpolation (the table) between neighbouring fits is only as "
-            "good as their agreement on one branch of the degenerate solution set.",
+            "good as their agreement on one branch of the degenerate solution set.  The inverse table has no such "
+            "disagreement: its nodes lie on branches of fixed g.",
         ]
     if outputs:
         lines += ["", "## Files", ""] + [f"* `{name}`" for name in outputs]

@@ -33,12 +33,12 @@ def _rt(p, x):
 
 
 def test_each_cells_first_corner_is_a_node_on_the_model(table):
-    covered = np.flatnonzero(np.isfinite(table.cell_error))[::97]
+    covered = np.flatnonzero(np.isfinite(table.cell_error) & ~table.completed)[::97]
     i, j = np.divmod(covered, table.cells)
     tau = TAU_0 * np.expm1(table.bilinear[covered, 0] * np.log1p(table.tau_max / TAU_0))
     r, t = _rt(HYPERBLEND, HYPERBLEND.from_physical(np.column_stack([tau, table.g[covered]])))
-    # Measured: within 3e-11 of the node's (R, T); the build keeps a node within node_tol = 1e-6.
-    assert covered.size > 100
+    # Measured: within 1e-8 of the node's (R, T); the build keeps a node within node_tol = 1e-6.
+    assert covered.size > 100 and table.completed.any()
     assert np.abs(r - _unwarp(i / table.cells)).max() <= 1e-6
     assert np.abs(t - _unwarp(j / table.cells)).max() <= 1e-6
 
@@ -87,8 +87,9 @@ def test_inverse_table_in_the_comparison_is_within_twice_the_optimisations_error
     exact, fast, linear = (comparison.score(m) for m in ("optimisation (grid start)", "inverse table", "lookup table"))
     assert fast.forward_calls == 1 and fast.evaluations == 40  # one render to check, nothing else
     assert exact.parameters_s >= exact.total_s - 1e-9  # an optimisation's parameters cost its whole run
-    # Measured: hypot(RMSE R, RMSE T) 0.00528 against the optimisation's 0.00502 (x1.05; some of the
-    # 40 targets are out of single scattering's reach for both); the Delaunay lookup table 0.039 (x7.8).
+    # Measured: hypot(RMSE R, RMSE T) 0.00512 against the optimisation's 0.00502 (x1.02; 2 of the
+    # 40 targets are outside the table's cells, some out of single scattering's reach for both);
+    # the Delaunay lookup table 0.039 (x7.8).
     error = {s.method: np.hypot(s.rmse_r, s.rmse_t) for s in comparison.scores}
     assert error["inverse table"] <= 2 * error["optimisation (grid start)"]
     assert error["inverse table"] < error["lookup table"]

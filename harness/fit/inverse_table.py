@@ -23,8 +23,10 @@ construction and puts each node exactly on the model:
    tau_s) another branch takes over.
 
 A query is a bilinear interpolation of the kept branch's four corners: no model
-call, about 0.1 ms for a batch of 200.  Targets in a cell no branch covers get
-the nearest covered cell's value at the point of that cell nearest them, and
+call, about 0.1 ms for a batch of 200.  Targets in a cell no branch covers (out of
+the model's reach, or in a band along the edge of reach thinner than a cell) get
+the value of the covered cell whose centre is nearest in (R, T), at the point of
+that cell nearest them in the warped grid, and
 :meth:`InverseTable.inside` says which targets those are.  A covered cell's
 check at its centre stays in :attr:`InverseTable.cell_error`: it is largest
 (up to 0.15 for single scattering) at very low R with forward scattering, where
@@ -49,8 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import LinearNDInterpolator
-from scipy.ndimage import distance_transform_edt
-from scipy.spatial import Delaunay
+from scipy.spatial import Delaunay, cKDTree
 
 from harness.fit.inversion import ForwardModel, in_reach
 from harness.model.hyperblend import MAX_DEPTH, Parameterisation, parameterisation as get_parameterisation
@@ -63,6 +64,8 @@ TAU_0 = 0.01
 WARP_C = 0.01
 #: Finite-difference step of the Newton refinement, in s.
 NEWTON_STEP = 1e-6
+#: Added to a completed cell's centre error when branches are ranked (larger than any R or T error).
+COMPLETED_RANK = 10.0
 #: Largest Newton step, in s (keeps an iterate on its sheet of a folded map).
 NEWTON_MAX_STEP = 0.05
 
@@ -75,6 +78,20 @@ def _into_reach(p: Parameterisation, q: np.ndarray) -> np.ndarray:
         q = q.copy()
         q[over, :2] *= MAX_DEPTH / q[over, :2].sum(axis=1, keepdims=True)
     return q
+
+
+def _complete_parallelograms(corners: np.ndarray) -> np.ndarray:
+    """(N, 4, 2) corners (00, 10, 01, 11) with a single missing corner filled so that the cell is a
+    parallelogram: the bilinear value is then the plane through the other three.  A cell on the edge of
+    a branch's image (the conservative slab, tau_a = 0, for one) keeps the half its three nodes span."""
+    missing = ~np.isfinite(corners).all(axis=2)
+    one = missing.sum(axis=1) == 1
+    out = corners.copy()
+    c00, c10, c01, c11 = (corners[:, k] for k in range(4))
+    for k, fill in enumerate((c10 + c01 - c11, c00 + c11 - c01, c00 + c11 - c10, c10 + c01 - c00)):
+        rows = one & missing[:, k]
+        out[rows, k] = fill[rows]
+    return out
 
 
 def _warp(x, c: float = WARP_C) -> np.ndarray:
@@ -104,8 +121,10 @@ class InverseTable:
         Henyey-Greenstein asymmetry of each cell's branch.
     cell_error : ndarray of shape (cells**2,)
         The model's max(|dR|, |dT|) at the cell's centre on the cell's branch; inf where no branch covers it.
+    completed : ndarray of bool, shape (cells**2,)
+        Whether the cell's branch had three of its four nodes, the fourth filled to make a parallelogram.
     fallback : ndarray of shape (cells**2,)
-        The nearest covered cell (the cell itself where covered).
+        The covered cell whose centre is nearest in (R, T) (the cell itself where covered).
     build_s : float
         Wall time of :meth:`build`, s.
     evaluations : int
@@ -118,6 +137,7 @@ class InverseTable:
     bilinear: np.ndarray
     g: np.ndarray
     cell_error: np.ndarray
+    completed: np.ndarray
     fallback: np.ndarray
     build_s: float = 0.0
     evaluations: int = 0
@@ -180,6 +200,8 @@ class InverseTable:
         eye = np.eye(2)
 
         best_error = np.full((nodes - 1) ** 2, np.inf)
+        best_rank = np.full((nodes - 1) ** 2, np.inf)
+        best_completed = np.zeros((nodes - 1) ** 2, bool)
         best_corners = np.full(((nodes - 1) ** 2, 4, 2), np.nan)
         best_g = np.full((nodes - 1) ** 2, np.nan)
         for g in g_values:
@@ -201,24 +223,33 @@ class InverseTable:
             s_nodes[:] = np.nan
             s_nodes[on[good]] = s[good]
             grid = s_nodes.reshape(nodes, nodes, 2)
-            corners = np.stack([grid[:-1, :-1], grid[1:, :-1], grid[:-1, 1:], grid[1:, 1:]], axis=2).reshape(-1, 4, 2)
+            nodal = np.stack([grid[:-1, :-1], grid[1:, :-1], grid[:-1, 1:], grid[1:, 1:]], axis=2).reshape(-1, 4, 2)
+            completed = ~np.isfinite(nodal).all(axis=(1, 2))
+            corners = _complete_parallelograms(nodal)
             covered = np.flatnonzero(np.isfinite(corners).all(axis=(1, 2)))
             if covered.size == 0:
                 continue
             centre = corners[covered].mean(axis=1)
             error = np.full(len(corners), np.inf)
             error[covered] = np.abs(rt(centre, g) - y_mid[covered]).max(axis=1)
-            better = error < best_error
-            best_error[better], best_corners[better], best_g[better] = error[better], corners[better], g
+            # a cell with four nodes on one branch beats any completed one: the plane of a completed
+            # cell is an extrapolation in its missing corner's half, which the centre does not check
+            rank = error + np.where(completed, COMPLETED_RANK, 0.0)
+            better = rank < best_rank
+            best_rank[better], best_error[better], best_corners[better], best_g[better] = (
+                rank[better], error[better], corners[better], g)
+            best_completed[better] = completed[better]
         shape = (nodes - 1, nodes - 1)
         uncovered = ~np.isfinite(best_error).reshape(shape)
         if uncovered.all():
             raise ValueError("no branch of the inverse table reached any node: is the model finite?")
-        near = distance_transform_edt(uncovered, return_distances=False, return_indices=True)
+        # the nearest covered cell in (R, T) itself: the warp's cells are far from square
+        covered = np.flatnonzero(~uncovered.reshape(-1))
+        fallback = covered[cKDTree(y_mid[covered]).query(y_mid)[1]]
         c00, c10, c01, c11 = (best_corners[:, k] for k in range(4))
         bilinear = np.stack([c00, c10 - c00, c01 - c00, c11 - c10 - c01 + c00], axis=1)
-        return cls(p, tau_max, nodes - 1, bilinear, best_g, best_error,
-                   np.ravel_multi_index((near[0], near[1]), shape).reshape(-1), time.perf_counter() - t0, evaluations)
+        return cls(p, tau_max, nodes - 1, bilinear, best_g, best_error, best_completed, fallback,
+                   time.perf_counter() - t0, evaluations)
 
     def _warped(self, reflectance, transmittance) -> tuple[np.ndarray, np.ndarray]:
         """(2, W) warped (R, T) in cell units and (2, W) the cell index along each."""

@@ -95,7 +95,7 @@ def _complete_parallelograms(corners: np.ndarray) -> np.ndarray:
 
 
 def _warp(x, c: float = WARP_C) -> np.ndarray:
-    return np.log1p(np.clip(x, 0.0, None) / c) / np.log1p(1.0 / c)
+    return np.log1p(np.maximum(x, 0.0) / c) / np.log1p(1.0 / c)  # maximum, not clip: a query's overhead
 
 
 def _unwarp(u, c: float = WARP_C) -> np.ndarray:
@@ -254,8 +254,7 @@ class InverseTable:
     def _warped(self, reflectance, transmittance) -> tuple[np.ndarray, np.ndarray]:
         """(2, W) warped (R, T) in cell units and (2, W) the cell index along each."""
         u = _warp(np.stack([np.ravel(reflectance), np.ravel(transmittance)]).astype(float)) * self.cells
-        with np.errstate(invalid="ignore"):
-            return u, np.minimum(np.nan_to_num(u).astype(int), self.cells - 1)
+        return u, np.minimum(np.where(np.isfinite(u), u, 0.0).astype(int), self.cells - 1)
 
     def inside(self, reflectance, transmittance) -> np.ndarray:
         """Whether each (R, T) (dimensionless factors) lies in a cell a branch covers."""
@@ -272,8 +271,8 @@ class InverseTable:
         index[:, ~finite] = 0
         cell = self.fallback[index[0] * self.cells + index[1]]
         i, j = np.divmod(cell, self.cells)
-        a = np.clip(u[0] - i, 0.0, 1.0)[:, None]
-        b = np.clip(u[1] - j, 0.0, 1.0)[:, None]
+        a = np.minimum(np.maximum(u[0] - i, 0.0), 1.0)[:, None]
+        b = np.minimum(np.maximum(u[1] - j, 0.0), 1.0)[:, None]
         k = self.bilinear[cell]
         s = k[:, 0] + a * k[:, 1] + b * (k[:, 2] + a * k[:, 3])
         tau = TAU_0 * np.expm1(s * np.log1p(self.tau_max / TAU_0))

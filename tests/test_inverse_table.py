@@ -103,6 +103,15 @@ def test_bad_targets_get_nan_and_are_not_inside(table):
     assert not table.inside(r, t).any()
 
 
+def test_a_saved_table_answers_as_the_one_it_was(table, tmp_path):
+    table.save(tmp_path / "inverse.npz")
+    again = InverseTable.load(tmp_path / "inverse.npz")
+    r, t = np.array([0.01, 0.05, 0.2, 0.5]), np.array([0.3, 0.1, 0.05, 0.6])
+    np.testing.assert_array_equal(again(r, t), table(r, t))
+    np.testing.assert_array_equal(again.inside(r, t), table.inside(r, t))
+    assert again.parameterisation is HYPERBLEND and again.evaluations == table.evaluations
+
+
 @pytest.mark.parametrize("kwargs", [dict(branches=0), dict(samples=1), dict(nodes=1)])
 def test_build_refuses_empty_sizes(kwargs):
     with pytest.raises(ValueError, match="need branches"):

@@ -251,6 +251,20 @@ class InverseTable:
         return cls(p, tau_max, nodes - 1, bilinear, best_g, best_error, best_completed, fallback,
                    time.perf_counter() - t0, evaluations)
 
+    def save(self, path) -> None:
+        """Write the table to ``path`` (NumPy ``.npz``); :meth:`load` reads it back."""
+        np.savez(path, parameterisation=self.parameterisation.name, tau_max=self.tau_max, cells=self.cells,
+                 bilinear=self.bilinear, g=self.g, cell_error=self.cell_error, completed=self.completed,
+                 fallback=self.fallback, build_s=self.build_s, evaluations=self.evaluations)
+
+    @classmethod
+    def load(cls, path) -> "InverseTable":
+        """A table written by :meth:`save`."""
+        with np.load(path) as data:
+            return cls(get_parameterisation(str(data["parameterisation"])), float(data["tau_max"]), int(data["cells"]),
+                       data["bilinear"], data["g"], data["cell_error"], data["completed"], data["fallback"],
+                       float(data["build_s"]), int(data["evaluations"]))
+
     def _warped(self, reflectance, transmittance) -> tuple[np.ndarray, np.ndarray]:
         """(2, W) warped (R, T) in cell units and (2, W) the cell index along each."""
         u = _warp(np.stack([np.ravel(reflectance), np.ravel(transmittance)]).astype(float)) * self.cells

@@ -113,7 +113,7 @@ class InverseTable:
     tau_max : float
         Largest optical depth tau_a and tau_s (dimensionless) of the sampled slabs.
     cells : int
-        Cells per axis of the node grid (nodes - 1); cell (i, j) is row i cells + j below.
+        Cells per axis of the node grid (nodes - 1); cell (i, j) is entry i * cells + j of the arrays below.
     bilinear : ndarray of shape (cells**2, 4, 2)
         s = (s_a, s_s) in each cell as k0 + a k1 + b k2 + a b k3 (a, b the position in
         the cell along warped R and T), from the corners on the cell's branch.
@@ -289,6 +289,7 @@ class InverseTable:
         b = np.minimum(np.maximum(u[1] - j, 0.0), 1.0)[:, None]
         k = self.bilinear[cell]
         s = k[:, 0] + a * k[:, 1] + b * (k[:, 2] + a * k[:, 3])
+        s = np.minimum(np.maximum(s, 0.0), 1.0)  # a completed cell's plane can pass the depths' range
         tau = TAU_0 * np.expm1(s * np.log1p(self.tau_max / TAU_0))
         q = _into_reach(self.parameterisation, np.column_stack([tau, self.g[cell]]))
         q[~finite] = np.nan

@@ -476,8 +476,8 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
             ["scattering", "parameters", "method", "RMSE R", "RMSE T", "within tol", "to parameters s", "total s",
              "forward calls", "speed-up to parameters", "speed-up, total", "error ratio"],
             [[row[c[h]] for h in shown] for row in rows],
-            formats=[None, None, None, "{:.4f}", "{:.4f}", "{:.0%}", "{:.2g}", "{:.2g}", None, "{:.0f}x", "{:.0f}x",
-                     "{:.1f}"])
+            formats=[None, None, None, "{:.2g}", "{:.2g}", "{:.0%}", "{:.2g}", "{:.2g}", None, "{:.0f}x", "{:.0f}x",
+                     "{:.2g}"])
         lines += [
             "",
             "HyperBlend 0.2 reports its fast methods about 200x faster with 2-4x the error.  The surface functions were "

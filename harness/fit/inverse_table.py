@@ -1,6 +1,6 @@
 """An inverse lookup table (R, T) -> parameters, exact at its nodes: inversion without a model call.
 
-HyperBlend 0.2 (Riihiaho et al. 2023) replaces the per-wavelength optimisation by
+HyperBlend 0.2 (Riihiaho, Lind and Pölönen 2023) replaces the per-wavelength optimisation by
 functions of the target.  Interpolating fitted points (:class:`harness.fit.surfaces.ParameterTable`)
 is only as good as their agreement on one branch of the degenerate solution set:
 two measurements pin two of the three physical parameters, and neighbouring fits
@@ -39,9 +39,10 @@ comparison, like this one, scores R and T.
 
 References
 ----------
-.. [1] Riihiaho, K. A., Rossi, T., Pölönen, I. (2023).  HyperBlend leaf simulator:
+.. [1] Riihiaho, K. A., Lind, L., Pölönen, I. (2023).  HyperBlend leaf simulator:
    improvements on simulation speed, generalizability, and parameterization.
-   Journal of Applied Remote Sensing 17(1), 018501.
+   Journal of Applied Remote Sensing 17(3), 038505.  Its neural network is about 200
+   times faster than its optimisation at 2-4 times the error (the project's README).
 """
 
 from __future__ import annotations

@@ -338,3 +338,8 @@ def test_reproduce_pipeline_values_on_the_closed_form():
     names = set(tables(rep)) | set(figures(rep))
     assert {"rmse.csv", "degeneracy.csv", "inversion_comparison.csv", "fig4_mean_std_physical.png"} <= names
     assert "## Parameter surfaces and fast inversion" in summary(rep)
+    # single scattering's inverse table is built on the closed form and scored beside the optimisation
+    assert hb.inverse_table is not None and hb.comparison.score("inverse table").forward_calls == 1
+    header, rows = tables(rep)["inversion_comparison.csv"]
+    assert sum(row[header.index("method")] == "inverse table" for row in rows) == 2
+    assert "Building the inverse tables" in summary(rep)

@@ -7,7 +7,7 @@ The table here is built on the closed-form single scattering at a small size
 import numpy as np
 import pytest
 
-from harness.fit.inverse_table import TAU_0, InverseTable, _unwarp
+from harness.fit.inverse_table import InverseTable, _unwarp, depths
 from harness.fit.inversion import (
     RenderedGrid,
     closed_form_model,
@@ -35,7 +35,7 @@ def _rt(p, x):
 def test_each_cells_first_corner_is_a_node_on_the_model(table):
     covered = np.flatnonzero(np.isfinite(table.cell_error) & ~table.completed)[::97]
     i, j = np.divmod(covered, table.cells)
-    tau = TAU_0 * np.expm1(table.bilinear[covered, 0] * np.log1p(table.tau_max / TAU_0))
+    tau = depths(table.bilinear[covered, 0], table.tau_max)
     r, t = _rt(HYPERBLEND, HYPERBLEND.from_physical(np.column_stack([tau, table.g[covered]])))
     # Measured: within 1e-8 of the node's (R, T); the build keeps a node within node_tol = 1e-6.
     assert covered.size > 100 and table.completed.any()

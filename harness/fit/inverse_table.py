@@ -54,10 +54,10 @@ import numpy as np
 from scipy.interpolate import LinearNDInterpolator
 from scipy.spatial import Delaunay, cKDTree
 
-from harness.fit.inversion import ForwardModel, in_reach
-from harness.model.hyperblend import MAX_DEPTH, Parameterisation, parameterisation as get_parameterisation
+from harness.fit.inversion import ForwardModel, in_reach, into_reach
+from harness.model.hyperblend import Parameterisation, parameterisation as get_parameterisation
 
-__all__ = ["InverseTable", "TAU_0", "WARP_C"]
+__all__ = ["InverseTable", "TAU_0", "WARP_C", "depths"]
 
 #: Optical depth (dimensionless) below which the sampling in s is close to linear in tau.
 TAU_0 = 0.01
@@ -71,14 +71,9 @@ COMPLETED_RANK = 10.0
 NEWTON_MAX_STEP = 0.05
 
 
-def _into_reach(p: Parameterisation, q: np.ndarray) -> np.ndarray:
-    """q with tau_a and tau_s scaled down onto tau_a + tau_s = MAX_DEPTH where p cannot express it
-    (HyperBlend's reach); a Newton iterate or a bilinear value between corners in reach can pass it."""
-    over = ~in_reach(p, q)
-    if over.any():
-        q = q.copy()
-        q[over, :2] *= MAX_DEPTH / q[over, :2].sum(axis=1, keepdims=True)
-    return q
+def depths(s, tau_max: float) -> np.ndarray:
+    """Optical depths tau (dimensionless) at sampling coordinates s, clipped to [0, 1] (0 to tau_max)."""
+    return TAU_0 * np.expm1(np.minimum(np.maximum(s, 0.0), 1.0) * np.log1p(tau_max / TAU_0))
 
 
 def _complete_parallelograms(corners: np.ndarray) -> np.ndarray:
@@ -179,17 +174,16 @@ class InverseTable:
         q_box = p.physical(np.where(pick == 1, p.search_upper, p.search_lower))
         tau_max = float(q_box[:, :2].max(axis=0).min())
         g_values = np.linspace(q_box[:, 2].min(), q_box[:, 2].max(), branches)
-        scale = np.log1p(tau_max / TAU_0)
         evaluations = 0
 
         def physical(s, g):
-            tau = TAU_0 * np.expm1(np.clip(s, 0.0, 1.0) * scale)
-            return np.column_stack([tau, np.full(len(s), g)])
+            return np.column_stack([depths(s, tau_max), np.full(len(s), g)])
 
         def rt(s, g):
+            # a Newton iterate can pass HyperBlend's reach: evaluated on its edge, then dropped as out of reach
             nonlocal evaluations
             evaluations += len(s)
-            out = model(p.to_leaf(p.from_physical(_into_reach(p, physical(s, g)))))
+            out = model(p.to_leaf(p.from_physical(into_reach(p, physical(s, g)))))
             return np.column_stack([out.reflectance, out.transmittance])
 
         axis = np.linspace(0.0, 1.0, samples)
@@ -201,7 +195,6 @@ class InverseTable:
         eye = np.eye(2)
 
         best_error = np.full((nodes - 1) ** 2, np.inf)
-        best_rank = np.full((nodes - 1) ** 2, np.inf)
         best_completed = np.zeros((nodes - 1) ** 2, bool)
         best_corners = np.full(((nodes - 1) ** 2, 4, 2), np.nan)
         best_g = np.full((nodes - 1) ** 2, np.nan)
@@ -235,10 +228,8 @@ class InverseTable:
             error[covered] = np.abs(rt(centre, g) - y_mid[covered]).max(axis=1)
             # a cell with four nodes on one branch beats any completed one: the plane of a completed
             # cell is an extrapolation in its missing corner's half, which the centre does not check
-            rank = error + np.where(completed, COMPLETED_RANK, 0.0)
-            better = rank < best_rank
-            best_rank[better], best_error[better], best_corners[better], best_g[better] = (
-                rank[better], error[better], corners[better], g)
+            better = error + COMPLETED_RANK * completed < best_error + COMPLETED_RANK * best_completed
+            best_error[better], best_corners[better], best_g[better] = error[better], corners[better], g
             best_completed[better] = completed[better]
         shape = (nodes - 1, nodes - 1)
         uncovered = ~np.isfinite(best_error).reshape(shape)
@@ -289,10 +280,9 @@ class InverseTable:
         a = np.minimum(np.maximum(u[0] - i, 0.0), 1.0)[:, None]
         b = np.minimum(np.maximum(u[1] - j, 0.0), 1.0)[:, None]
         k = self.bilinear[cell]
-        s = k[:, 0] + a * k[:, 1] + b * (k[:, 2] + a * k[:, 3])
-        s = np.minimum(np.maximum(s, 0.0), 1.0)  # a completed cell's plane can pass the depths' range
-        tau = TAU_0 * np.expm1(s * np.log1p(self.tau_max / TAU_0))
-        q = _into_reach(self.parameterisation, np.column_stack([tau, self.g[cell]]))
+        s = k[:, 0] + a * k[:, 1] + b * (k[:, 2] + a * k[:, 3])  # a completed cell's plane can leave [0, 1]
+        # a bilinear value between corners in HyperBlend's reach can pass it by a hair
+        q = into_reach(self.parameterisation, np.column_stack([depths(s, self.tau_max), self.g[cell]]))
         q[~finite] = np.nan
         return q
 

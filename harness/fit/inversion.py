@@ -105,7 +105,7 @@ __all__ = [
     "CONVERGED", "GRID_DEPTHS", "GRID_G", "GRID_LOG_OFFSET", "GRID_WINDOW", "MAX_ITERATIONS", "RUNNING",
     "SCATTERING_MODELS", "SKIPPED", "STATIONARY", "CountingModel", "ForwardModel", "InversionResult", "RenderModel",
     "RenderedGrid", "StartingGuess", "TargetError", "check_targets", "closed_form_model", "fit_starting_guess", "in_reach",
-    "invert", "make_model", "negligible_gain", "polynomials_from_fit", "result_over_targets", "starting_guess_targets",
+    "into_reach", "invert", "make_model", "negligible_gain", "polynomials_from_fit", "result_over_targets", "starting_guess_targets",
     "starting_points", "within_tolerance",
 ]
 
@@ -1089,6 +1089,16 @@ def in_reach(p: Parameterisation, q: np.ndarray) -> np.ndarray:
     if isinstance(p, HyperBlendParameterisation):
         return q[:, 0] + q[:, 1] <= MAX_DEPTH + 1e-12
     return np.ones(q.shape[0], bool)
+
+
+def into_reach(p: Parameterisation, q: np.ndarray) -> np.ndarray:
+    """q with tau_a and tau_s scaled down onto the edge of :func:`in_reach` where p cannot express it
+    (HyperBlend's tau_a + tau_s <= 6); q itself where every row is in reach."""
+    over = ~in_reach(p, q)
+    if over.any():
+        q = q.copy()
+        q[over, :2] *= MAX_DEPTH / q[over, :2].sum(axis=1, keepdims=True)
+    return q
 
 
 # --------------------------------------------------------------------------- starting guess

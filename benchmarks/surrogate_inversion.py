@@ -12,7 +12,7 @@ embedded PROSPECT-D leaf without ``--angers``):
 * the optimisation: the batched Levenberg-Marquardt from the grid start
   (``invert(..., start=RenderedGrid)``), timed over ``--repeats`` runs;
 * the inverse table (:class:`harness.fit.inverse_table.InverseTable`) built once
-  on the same model, then timed over 9 predictions of the whole leaf.
+  on the same model, then timed over ``PREDICTION_REPEATS`` (9) predictions of the whole leaf.
 
 Printed: medians, the time ratio (optimisation over prediction: the time to the
 parameters), the build time, and both methods' RMSE in R and T with the
@@ -27,27 +27,20 @@ from __future__ import annotations
 import argparse
 import platform
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from harness.fit.inverse_table import InverseTable
-from harness.fit.inversion import RenderedGrid, invert
-from harness.fit.reproduce import ReproduceConfig, forward_model
-from harness.model.hyperblend import parameterisation as get_parameterisation
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from inversion_speed import load_leaf  # noqa: E402
 
-
-def load_leaf(angers, leaf_id):
-    if angers:
-        from harness.io.spectra import read_angers
-
-        leaf = read_angers(angers, [leaf_id])[0] if leaf_id else read_angers(angers)[0]
-    else:
-        from harness.io.prospect_targets import prospect_leaf
-
-        leaf = prospect_leaf()
-    keep = (leaf.wavelength_nm >= 400) & (leaf.wavelength_nm <= 2450)
-    return leaf.sample_id, leaf.reflectance[keep], leaf.transmittance[keep]
+from harness.fit.inverse_table import InverseTable  # noqa: E402
+from harness.fit.inversion import RenderedGrid, invert  # noqa: E402
+from harness.fit.reproduce import ReproduceConfig, forward_model  # noqa: E402
+from harness.fit.surfaces import PREDICTION_REPEATS  # noqa: E402
+from harness.model.hyperblend import parameterisation as get_parameterisation  # noqa: E402
 
 
 def errors(model, p, x, r, t) -> tuple[float, float]:
@@ -60,9 +53,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--angers", help="ANGERS folder (default: the embedded PROSPECT-D leaf)")
     ap.add_argument("--leaf", help="ANGERS sample id (default: the first)")
-    ap.add_argument("--repeats", type=int, default=3, help="optimisation runs (the prediction runs 9 times)")
+    ap.add_argument("--repeats", type=int, default=3, help=f"optimisation runs (the prediction runs {PREDICTION_REPEATS} times)")
     args = ap.parse_args(argv)
-    leaf_id, r, t = load_leaf(args.angers, args.leaf)
+    # the inversion benchmark's leaf: every 1 nm of 400-2450 nm
+    leaf_id, _, r, t = load_leaf(argparse.Namespace(angers=args.angers, leaf=args.leaf, wl_min=400.0, wl_max=2450.0,
+                                                    step=1.0))
     print(f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {platform.node()}, leaf {leaf_id}: "
           f"{r.size} wavelengths")
     start = time.perf_counter()
@@ -78,7 +73,7 @@ def main(argv=None) -> int:
             fit_s.append(time.perf_counter() - t0)
         table = InverseTable.build(p, model=model)
         predict_s, x = [], None
-        for _ in range(9):
+        for _ in range(PREDICTION_REPEATS):
             t0 = time.perf_counter()
             x = table(r, t)
             predict_s.append(time.perf_counter() - t0)

@@ -48,12 +48,14 @@ from harness.fit.inversion import (
     invert,
 )
 
-__all__ = ["SURFACE_FORMS", "Comparison", "MethodScore", "ParameterTable", "SurfaceData", "SurfaceFunction",
+__all__ = ["PREDICTION_REPEATS", "SURFACE_FORMS", "Comparison", "MethodScore", "ParameterTable", "SurfaceData", "SurfaceFunction",
            "SurfaceModel", "compare_inversions", "fit_surface_data", "fit_surface_function", "fit_surface_functions",
            "held_out_targets", "lattice_targets", "surface_data_from_fit"]
 
 #: Functional form of each parameter's surface (HyperBlend 0.2; physical names by analogy).
 SURFACE_FORMS = {"ad": "exp", "sd": "log", "ai": "power", "mf": "exp", "sigma_a": "exp", "sigma_s": "log", "g": "power"}
+#: Predictions of a fast method timed per comparison (their median is its time: one batch takes microseconds).
+PREDICTION_REPEATS = 9
 #: Smallest r, t put into ln and powers.
 TINY = 1e-6
 
@@ -328,8 +330,8 @@ def held_out_targets(grid: RenderedGrid, table: ParameterTable, count: int = 200
 
 
 def compare_inversions(r, t, parameterisation, *, model: ForwardModel, grid: RenderedGrid, surfaces: SurfaceModel,
-                       table: ParameterTable, inverse_table=None, tol: float = 2.5e-4, repeats: int = 9,
-                       **invert_kwargs) -> Comparison:
+                       table: ParameterTable, inverse_table=None, tol: float = 2.5e-4,
+                       repeats: int = PREDICTION_REPEATS, **invert_kwargs) -> Comparison:
     """Score exact optimisation (grid start), surface functions, the table, the table as a start, and
     ``inverse_table`` (a :class:`harness.fit.inverse_table.InverseTable`) if given.
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from harness.fit.inversion import CONVERGED
 from harness.fit.reproduce import ModelRun, Reproduction, TargetSet
+from harness.fit.surfaces import PREDICTION_REPEATS
 from harness.model.params import PARAM_COLUMNS, LeafParams
 from harness.render.forward import ForwardResult
 from harness.render.hyperblend_profile import PROFILE_SLABS, effect_rows as profile_effect_rows
@@ -460,7 +461,8 @@ def summary(rep: Reproduction, outputs: list[str] | None = None) -> str:
             "the rendered table for multiple), each cell keeping the branch that lands nearest its centre.  "
             f"All were compared on {cfg.comparison_targets} reachable targets inside the lookup table's hull, "
             "each method's parameters rendered by the run's model.  'To parameters' is the time to the parameters "
-            "(for an optimisation, its whole run; for a fast method, the median of 9 predictions of the batch), "
+            f"(for an optimisation, its whole run; for a fast method, the median of {PREDICTION_REPEATS} predictions "
+            "of the batch), "
             "'total' adds the render that turns them into R and T; the speed-ups divide the grid-start "
             "optimisation's time by them, and the error ratio is hypot(RMSE R, RMSE T) over the optimisation's.",
             "",

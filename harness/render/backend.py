@@ -70,6 +70,7 @@ __all__ = [
     "RENDERS_PER_WORKER",
     "SCHEDULER_ENV",
     "TaskError",
+    "WORKER_UNSET_ENVIRON",
     "WORKER_WAIT_S",
     "WorkerSetupError",
     "connect",
@@ -274,6 +275,11 @@ def map_renders(backend: Backend, fn, items, *, labels=None, progress: Progress 
         raise
 
 
+#: Variables of Dask's default worker environment that a LocalCluster's workers do not get
+#: (:func:`local_cluster`); one set in this process's environment is still inherited.
+WORKER_UNSET_ENVIRON = ("MALLOC_TRIM_THRESHOLD_",)
+
+
 def get_backend(
     scheduler: str | None = None,
     workers: int | None = None,
@@ -315,17 +321,28 @@ def get_backend(
 
 
 def local_cluster(workers: int, *, threads: int = RENDERS_PER_WORKER, env: dict[str, str] | None = None) -> DaskBackend:
-    """Start a LocalCluster of ``workers`` processes with ``threads`` each; check POV-Ray on each."""
+    """Start a LocalCluster of ``workers`` processes with ``threads`` each; check POV-Ray on each.
+
+    The workers keep glibc's own malloc thresholds.  Dask's default worker environment sets
+    ``MALLOC_TRIM_THRESHOLD_`` (:data:`WORKER_UNSET_ENVIRON`) to 64 KiB, and setting it also
+    switches off glibc's dynamic mmap threshold (mallopt(3)), so every array over 128 KiB (a
+    fit's Jacobian) is mapped, zeroed page by page and unmapped again.  Measured on one ANGERS
+    leaf's closed loop in one process (an03r0085): 15.4 s without the variable, 37.5 s with it
+    (19.7 s of that in the kernel).
+    """
+    import dask
     from distributed import Client, LocalCluster
 
+    unset = {f"distributed.nanny.pre-spawn-environ.{name}": None for name in WORKER_UNSET_ENVIRON}
     try:
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=threads,
-            processes=True,
-            dashboard_address="127.0.0.1:0",  # any free port: never clash with another cluster on 8787
-            env=dict(env or {}),
-        )
+        with dask.config.set(unset):  # None: the nanny leaves the variable out of the worker's environment
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=threads,
+                processes=True,
+                dashboard_address="127.0.0.1:0",  # any free port: never clash with another cluster on 8787
+                env=dict(env or {}),
+            )
     except RuntimeError as err:
         raise WorkerSetupError(
             f"could not start a local Dask cluster of {workers} worker(s): {err}.  Its worker processes "

@@ -142,38 +142,55 @@ def weighted_lookup(grids_of: Callable[[float], Sequence[tuple[float, np.ndarray
     fu = np.sqrt(np.clip(1.0 - albedo, 0.0, 1.0)) * (FINE_NODES - 1)
     direct = np.exp(-tau)
     empty = tau <= 0
-    out = np.zeros((4, tau.size))
+    out = np.zeros((tau.size, 4))  # a slab's four fluxes side by side, as in the grids
     asymmetries = np.unique(params.g)
     for g in asymmetries:
         # one g (a fit's every call): whole arrays, not boolean-mask copies; the same numbers
         sel = slice(None) if asymmetries.size == 1 else params.g == g
         corners = _corners(fx[sel], fu[sel])
-        any_empty = empty[sel].any()
+        empty_here = empty[sel]
+        any_empty = empty_here.any()
+        total = out[sel] if asymmetries.size == 1 else np.zeros((corners[1].shape[0], 4))
         for weight, fine in grids_of(float(g)):
             values = _bilinear(fine, *corners)
             if any_empty:
-                values[:, empty[sel]] = np.array([[0.0], [0.0], [0.0], [1.0]])
-            out[:, sel] += weight * np.clip(values, 0.0, 1.0)
+                values[empty_here] = (0.0, 0.0, 0.0, 1.0)
+            np.clip(values, 0.0, 1.0, out=values)
+            values *= weight
+            total += values
+        if asymmetries.size > 1:
+            out[sel] = total
+    out = out.T.copy()  # (4, N), each flux contiguous
     return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3])
 
 
 def _corners(fx: np.ndarray, fu: np.ndarray):
-    """Flat indices of the four corners in a (F, F) grid, the fractions along each axis and
-    their complements (computed once for every grid read at these points)."""
+    """Flat indices of the four corners in a (F, F) grid, one after the other, the fractions
+    along each axis and their complements (computed once for every grid read at these points)."""
     last = FINE_NODES - 2
     i = np.minimum(fx.astype(np.intp), last)
     j = np.minimum(fu.astype(np.intp), last)
     flat = i * FINE_NODES + j
-    a, b = (fx - i)[:, None], (fu - j)[:, None]
-    return (flat, flat + 1, flat + FINE_NODES, flat + FINE_NODES + 1), a, b, 1 - a, 1 - b
+    # the fractions repeated for the four fluxes: (N, 4) arrays like the rows, whose products then
+    # run as one loop instead of one short loop per slab
+    a, b = (np.repeat((f - k)[:, None], 4, axis=1) for f, k in ((fx, i), (fu, j)))
+    return np.concatenate((flat, flat + 1, flat + FINE_NODES, flat + FINE_NODES + 1)), a, b, 1 - a, 1 - b
 
 
-def _bilinear(fine: np.ndarray, corners, a: np.ndarray, b: np.ndarray, ma: np.ndarray, mb: np.ndarray) -> np.ndarray:
-    """(4, N) values of ``fine`` (F, F, 4) at the corners of :func:`_corners`."""
-    grid = fine.reshape(-1, 4)
-    # np.take: the same rows as grid[k], a third faster for the loop's 400-800 slabs
-    r00, r01, r10, r11 = (np.take(grid, k, axis=0) for k in corners)
-    return (ma * (mb * r00 + b * r01) + a * (mb * r10 + b * r11)).T
+def _bilinear(fine: np.ndarray, corners: np.ndarray, a: np.ndarray, b: np.ndarray, ma: np.ndarray,
+              mb: np.ndarray) -> np.ndarray:
+    """(N, 4) values of ``fine`` (F, F, 4) at the corners of :func:`_corners`:
+    ``ma (mb r00 + b r01) + a (mb r10 + b r11)``, computed in place."""
+    # one np.take of the four corners' rows (a third faster than grid[k] for the loop's 400-800 slabs)
+    r00, r01, r10, r11 = np.take(fine.reshape(-1, 4), corners, axis=0).reshape(4, -1, 4)
+    low = np.multiply(mb, r00)
+    low += np.multiply(b, r01)
+    low *= ma
+    high = np.multiply(mb, r10)
+    high += np.multiply(b, r11)
+    high *= a
+    low += high
+    return low
 
 
 @functools.lru_cache(maxsize=16)  # every g node of harness.physics.asymmetry_interpolation

@@ -15,6 +15,7 @@ import psutil
 import pytest
 
 from harness.render.backend import (
+    WORKER_UNSET_ENVIRON,
     InProcessBackend,
     connect,
     TaskError,
@@ -165,6 +166,25 @@ def test_workers_without_povray_fail_the_start_naming_worker_and_install(cluster
     while _children() - before and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not _children() - before, "the failed cluster left processes behind"
+
+
+def _worker_environ() -> dict[str, str | None]:
+    return {name: os.environ.get(name) for name in WORKER_UNSET_ENVIRON + ("OPENBLAS_NUM_THREADS",)}
+
+
+def test_workers_keep_glibc_malloc_thresholds_and_one_blas_thread(monkeypatch):
+    # Dask's default MALLOC_TRIM_THRESHOLD_ made a leaf's loop 2.4 x slower (local_cluster);
+    # the rest of Dask's worker environment (one BLAS thread) stays.  A nanny writes its
+    # variables into this process's environment too, where the next cluster would inherit them.
+    for name in WORKER_UNSET_ENVIRON:
+        monkeypatch.delenv(name, raising=False)
+    with local_cluster(2) as backend:
+        seen = backend.client.run(_worker_environ)
+    assert len(seen) == 2
+    for environ in seen.values():
+        assert all(environ[name] is None for name in WORKER_UNSET_ENVIRON), environ
+        assert environ["OPENBLAS_NUM_THREADS"] == "1"
+    assert not any(name in os.environ for name in WORKER_UNSET_ENVIRON)
 
 
 def _fail_on_three(x: int) -> int:

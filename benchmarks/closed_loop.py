@@ -19,7 +19,7 @@ under ``--results`` (default: a temporary folder).  Printed: wall time, seconds
 per leaf, peak RSS (this process and its workers).
 
 The slab table is built (or read from the render cache) on first use in each
-process: before the one-leaf timings, inside the set's.  Not a timed test: the target on a 2-core machine is 20 minutes for
+process: before the one-leaf timings, inside the set's.  Not a timed test: the target on a 2-core machine is 10 minutes for
 the whole ANGERS set.
 """
 

@@ -102,12 +102,17 @@ def bandpass(spectrum: np.ndarray, grid_nm: np.ndarray, wavelength_nm: np.ndarra
              fwhm_nm: float, offset_nm: float) -> np.ndarray:
     """Gaussian slit function of FWHM ``fwhm_nm`` centred at lambda + ``offset_nm``.
 
-    ``spectrum`` is on the uniform ``grid_nm``; returns values at ``wavelength_nm``.
+    ``spectrum`` is on the uniform ``grid_nm`` along its last axis (one spectrum, or a stack of
+    them: each row gets the same numbers as on its own, in one filter call); returns values at
+    ``wavelength_nm``.
     """
     step = float(grid_nm[1] - grid_nm[0])
     sigma = fwhm_nm / (2.0 * np.sqrt(2.0 * np.log(2.0))) / step
-    smooth = gaussian_filter1d(spectrum, sigma, mode="nearest", truncate=5.0) if sigma > 1e-3 else spectrum
-    return np.interp(np.asarray(wavelength_nm) + offset_nm, grid_nm, smooth)
+    smooth = gaussian_filter1d(spectrum, sigma, axis=-1, mode="nearest", truncate=5.0) if sigma > 1e-3 else spectrum
+    at = np.asarray(wavelength_nm) + offset_nm
+    if np.ndim(smooth) == 1:
+        return np.interp(at, grid_nm, smooth)
+    return np.stack([np.interp(at, grid_nm, row) for row in smooth])
 
 
 # --------------------------------------------------------------------------- the effect library
@@ -408,8 +413,9 @@ def detected_on_grid(stages: ChainStages) -> tuple[np.ndarray, np.ndarray]:
 
 
 def instrument(spectrum: np.ndarray, stages: ChainStages) -> np.ndarray:
-    """A spectrum on the chain's grid seen through the chain's instrument at its wavelengths
-    (linear in ``spectrum``: the identity without ``bandpass``)."""
+    """A spectrum on the chain's grid (or a stack of them, the grid along the last axis) seen
+    through the chain's instrument at its wavelengths (linear in ``spectrum``: the identity
+    without ``bandpass``)."""
     if "bandpass" not in stages.effects:
         return np.asarray(spectrum)
     return bandpass(spectrum, stages.sub.wavelength_nm, stages.simulation.wavelength_nm,
@@ -439,9 +445,7 @@ def _detected(optics, grid, wl, values, effects) -> Simulation:
     if "sphere_detection" not in effects:
         t = t - t_unscattered
     if "bandpass" in effects:
-        fwhm, offset = values["bandpass.fwhm_nm"], values["bandpass.offset_nm"]
-        r = bandpass(r, grid, wl, fwhm, offset)
-        t = bandpass(t, grid, wl, fwhm, offset)
+        r, t = bandpass(np.stack([r, t]), grid, wl, values["bandpass.fwhm_nm"], values["bandpass.offset_nm"])
     return Simulation(wl, np.asarray(r), np.asarray(t), effects)
 
 

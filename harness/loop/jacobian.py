@@ -95,10 +95,13 @@ def chain_jacobian(stages: ChainStages, x: np.ndarray, names: Sequence[str], sca
     if scattering:
         columns.update(_scattering_columns(stages, r0, t0, scattering))
     jac = np.empty((2 * base.wavelength_nm.size, len(names)))
+    chained = [j for j, name in enumerate(names) if name in columns]
+    if chained:  # every chain-rule column through the instrument at once
+        seen = instrument(np.stack([c for j in chained for c in columns[names[j]]]), stages)
+        for k, j in enumerate(chained):
+            jac[:, j] = scale[j] * np.concatenate([seen[2 * k], seen[2 * k + 1]])
     for j, name in enumerate(names):
         if name in columns:
-            dr, dt = columns[name]
-            jac[:, j] = scale[j] * np.concatenate([instrument(dr, stages), instrument(dt, stages)])
             continue
         moved = x.copy()
         step = _step(x[j], lower[j], upper[j], rel_step)

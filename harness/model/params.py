@@ -79,10 +79,14 @@ class LeafParams:
             shapes = {k: v.shape for k, v in fields.items()}
             raise ParameterError(f"parameter shapes do not broadcast: {shapes}") from err
         for name, value in fields.items():
-            # a copy of each field at the common shape (np.broadcast_to only where it differs:
-            # the forward model builds three of these per evaluation)
-            value = np.array(value if value.shape == shape else np.broadcast_to(value, shape),
-                             dtype=np.float64).reshape(-1)
+            # a copy of each field at the common shape (a scalar filled in, np.broadcast_to only
+            # for other shapes: the forward model builds three of these per evaluation)
+            if value.shape == shape:
+                value = np.array(value, dtype=np.float64).reshape(-1)
+            elif value.ndim == 0:
+                value = np.full(shape, value, dtype=np.float64).reshape(-1)
+            else:
+                value = np.array(np.broadcast_to(value, shape), dtype=np.float64).reshape(-1)
             value.setflags(write=False)
             object.__setattr__(self, name, value)
         self._check_bounds()

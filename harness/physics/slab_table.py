@@ -143,7 +143,7 @@ def weighted_lookup(grids_of: Callable[[float], Sequence[tuple[float, np.ndarray
     direct = np.exp(-tau)
     empty = tau <= 0
     out = np.zeros((tau.size, 4))  # a slab's four fluxes side by side, as in the grids
-    asymmetries = np.unique(params.g)
+    asymmetries = params.g[:1] if (params.g == params.g[0]).all() else np.unique(params.g)  # a fit's every call: one g
     for g in asymmetries:
         # one g (a fit's every call): whole arrays, not boolean-mask copies; the same numbers
         sel = slice(None) if asymmetries.size == 1 else params.g == g

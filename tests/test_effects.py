@@ -57,6 +57,18 @@ def test_bandpass():
     assert smoothed.max() < 0.5 and smoothed.sum() == pytest.approx(peak.sum(), rel=1e-6)
 
 
+def test_bandpass_of_a_stack_equals_each_row_on_its_own_to_the_bit():
+    # the Jacobian passes all its chain-rule columns through the instrument in one call
+    grid = np.arange(400.0, 2451.0, 5.0)
+    rows = np.random.default_rng(3).random((5, grid.size))
+    wl = np.arange(402.5, 2440.0, 7.5)
+    for fwhm, offset in ((5.0, 0.0), (12.0, -2.5), (0.001, 3.0)):  # the last one unsmoothed
+        stacked = bandpass(rows, grid, wl, fwhm, offset)
+        assert stacked.shape == (5, wl.size)
+        for row, out in zip(rows, stacked):
+            np.testing.assert_array_equal(out, bandpass(row, grid, wl, fwhm, offset))
+
+
 def test_simulate_switches():
     leaf = LeafBiochemistry()
     wl = np.arange(400.0, 2451.0, 10.0)

@@ -143,14 +143,14 @@ def weighted_lookup(grids_of: Callable[[float], Sequence[tuple[float, np.ndarray
     direct = np.exp(-tau)
     empty = tau <= 0
     out = np.zeros((tau.size, 4))  # a slab's four fluxes side by side, as in the grids
-    asymmetries = params.g[:1] if (params.g == params.g[0]).all() else np.unique(params.g)  # a fit's every call: one g
-    for g in asymmetries:
+    one_g = bool((params.g == params.g[0]).all())
+    for g in params.g[:1] if one_g else np.unique(params.g):
         # one g (a fit's every call): whole arrays, not boolean-mask copies; the same numbers
-        sel = slice(None) if asymmetries.size == 1 else params.g == g
+        sel = slice(None) if one_g else params.g == g
         corners = _corners(fx[sel], fu[sel])
         empty_here = empty[sel]
         any_empty = empty_here.any()
-        total = out[sel] if asymmetries.size == 1 else np.zeros((corners[1].shape[0], 4))
+        total = out if one_g else np.zeros((corners[1].shape[0], 4))
         for weight, fine in grids_of(float(g)):
             values = _bilinear(fine, *corners)
             if any_empty:
@@ -158,7 +158,7 @@ def weighted_lookup(grids_of: Callable[[float], Sequence[tuple[float, np.ndarray
             np.clip(values, 0.0, 1.0, out=values)
             values *= weight
             total += values
-        if asymmetries.size > 1:
+        if not one_g:
             out[sel] = total
     out = out.T.copy()  # (4, N), each flux contiguous
     return SlabOptics(out[0], out[1] + direct, direct, out[2], out[3])

@@ -194,3 +194,21 @@ def test_table_nodes_are_stored_and_read_back(tmp_path, monkeypatch):
     stored.write_bytes(b"not an array")  # a damaged file is solved again, not trusted
     np.testing.assert_array_equal(module._stored_nodes(0.3, 5, 4, 8), first)
     assert len(calls) == 2
+
+
+def test_spline_reads_are_scipys_map_coordinates_bit_for_bit():
+    """The shared stencil changes no operation of scipy's cubic B-spline read: random points
+    over the reach of the padded table, whole nodes and both ends included."""
+    from scipy.ndimage import map_coordinates
+
+    from harness.physics.dielectric_slab import _spline_read, _spline_stencil
+
+    rng = np.random.default_rng(3)
+    coefficients = rng.normal(size=(38, 50, 25))
+    top = np.array([34.0, 46.0, 21.0])[:, None]  # the last node each axis reaches (3 inside the last)
+    coords = rng.uniform(3.0, top, (3, 3000))
+    coords[:, :300] = np.round(coords[:, :300])
+    coords[:, 300], coords[:, 301] = 3.0, top[:, 0]
+    ours = _spline_read(coefficients, _spline_stencil(coefficients.shape, coords))
+    theirs = map_coordinates(coefficients, coords, order=3, mode="mirror", prefilter=False)
+    assert np.array_equal(ours.view(np.int64), theirs.view(np.int64))

@@ -93,3 +93,14 @@ def test_repeated_transmissivities_are_prosails_and_cannot_be_changed_by_a_calle
     with pytest.raises(ValueError):
         again += 1.0  # shared between callers, so read-only
     assert np.asarray(average_transmissivity(90.0, 1.45)).shape == ()
+
+
+@pytest.mark.parametrize("alpha_deg", [1.0, 40.0, 59.0, 90.0])
+def test_transmissivity_is_prosails_to_the_last_bit(alpha_deg):
+    """The index terms shared by the cone and the diffuse transmissivity change no operation of
+    PROSPECT's tav: every bit as prosail's calctav, over indices 1.0001-2.5."""
+    from prosail.prospect_d import calctav
+
+    n = np.random.default_rng(7).uniform(1.0001, 2.5, 4000)
+    ours = average_transmissivity(alpha_deg, n)
+    assert np.array_equal(ours.view(np.int64), np.asarray(calctav(alpha_deg, n), dtype=float).view(np.int64))

@@ -12,7 +12,9 @@ slides, Henyey-Greenstein phase function of asymmetry g.
 
 Tabulation: per g node (:data:`harness.physics.asymmetry_interpolation.G_NODES`)
 a grid over ln(tau) x u = sqrt(1 - albedo) x n (:data:`INDEX_NODES`), read by
-cubic B-splines (``scipy.ndimage.map_coordinates`` on prefiltered coefficients);
+cubic B-splines on prefiltered coefficients (``scipy.ndimage.spline_filter``; read with
+scipy's ``map_coordinates`` weights and summation, the stencil shared by every array read
+at the same points, :func:`_spline_stencil`);
 g between the nodes by the 4-point Lagrange rule of
 :mod:`harness.physics.asymmetry_interpolation`.  The tabulated transmittance is
 the total minus the analytic unscattered beam through both faces
@@ -36,7 +38,7 @@ from dataclasses import dataclass
 
 import iadpython
 import numpy as np
-from scipy.ndimage import map_coordinates, spline_filter
+from scipy.ndimage import spline_filter
 
 from harness.model.params import MAX_OPTICAL_THICKNESS
 from harness.physics.adding_doubling import single_threaded_blas
@@ -181,6 +183,51 @@ def _padded(values: np.ndarray) -> np.ndarray:
     return values
 
 
+#: The 64 nodes of a tricubic B-spline read, as offsets (axis, term) from its first node, in the order
+#: scipy's ``map_coordinates`` sums them (the last axis fastest).
+_STENCIL_TERMS = np.stack(np.meshgrid(np.arange(4), np.arange(4), np.arange(4), indexing="ij")).reshape(3, 64)
+
+
+def _spline_stencil(shape: tuple[int, int, int], coords: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Where and with what weights a cubic B-spline read of arrays of ``shape`` at ``coords`` (3, N)
+    takes its 64 nodes: flat indices (64, N) and, per axis, each term's weight (64, N).
+
+    The weights are those of ``scipy.ndimage.map_coordinates`` (order 3, no prefilter) in the
+    same arithmetic, and :func:`_spline_read` multiplies and sums in its order, so a read equals
+    ``map_coordinates`` bit for bit (``tests/test_dielectric_slab.py``) while the stencil is
+    computed once for all the arrays read at the same points (two fluxes at four g nodes).
+    Every coordinate must lie at least 1 node inside the first and 3 inside the last node of
+    its axis, where no edge mode acts (the table's padding and clipping see to it).
+
+    References
+    ----------
+    M. Unser (1999), "Splines: a perfect fit for signal and image processing", IEEE Signal
+    Process. Mag. 16(6), 22-38 (the cubic B-spline's weights).
+    """
+    first = np.floor(coords)
+    x = coords - first
+    z = 1.0 - x
+    weights = np.empty((4,) + coords.shape)
+    weights[0] = z * z * z / 6.0
+    weights[1] = (x * x * (x - 2.0) * 3.0 + 4.0) / 6.0
+    weights[2] = (z * z * (z - 2.0) * 3.0 + 4.0) / 6.0
+    weights[3] = 1.0 - weights[0]  # the four add to 1, and scipy takes the last as that remainder
+    weights[3] -= weights[1]
+    weights[3] -= weights[2]
+    strides = np.array([shape[1] * shape[2], shape[2], 1])
+    flat = (strides @ _STENCIL_TERMS)[:, None] + (strides @ (first.astype(np.intp) - 1))[None, :]
+    return flat, [weights[_STENCIL_TERMS[axis], axis, :] for axis in range(3)]
+
+
+def _spline_read(coefficients: np.ndarray, stencil: tuple[np.ndarray, list[np.ndarray]]) -> np.ndarray:
+    """The cubic B-spline of ``coefficients`` (3-D) at the stencil's points (:func:`_spline_stencil`)."""
+    flat, weights = stencil
+    terms = np.take(coefficients.reshape(-1), flat)
+    for axis_weights in weights:  # each node's coefficient times the three weights in turn, as scipy
+        terms *= axis_weights
+    return np.add.reduce(terms, axis=0)  # along the first axis: term by term, in order
+
+
 @dataclass(frozen=True)
 class DielectricSlabTable:
     """Slabs with dielectric faces at any (tau, albedo, g <= 0.95, n in 1.1-1.8), tabulated.
@@ -220,10 +267,12 @@ class DielectricSlabTable:
             (np.clip(n, *INDEX_RANGE) - INDEX_NODES[0]) / (INDEX_NODES[1] - INDEX_NODES[0]),
         ]).reshape(3, -1) + _PAD
         values = np.zeros((2, coords.shape[1]))
+        stencil = None
         for j, w in zip(*lagrange_weights(float(g))):
             coefficients = _coefficients(float(G_NODES[j]), self.n_tau, self.n_albedo, self.quad_pts)[0]
+            stencil = stencil or _spline_stencil(coefficients.shape[1:], coords)
             for c in range(2):
-                values[c] += w * map_coordinates(coefficients[c], coords, order=3, mode="mirror", prefilter=False)
+                values[c] += w * _spline_read(coefficients[c], stencil)
         beam = unscattered_transmittance(tau, np.clip(n, 1.0, None)).ravel()
         r = np.clip(values[0], 0.0, 1.0)
         t = np.clip(values[1], 0.0, 1.0) + beam

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -115,7 +116,10 @@ def normal_fresnel_reflectance(n) -> np.ndarray:
 def average_transmissivity(alpha_deg: float, n) -> np.ndarray:
     """Transmissivity air -> n of a dielectric interface averaged over a cone.
 
-    PROSPECT's ``tav``, computed by prosail's own ``prospect_d.calctav``.
+    Stern's (1964) closed form of the Fresnel transmissivity integrated over a
+    cone, in the arrangement of PROSPECT's ``tav`` (Jacquemoud and Baret 1990):
+    the same operations in the same order as prosail's ``prospect_d.calctav``, so
+    the values are the same to the last bit (``tests/test_plate.py`` checks it).
 
     Parameters
     ----------
@@ -138,7 +142,8 @@ def average_transmissivity(alpha_deg: float, n) -> np.ndarray:
 
     References
     ----------
-    Stern (1964); Allen (1973); Jacquemoud and Baret (1990).
+    F. Stern (1964), Appl. Opt. 3, 111-113; W. A. Allen (1973), J. Opt. Soc. Am.
+    63, 664-666; S. Jacquemoud and F. Baret (1990), Remote Sens. Environ. 34, 75-91.
     """
     if not 0.0 < alpha_deg <= 90.0:
         raise ValueError(f"alpha_deg must lie in (0, 90], got {alpha_deg!r}")
@@ -150,12 +155,63 @@ def average_transmissivity(alpha_deg: float, n) -> np.ndarray:
 def _transmissivity(alpha_deg: float, n_bytes: bytes) -> np.ndarray:
     """:func:`average_transmissivity` of the float64 indices in ``n_bytes`` (read-only): a fit's
     Jacobian perturbs one parameter at a time, so most calls repeat the indices of the last."""
-    # imported here: the prosail package imports its SAIL model (and numba) with it, 0.5 s
-    from prosail.prospect_d import calctav
-
-    out = np.array(calctav(alpha_deg, np.frombuffer(n_bytes)), dtype=float)
+    i = _index_terms(n_bytes)
+    sa = np.sin(np.deg2rad(alpha_deg))
+    b2 = sa * sa - i.npx / 2
+    b1 = np.sqrt(b2 * b2 + i.k) if alpha_deg != 90 else 0.0
+    b = b1 - b2
+    ts = (i.k2 / (6 * b**3) + i.k / b - b / 2) - i.ts_at_a
+    den_b = i.two_npx * b - i.nm2
+    tp = (i.minus_2n2 * (b - i.a) / i.npx2 + i.tp2_factor * np.log(b / i.a) / i.nm2
+          + i.n2 * (1 / b - i.inverse_a) / 2
+          + i.tp4_factor * np.log(den_b / i.den_a) / (i.npx3 * i.nm2)
+          + i.tp5_factor * (1.0 / den_b - i.inverse_den_a) / i.npx3)
+    out = (ts + tp) / (2 * sa**2)
     out.flags.writeable = False
     return out
+
+
+class _IndexTerms(NamedTuple):
+    n2: np.ndarray
+    npx: np.ndarray
+    nm2: np.ndarray
+    a: np.ndarray
+    k: np.ndarray
+    k2: np.ndarray
+    ts_at_a: np.ndarray
+    two_npx: np.ndarray
+    minus_2n2: np.ndarray
+    tp2_factor: np.ndarray
+    den_a: np.ndarray
+    inverse_den_a: np.ndarray
+    inverse_a: np.ndarray
+    tp4_factor: np.ndarray
+    tp5_factor: np.ndarray
+    npx2: np.ndarray
+    npx3: np.ndarray
+
+
+@functools.lru_cache(maxsize=64)
+def _index_terms(n_bytes: bytes) -> _IndexTerms:
+    """The terms of :func:`_transmissivity` that depend on the index alone, computed once for
+    the cone's and the diffuse transmissivity of one index (Stern's a, k, and the b = a end of
+    the integral)."""
+    nr = np.frombuffer(n_bytes)
+    n2 = nr * nr
+    npx = n2 + 1
+    nm = n2 - 1
+    nm2 = nm**2
+    a = (nr + 1) * (nr + 1) / 2.0
+    k = -nm * nm / 4.0
+    k2 = k**2
+    two_npx = 2 * npx
+    minus_2n2 = -2 * n2
+    den_a = two_npx * a - nm2
+    n4 = n2**2
+    return _IndexTerms(n2=n2, npx=npx, nm2=nm2, a=a, k=k, k2=k2, ts_at_a=k2 / (6 * a**3) + k / a - a / 2,
+                       two_npx=two_npx, minus_2n2=minus_2n2, tp2_factor=minus_2n2 * npx, den_a=den_a,
+                       inverse_den_a=1 / den_a, inverse_a=1 / a, tp4_factor=16 * n4 * (n4 + 1),
+                       tp5_factor=16 * n2**3, npx2=npx**2, npx3=npx**3)
 
 
 def diffuse_face_transmissivities(n) -> tuple[np.ndarray, np.ndarray]:

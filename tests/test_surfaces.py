@@ -20,6 +20,7 @@ from harness.fit.inversion import (
     starting_guess_targets,
 )
 from harness.fit.surfaces import (
+    MethodScore,
     ParameterTable,
     compare_inversions,
     fit_surface_data,
@@ -110,6 +111,17 @@ def test_inversion_comparison_scores_every_method(surface_setup):
         s = comparison.score(fast)
         assert s.forward_calls == 1 and s.evaluations == 40  # one render to check, nothing else
         assert s.rmse_t >= exact.rmse_t  # the fast methods are not more accurate
+
+
+def test_speedups_divide_the_other_methods_time_by_this_ones():
+    def score(parameters_s, total_s):
+        return MethodScore("m", 10, 0.0, 0.0, 0.0, 1.0, 0.0, total_s, 10, 1, parameters_s)
+
+    slow, fast = score(2.0, 3.0), score(0.01, 0.5)
+    assert fast.speedup(slow) == pytest.approx(200.0) and fast.total_speedup(slow) == pytest.approx(6.0)
+    assert slow.speedup(fast) == pytest.approx(0.005)
+    instant = score(0.0, 0.0)  # a method too fast for the clock gets a finite ratio, not a division by zero
+    assert np.isfinite(instant.speedup(slow)) and np.isfinite(instant.total_speedup(slow))
 
 
 @pytest.mark.slow  # two renders and HTML exports (trame's server starts on the first): 10-20 s on 2 shared cores

@@ -292,6 +292,10 @@ class MethodScore:
         """How many times faster than ``other`` this method gets its parameters."""
         return other.parameters_s / max(self.parameters_s, 1e-12)
 
+    def total_speedup(self, other: "MethodScore") -> float:
+        """How many times faster than ``other`` this method gets its parameters and their rendered R, T."""
+        return other.total_s / max(self.total_s, 1e-12)
+
 
 @dataclass(frozen=True, eq=False)
 class Comparison:

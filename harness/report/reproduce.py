@@ -220,7 +220,7 @@ def comparison_rows(rep: Reproduction) -> tuple[list[str], list[list]]:
         for sc in run.comparison.scores:
             rows.append([run.scattering, run.parameterisation.name, sc.method, sc.targets, sc.rmse_r, sc.rmse_t,
                          sc.max_error, sc.within_tol, sc.predict_s, sc.total_s, sc.evaluations, sc.forward_calls,
-                         sc.parameters_s, base.total_s / max(sc.total_s, 1e-12), sc.speedup(base),
+                         sc.parameters_s, sc.total_speedup(base), sc.speedup(base),
                          np.hypot(sc.rmse_r, sc.rmse_t) / base_error])
     return header, rows
 

@@ -196,8 +196,9 @@ def _spline_stencil(shape: tuple[int, int, int], coords: np.ndarray) -> tuple[np
     same arithmetic, and :func:`_spline_read` multiplies and sums in its order, so a read equals
     ``map_coordinates`` bit for bit (``tests/test_dielectric_slab.py``) while the stencil is
     computed once for all the arrays read at the same points (two fluxes at four g nodes).
-    Every coordinate must lie at least 1 node inside the first and 3 inside the last node of
-    its axis, where no edge mode acts (the table's padding and clipping see to it).
+    Each coordinate c must satisfy 1 <= c < size - 2 on its axis, so that the four nodes
+    floor(c) - 1 ... floor(c) + 2 exist and no edge mode acts (the table's :data:`_PAD` ghost
+    nodes per end and its clipping keep every read 3 nodes inside).
 
     References
     ----------

@@ -84,7 +84,7 @@ def one_leaf(args) -> None:
         print(f"{label}: {statistics.median(walls):.2f} s", flush=True)
 
     start = time.perf_counter()
-    engine = loop_engine(args.engine)
+    engine = loop_engine(args.engine, "fixed-g")  # the one-leaf timings run the fixed-g model
     probe = slab_from_depths([1.0], [1.0], LeafBiochemistry().g)
     (engine or AddingDoublingTable())(probe)  # the slab table: rendered or read from the cache, sampled once
     print(f"{args.engine} slab table (g {LeafBiochemistry().g:g}, once per process): "

@@ -264,7 +264,7 @@ def _slab_engine(name: str, g: float, cache_dir: str | None, workers: int | None
     another g gets its own rendered table.
     """
     if name == "adding-doubling":
-        return loop_engine(name)  # None: simulate's adding-doubling tables, interpolated in g
+        return loop_engine(name, "free-g")  # None: simulate's adding-doubling tables, interpolated in g
     from harness.render.cache import RenderCache
 
     kwargs = {"workers": workers, **({"cache": RenderCache(cache_dir)} if cache_dir else {})}

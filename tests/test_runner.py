@@ -91,3 +91,15 @@ def test_the_free_g_base_also_fits_the_coefficient_calibration():
     assert base_effects("free-g", baseline=True) == ("sphere_detection", "coefficient_blend")
     with pytest.raises(ValueError, match="model"):
         base_effects("free")
+
+
+def test_loop_engine_names_its_model_and_refuses_unknown_names():
+    from harness.loop.runner import loop_engine
+
+    assert loop_engine("adding-doubling", "free-g") is None  # simulate's own tables
+    with pytest.raises(TypeError):
+        loop_engine("povray")  # the model is not guessed: it must match the run's LoopConfig
+    with pytest.raises(ValueError, match="engine must be one of"):
+        loop_engine("cycles", "free-g")
+    with pytest.raises(ValueError, match="model must be one of"):
+        loop_engine("adding-doubling", "g-free")

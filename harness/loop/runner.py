@@ -279,8 +279,9 @@ def _analyse_leaf(leaf: LeafInput, config: LoopConfig, engine) -> LeafLoop:
     return LeafLoop(leaf, wl, r, t, baseline, loop, anchor, note, time.perf_counter() - t0, length, calibrated)
 
 
-def loop_engine(name: str, model: str = "fixed-g", **forward_kwargs):
-    """The multiple-scattering slab engine called ``name`` for the leaf ``model``.
+def loop_engine(name: str, model: str, **forward_kwargs):
+    """The multiple-scattering slab engine called ``name`` for the leaf ``model`` (no default: it
+    must be the model of the :class:`LoopConfig` it runs with, whose default is "free-g").
 
     "povray": POV-Ray's rendered slab table (:class:`harness.render.slab_table.RenderedSlabTable`,
     rendered or read from the render cache) at g = 0.5 for "fixed-g"; for "free-g" one at every

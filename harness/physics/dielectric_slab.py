@@ -271,7 +271,8 @@ class DielectricSlabTable:
         stencil = None
         for j, w in zip(*lagrange_weights(float(g))):
             coefficients = _coefficients(float(G_NODES[j]), self.n_tau, self.n_albedo, self.quad_pts)[0]
-            stencil = stencil or _spline_stencil(coefficients.shape[1:], coords)
+            if stencil is None:  # every g node's table has the same shape: one stencil for all
+                stencil = _spline_stencil(coefficients.shape[1:], coords)
             for c in range(2):
                 values[c] += w * _spline_read(coefficients[c], stencil)
         beam = unscattered_transmittance(tau, np.clip(n, 1.0, None)).ravel()
